@@ -1,0 +1,3 @@
+from freeshell_fab.cli import main
+
+main()

@@ -1,0 +1,42 @@
+"""User-facing errors.
+
+Every stage raises a subclass of :class:`FreeshellError` for bad input or a failed job. The CLI
+prints its message as one line (``error: <message>``) and exits with ``exit_code``; no traceback.
+The message names the file, the field or the line it is about.
+
+Example
+-------
+>>> raise MeshError("mask.obj: 3 non-manifold edges (first at vertices 4-9)")
+"""
+
+
+class FreeshellError(Exception):
+    """Base class: a one-line message for the user and the CLI exit code."""
+
+    exit_code = 2
+
+
+class MeshError(FreeshellError):
+    """The input mesh cannot be read or is unusable as a FreeShell target."""
+
+
+class ProfileError(FreeshellError):
+    """A profile file or value is invalid, unknown, or out of its allowed range."""
+
+
+class LayoutError(FreeshellError):
+    """A layout file is invalid, or flattening cannot meet the material's limits."""
+
+
+class PlateError(FreeshellError):
+    """The flat plate cannot be built or does not fit the printer."""
+
+
+class SliceError(FreeshellError):
+    """Toolpaths or G-code cannot be produced, or a G-code file is invalid."""
+
+
+class PrinterError(FreeshellError):
+    """The printer link failed; the message says where the job stopped and how to resume."""
+
+    exit_code = 1

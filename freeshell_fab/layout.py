@@ -1,0 +1,124 @@
+"""The flattening stage's result: ``layout.json`` (format ``freeshell-layout/1``, units mm).
+
+``target`` is the remeshed, scaled mesh that was flattened; ``tiles[f][k]`` is the 2D position of
+corner k of ``target.faces[f]``; there is one linkage per interior edge (i, j) shared by faces f, g,
+``retained`` when a connector joins the two tiles, cut otherwise (the tiles get an interlock).
+
+Example
+-------
+>>> layout = load_layout("layout.json")
+>>> layout.tile_array().shape          # (faces, 3, 2), mm
+(241, 3, 2)
+>>> save_layout(layout, "copy.json")
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from freeshell_fab.errors import LayoutError
+from freeshell_fab.fileio import write_text_atomic
+
+LAYOUT_FORMAT = "freeshell-layout/1"
+
+
+class TargetMesh(BaseModel):
+    """The 3D target (mm): vertices (n, 3) and faces (m, 3) as nested lists."""
+
+    model_config = ConfigDict(extra="forbid")
+    vertices: list[tuple[float, float, float]] = Field(min_length=3)
+    faces: list[tuple[int, int, int]] = Field(min_length=1)
+
+
+class Linkage(BaseModel):
+    """Adjacent faces ``faces = [f, g]`` sharing the edge ``vertices = [i, j]``."""
+
+    model_config = ConfigDict(extra="forbid")
+    faces: tuple[int, int]
+    vertices: tuple[int, int]
+    retained: bool = True
+
+
+class Layout(BaseModel):
+    """A flattened layout: target mesh, 2D tile corners, linkages, parameters and metrics."""
+
+    model_config = ConfigDict(extra="forbid")
+    format: Literal["freeshell-layout/1"] = LAYOUT_FORMAT
+    units: Literal["mm"] = "mm"
+    target: TargetMesh
+    tiles: list[tuple[tuple[float, float], tuple[float, float], tuple[float, float]]]
+    linkages: list[Linkage]
+    params: dict[str, Any] = Field(default_factory=dict)
+    metrics: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Layout":
+        n_vertices, n_faces = len(self.target.vertices), len(self.target.faces)
+        if len(self.tiles) != n_faces:
+            raise ValueError(f"tiles has {len(self.tiles)} entries but target has {n_faces} faces")
+        faces = np.asarray(self.target.faces)
+        if faces.min() < 0 or faces.max() >= n_vertices:
+            raise ValueError(f"target.faces refers to vertices outside 0..{n_vertices - 1}")
+        for index, link in enumerate(self.linkages):
+            f, g = link.faces
+            if not (0 <= f < n_faces and 0 <= g < n_faces) or f == g:
+                raise ValueError(f"linkages[{index}].faces {list(link.faces)} is not a pair of distinct faces")
+            shared = set(self.target.faces[f]) & set(self.target.faces[g])
+            if set(link.vertices) != shared:
+                raise ValueError(f"linkages[{index}].vertices {list(link.vertices)} is not the edge faces {f} and {g} share")
+        return self
+
+    # numpy views, for the stages that compute on the layout
+    def vertex_array(self) -> np.ndarray:
+        """Target vertices, (n, 3) float64, mm."""
+        return np.asarray(self.target.vertices, dtype=float)
+
+    def face_array(self) -> np.ndarray:
+        """Target faces, (m, 3) int64."""
+        return np.asarray(self.target.faces, dtype=np.int64)
+
+    def tile_array(self) -> np.ndarray:
+        """2D tile corners, (m, 3, 2) float64, mm."""
+        return np.asarray(self.tiles, dtype=float).reshape(-1, 3, 2)
+
+    def linkage_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(faces (L, 2) int64, edge vertices (L, 2) int64, retained (L,) bool)."""
+        if not self.linkages:
+            empty = np.zeros((0, 2), dtype=np.int64)
+            return empty, empty.copy(), np.zeros(0, dtype=bool)
+        faces = np.array([link.faces for link in self.linkages], dtype=np.int64)
+        verts = np.array([link.vertices for link in self.linkages], dtype=np.int64)
+        kept = np.array([link.retained for link in self.linkages], dtype=bool)
+        return faces, verts, kept
+
+
+def load_layout(path: str | os.PathLike) -> Layout:
+    """Read and validate ``layout.json``; a bad file raises LayoutError naming the file and field."""
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = json.load(handle)
+    except FileNotFoundError:
+        raise LayoutError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise LayoutError(f"{path}: cannot read ({error})") from None
+    except json.JSONDecodeError as error:
+        raise LayoutError(f"{path}: not valid JSON (line {error.lineno}: {error.msg})") from None
+    if not isinstance(data, dict) or data.get("format") != LAYOUT_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise LayoutError(f"{path}: field 'format' is {found!r}; expected {LAYOUT_FORMAT!r}")
+    try:
+        return Layout.model_validate(data)
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(str(part) for part in first["loc"]) or "layout"
+        raise LayoutError(f"{path}: field '{where}': {first['msg']}") from None
+
+
+def save_layout(layout: Layout, path: str | os.PathLike) -> None:
+    """Write ``layout`` as JSON, atomically."""
+    write_text_atomic(path, layout.model_dump_json(indent=1))

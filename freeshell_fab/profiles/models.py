@@ -1,0 +1,190 @@
+"""Typed printer, material and process profiles (pydantic v2).
+
+Units are in the field names: ``_mm``, ``_mm_s`` (mm/s), ``_mm_s2`` (mm/s^2), ``_c`` (degrees C),
+``_g_cm3``. Profiles are loaded from TOML files in ``profiles/`` (see :mod:`.loader`); a resolved
+:class:`Profile` combines one printer, one material and one process.
+
+Example
+-------
+>>> profile = resolve_profile("x1-pla")
+>>> profile.process.connector_layer_height_mm
+0.06
+>>> profile.shrink_rate()          # material's rate at the bath temperature, less the margin
+0.14
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from freeshell_fab.errors import ProfileError
+
+#: Fine connector layers are the unit every other layer height must be a multiple of.
+FINE_LAYER_MM = 0.06
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class PrinterProfile(_Strict):
+    """A printer: bed, kinematics limits, extrusion conventions, G-code templates, serial link.
+
+    ``start_gcode`` / ``end_gcode`` are templates with ``{placeholders}``: ``nozzle_temp_c``,
+    ``bed_temp_c``, ``first_layer_nozzle_temp_c``, ``first_layer_bed_temp_c``, ``print_min_x``,
+    ``print_min_y``, ``print_max_x``, ``print_max_y`` (mm, the area printed, for bed levelling),
+    ``filament_diameter_mm``, ``max_z_mm``.
+    """
+
+    name: str
+    description: str = ""
+    flavor: Literal["marlin", "bambu"]
+    bed_x_mm: float = Field(gt=0, le=2000)
+    bed_y_mm: float = Field(gt=0, le=2000)
+    max_z_mm: float = Field(gt=0, le=2000)
+    bed_shape: Literal["rectangular", "circular"] = "rectangular"
+    bed_margin_mm: float = Field(default=3.0, ge=0, le=50, description="keep every path this far inside the bed")
+    nozzle_diameter_mm: float = Field(default=0.4, ge=0.1, le=1.2)
+    filament_diameter_mm: float = Field(default=1.75, ge=1.0, le=3.0)
+    max_print_speed_mm_s: float = Field(default=200, gt=0, le=1000)
+    travel_speed_mm_s: float = Field(default=200, gt=0, le=1000)
+    max_accel_mm_s2: float = Field(default=3000, gt=0, le=50000)
+    relative_e: bool = False
+    retract_length_mm: float = Field(default=0.8, ge=0, le=10)
+    retract_speed_mm_s: float = Field(default=35, gt=0, le=200)
+    retract_min_travel_mm: float = Field(default=2.0, ge=0, le=100)
+    z_hop_mm: float = Field(default=0.2, ge=0, le=5)
+    start_gcode: str
+    end_gcode: str
+    can_stream: bool = True
+    baud_rate: int = Field(default=115200, gt=0)
+    bambu_model_id: str | None = Field(default=None, description="printer_model_id in slice_info.config")
+
+
+class MaterialProfile(_Strict):
+    """A filament: temperatures, density and its measured connector shrink rate.
+
+    ``shrink_rate`` maps bath temperature (degrees C) to the shrink rate (0..1) of 0.06 mm,
+    100 mm/s connector layers, as measured by the paper's Table 2 protocol (20 mm sheets).
+    Between measured temperatures it is interpolated linearly; outside them it is refused.
+    """
+
+    name: str
+    vendor: str
+    description: str = ""
+    nozzle_temp_c: float = Field(ge=150, le=320)
+    nozzle_temp_range_c: tuple[float, float] = (190.0, 230.0)
+    first_layer_nozzle_temp_c: float | None = Field(default=None, ge=150, le=320)
+    bed_temp_c: float = Field(ge=0, le=130)
+    first_layer_bed_temp_c: float | None = Field(default=None, ge=0, le=130)
+    bed_temp_range_c: tuple[float, float] = (0.0, 80.0)
+    density_g_cm3: float = Field(default=1.24, gt=0.5, le=3.0)
+    fan_speed_percent: float = Field(default=100, ge=0, le=100)
+    shrink_rate: dict[float, float] = Field(min_length=1)
+
+    @field_validator("shrink_rate")
+    @classmethod
+    def _rates_in_range(cls, rates: dict[float, float]) -> dict[float, float]:
+        for temp, rate in rates.items():
+            if not 0.0 <= rate < 1.0:
+                raise ValueError(f"shrink rate at {temp:g} C is {rate:g}; allowed range is 0 <= rate < 1")
+            if not 0.0 < temp < 100.0:
+                raise ValueError(f"bath temperature {temp:g} C is outside 0-100 C (water)")
+        return dict(sorted(rates.items()))
+
+    @model_validator(mode="after")
+    def _temperatures_in_range(self) -> "MaterialProfile":
+        lo, hi = self.nozzle_temp_range_c
+        if not lo <= self.nozzle_temp_c <= hi:
+            raise ValueError(f"nozzle_temp_c {self.nozzle_temp_c:g} is outside nozzle_temp_range_c [{lo:g}, {hi:g}]")
+        lo, hi = self.bed_temp_range_c
+        if not lo <= self.bed_temp_c <= hi:
+            raise ValueError(f"bed_temp_c {self.bed_temp_c:g} is outside bed_temp_range_c [{lo:g}, {hi:g}]")
+        return self
+
+    def shrink_rate_at(self, temperature_c: float) -> float:
+        """Shrink rate at a bath temperature (degrees C), interpolated; refuses to extrapolate."""
+        temps = np.array(list(self.shrink_rate.keys()))
+        rates = np.array(list(self.shrink_rate.values()))
+        if not temps[0] <= temperature_c <= temps[-1]:
+            measured = ", ".join(f"{t:g}" for t in temps)
+            raise ProfileError(
+                f"material '{self.name}': no shrink rate measured at {temperature_c:g} C "
+                f"(measured at {measured} C); choose a bath temperature in that range or record a "
+                f"measurement with 'freeshell-fab calibrate record'"
+            )
+        return float(np.interp(temperature_c, temps, rates))
+
+
+class ProcessProfile(_Strict):
+    """How the plate is built and printed: layer heights, speeds, geometry, heating.
+
+    Layer plan: the connector band sits at mid-thickness; fine connector layers are
+    ``connector_layer_height_mm`` (0.06 mm), tile layers ``tile_layer_height_mm`` (a multiple of it,
+    0.24-0.3 mm), and the band thickness ``connector_thickness_mm`` a multiple of the tile layer, so
+    both stacks end on the same heights.
+    """
+
+    connector_layer_height_mm: float = Field(default=FINE_LAYER_MM, ge=0.04, le=0.12)
+    connector_speed_mm_s: float = Field(default=100, ge=20, le=500)
+    tile_layer_height_mm: float = Field(default=0.24, ge=0.12, le=0.32)
+    tile_speed_mm_s: float = Field(default=150, ge=20, le=1000)
+    tile_perimeters: int = Field(default=2, ge=1, le=10)
+    first_layer_height_mm: float = Field(default=0.24, ge=0.12, le=0.4)
+    first_layer_speed_mm_s: float = Field(default=40, ge=5, le=300)
+    line_width_mm: float = Field(default=0.45, ge=0.2, le=1.2)
+    tile_thickness_mm: float = Field(default=2.4, ge=0.8, le=10)
+    connector_width_mm: float = Field(default=2.2, ge=0.5, le=10)
+    connector_thickness_mm: float = Field(default=0.48, ge=0.12, le=3)
+    slot_clearance_mm: float = Field(default=0.36, ge=0.3, le=2)
+    anchor_length_mm: float = Field(default=1.5, ge=0.5, le=10, description="connector length fused to the tile at its centroid")
+    bath_temperature_c: float = Field(default=75, gt=0, lt=100)
+    shrink_safety_margin: float = Field(default=0.0, ge=0, lt=0.5, description="subtracted from the material's rate")
+    edge_length_mm: float = Field(default=12.0, ge=3, le=60, description="remeshing target edge length")
+    cutting_rate: float = Field(default=0.1, ge=0, le=1)
+
+    @model_validator(mode="after")
+    def _layers_stack(self) -> "ProcessProfile":
+        def multiple(a: float, b: float) -> bool:
+            k = round(a / b)
+            return k >= 1 and abs(a - k * b) < 1e-6
+
+        if not multiple(self.tile_layer_height_mm, self.connector_layer_height_mm):
+            raise ValueError(
+                f"tile_layer_height_mm {self.tile_layer_height_mm:g} must be a multiple of "
+                f"connector_layer_height_mm {self.connector_layer_height_mm:g} so the layers stack"
+            )
+        if not multiple(self.connector_thickness_mm, self.tile_layer_height_mm):
+            raise ValueError(
+                f"connector_thickness_mm {self.connector_thickness_mm:g} must be a multiple of "
+                f"tile_layer_height_mm {self.tile_layer_height_mm:g} so the layers stack"
+            )
+        if self.connector_thickness_mm + 2 * self.tile_layer_height_mm > self.tile_thickness_mm + 1e-9:
+            raise ValueError(
+                f"connector_thickness_mm {self.connector_thickness_mm:g} leaves no tile layer above and "
+                f"below it inside tile_thickness_mm {self.tile_thickness_mm:g}"
+            )
+        return self
+
+
+class Profile(_Strict):
+    """A resolved preset: one printer, one material, one process, and where each value came from.
+
+    ``sources`` maps a dotted field name (``process.tile_layer_height_mm``) to its origin
+    (a file path, ``--set``, ``--temperature``, or ``default``).
+    """
+
+    name: str
+    printer: PrinterProfile
+    material: MaterialProfile
+    process: ProcessProfile
+    sources: dict[str, str] = Field(default_factory=dict)
+
+    def shrink_rate(self, temperature_c: float | None = None) -> float:
+        """The shrink rate the layout may use: the material's rate at the bath temperature
+        (``process.bath_temperature_c`` unless given), less ``process.shrink_safety_margin``."""
+        temp = self.process.bath_temperature_c if temperature_c is None else temperature_c
+        return self.material.shrink_rate_at(temp) - self.process.shrink_safety_margin

@@ -1,0 +1,1 @@
+"""Simulated hardware for tests, benchmarks and the embedded default printer (``mock://``)."""
