@@ -1,0 +1,23 @@
+"""Progress reporting without a UI dependency in the stages.
+
+A stage takes ``progress: ProgressCallback | None`` and calls it with the fraction done (0..1)
+and a short status; the CLI turns the calls into a rich progress bar
+(:func:`freeshell_fab.cli.progress.stage_progress`).
+
+Example
+-------
+>>> def flatten(V, F, progress: ProgressCallback | None = None):
+...     report = progress or no_progress
+...     for it in range(10):
+...         report(it / 10, f"outer iteration {it}")
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+ProgressCallback = Callable[[float, str], None]
+
+
+def no_progress(fraction: float, message: str = "") -> None:
+    """The default callback: report nothing."""

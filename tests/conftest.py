@@ -1,0 +1,32 @@
+"""Shared test fixtures: the real meshes in ../shared/meshes and a CLI runner."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+SHARED_MESHES = PROJECT_ROOT.parent / "shared" / "meshes"
+
+
+@pytest.fixture(scope="session")
+def shared_meshes() -> Path:
+    """The folder of real meshes made outside the project (read them there, never copy them)."""
+    if not SHARED_MESHES.is_dir():
+        pytest.fail(f"real test meshes not found at {SHARED_MESHES}")
+    return SHARED_MESHES
+
+
+@pytest.fixture()
+def cli():
+    """Run ``freeshell-fab`` in-process: ``cli("mesh", "a.obj", "-o", "b.obj")`` -> Result."""
+    from freeshell_fab.cli import app
+
+    runner = CliRunner()
+
+    def run(*args: str):
+        return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+    return run
