@@ -1,6 +1,6 @@
 """Options shared by every command, spelled once.
 
-Mesh options (``--size``, ``--scale``, ``--edge``, ``--faces``) go to
+Mesh options (``--size``, ``--scale``, ``--edge``, ``--faces``, ``--no-remesh``) go to
 :func:`freeshell_fab.mesh.prepare_mesh`; profile options (``--profile``, ``--printer``,
 ``--material``, ``--set``, ``--profiles-dir``, ``--temperature``) go to
 :func:`freeshell_fab.profiles.resolve_profile`. A command declares the ones it takes with these
@@ -49,6 +49,10 @@ FacesOpt = Annotated[
     Optional[int],
     typer.Option("--faces", metavar="N", help="Remesh to about N faces (instead of --edge).", rich_help_panel=_MESH),
 ]
+NoRemeshOpt = Annotated[
+    bool,
+    typer.Option("--no-remesh", help="Use the mesh as it is (already at a printable edge length).", rich_help_panel=_MESH),
+]
 
 ProfileOpt = Annotated[
     str,
@@ -78,11 +82,13 @@ TemperatureOpt = Annotated[
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
 
 
-def mesh_options(size: float | None, scale: float | None, edge: float | None, faces: int | None) -> "MeshOptions":
+def mesh_options(
+    size: float | None, scale: float | None, edge: float | None, faces: int | None, no_remesh: bool = False
+) -> "MeshOptions":
     """Typed mesh-stage settings from the shared CLI options (validated by MeshOptions)."""
     from freeshell_fab.mesh import MeshOptions
 
-    return MeshOptions(size_mm=size, scale=scale, edge_mm=edge, faces=faces)
+    return MeshOptions(size_mm=size, scale=scale, edge_mm=edge, faces=faces, remesh=not no_remesh)
 
 
 def profile_from_options(
