@@ -1,0 +1,556 @@
+"""The whole job in one call: mesh -> layout -> plate -> G-code -> printer, into one job folder.
+
+:func:`run_job` runs every stage in order and writes each stage's file into the job folder as soon
+as the stage finished, through the atomic writers (a final name only ever holds a complete file):
+
+==================  =====================================================================
+``target.obj``      the scaled, remeshed target shell (mm)
+``layout.json``     the flattened layout (``freeshell-layout/1``) and ``layout.svg``, its picture
+``plate.3mf``       the flat plate, objects ``tiles`` and ``connectors``
+``plate.gcode``     the G-code (``plate.gcode.3mf`` for a printer that cannot stream, e.g. an X1)
+``printer.log``     the printer session (or why nothing was sent)
+``report.html``     one self-contained page: picture, metrics, heating instructions, session
+``job.json``        the :class:`JobReport` (also written, with the error, when a stage fails)
+==================  =====================================================================
+
+Checks run before a single line is sent: the plate fits the bed, every retained connector's
+needed shrink is within the material's rate at the bath temperature, and the printer can stream
+(if not, the offline file and how to print it are the job's result, not an error). A failing
+stage raises its :class:`~freeshell_fab.errors.FreeshellError`; the files of the stages that
+finished stay, and ``job.json`` records where and why the job stopped.
+
+The module has no UI: progress goes through ``progress_factory(stage_title)``, a context manager
+yielding a :data:`~freeshell_fab.progress.ProgressCallback` (the CLI passes its rich
+``stage_progress``).
+
+Example
+-------
+>>> from freeshell_fab.profiles import resolve_profile
+>>> report = run_job("mask.obj", resolve_profile("mk4-pla"), "mask-job", port="mock://")
+>>> report.status, report.printer.lines_acknowledged
+('printed', 61234)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from contextlib import AbstractContextManager, contextmanager, nullcontext
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Literal
+
+from pydantic import BaseModel, Field
+
+from freeshell_fab import __version__
+from freeshell_fab.errors import FreeshellError, PlateError, PrinterError
+from freeshell_fab.fileio import write_text_atomic
+from freeshell_fab.progress import ProgressCallback, no_progress
+
+if TYPE_CHECKING:
+    from freeshell_fab.layout import Layout
+    from freeshell_fab.mesh import MeshOptions
+    from freeshell_fab.profiles import Profile
+
+JOB_FORMAT = "freeshell-job/1"
+
+#: The job folder's files, by role. Earlier jobs' files under these names are removed at the start,
+#: so the folder only ever describes one job.
+JOB_FILES = {
+    "target": "target.obj",
+    "layout": "layout.json",
+    "layout_svg": "layout.svg",
+    "plate": "plate.3mf",
+    "gcode": "plate.gcode",
+    "gcode_3mf": "plate.gcode.3mf",
+    "printer_log": "printer.log",
+    "report": "report.html",
+    "job": "job.json",
+}
+
+#: Stage titles, in order, as shown by the progress display.
+STAGE_TITLES = {
+    "mesh": "Mesh",
+    "flatten": "Flattening",
+    "plate": "Plate",
+    "slice": "Slicing",
+    "send": "Printing",
+}
+
+ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
+
+
+class StageReport(BaseModel):
+    """One finished stage: its wall time (s, file writing included), its files and metrics."""
+
+    name: Literal["mesh", "flatten", "plate", "slice", "send"]
+    seconds: float
+    files: list[str] = Field(default_factory=list)
+    metrics: dict[str, Any] = Field(default_factory=dict)
+
+
+class Check(BaseModel):
+    """A check made before anything is sent to the printer."""
+
+    name: Literal["fits_bed", "shrink", "can_stream"]
+    passed: bool
+    message: str
+
+
+class ProfileSummary(BaseModel):
+    """The resolved profile the job used (units in field names)."""
+
+    name: str
+    printer: str
+    printer_flavor: str
+    can_stream: bool
+    material: str
+    material_vendor: str
+    bath_temperature_c: float
+    material_shrink_rate: float = Field(description="the material's rate at the bath temperature")
+    usable_shrink_rate: float = Field(description="less the process's safety margin: what flattening used")
+
+
+class CutLinkage(BaseModel):
+    """A cut (connector-less) linkage: tiles ``tiles`` meet along target edge ``vertices``."""
+
+    tiles: tuple[int, int]
+    vertices: tuple[int, int]
+
+
+class HeatingInstructions(BaseModel):
+    """How to turn the printed plate into the shell (the paper, sections 6-7)."""
+
+    bath_temperature_c: float
+    minimum_minutes: float
+    steps: list[str]
+    cut_linkages: list[CutLinkage]
+
+
+class PrinterSession(BaseModel):
+    """What happened on the serial link (from the streamer's StreamReport)."""
+
+    port: str
+    baud: int | None
+    status: Literal["completed", "failed"]
+    summary: dict[str, Any] = Field(default_factory=dict)
+    error: str | None = None
+    log_file: str | None = None
+
+
+class OfflinePrint(BaseModel):
+    """The file to print when nothing is streamed (a printer that cannot stream, or --dry-run)."""
+
+    file: str
+    reason: str
+    instructions: list[str]
+
+
+class JobError(BaseModel):
+    """Where and why the job stopped."""
+
+    stage: str
+    kind: str
+    message: str
+
+
+class JobReport(BaseModel):
+    """``job.json``: everything the job did, in order (format ``freeshell-job/1``)."""
+
+    format: Literal["freeshell-job/1"] = JOB_FORMAT
+    version: str = __version__
+    started_utc: str
+    mesh: str
+    out_dir: str
+    profile: ProfileSummary
+    mesh_options: dict[str, Any]
+    dry_run: bool
+    status: Literal["running", "printed", "dry-run", "offline", "failed"] = "running"
+    stages: list[StageReport] = Field(default_factory=list)
+    files: dict[str, str] = Field(default_factory=dict, description="role -> file name in out_dir")
+    checks: list[Check] = Field(default_factory=list)
+    heating: HeatingInstructions | None = None
+    printer: PrinterSession | None = None
+    offline: OfflinePrint | None = None
+    error: JobError | None = None
+    seconds: float = 0.0
+
+    def stage(self, name: str) -> StageReport | None:
+        """The report of stage ``name`` if it finished, else None."""
+        return next((s for s in self.stages if s.name == name), None)
+
+
+def run_job(
+    mesh_path: str | os.PathLike,
+    profile: "Profile",
+    out_dir: str | os.PathLike,
+    port: str = "mock://",
+    baud: int | None = None,
+    dry_run: bool = False,
+    mesh_options: "MeshOptions | None" = None,
+    progress_factory: ProgressFactory | None = None,
+) -> JobReport:
+    """Run the whole FreeShell job on one mesh and write the job folder.
+
+    Parameters
+    ----------
+    mesh_path : the target shell (OBJ, STL, PLY, OFF, 3MF); units mm unless ``mesh_options`` scale it.
+    profile : the resolved printer + material + process profile.
+    out_dir : the job folder (created if needed).
+    port : a device path or pyserial URL (``mock://`` is the embedded mock Marlin).
+    baud : serial speed (bit/s); None uses the printer profile's ``baud_rate``.
+    dry_run : do everything except sending to the printer.
+    mesh_options : scaling and remeshing; its edge length defaults to ``process.edge_length_mm``.
+    progress_factory : ``factory(stage_title)`` -> context manager yielding a progress callback.
+
+    Returns
+    -------
+    JobReport, also saved as ``out_dir/job.json``. Status ``printed`` (every line acknowledged),
+    ``dry-run`` or ``offline`` (the printer cannot stream: the G-code archive and instructions).
+
+    Raises
+    ------
+    The failing stage's FreeshellError (MeshError, ProfileError, LayoutError, PlateError,
+    SliceError, PrinterError), after recording it in ``job.json``.
+
+    Example
+    -------
+    >>> report = run_job("mask.obj", resolve_profile("x1-pla"), "mask-job")
+    >>> report.status, report.offline.file
+    ('offline', 'plate.gcode.3mf')
+    """
+    from freeshell_fab.mesh import MeshOptions
+
+    started = time.perf_counter()
+    mesh_path = Path(mesh_path)
+    out = Path(out_dir)
+    options = _with_profile_edge(mesh_options or MeshOptions(), profile)
+    factory = progress_factory or (lambda title: nullcontext(no_progress))
+    _refuse_overwriting_input(mesh_path, out)
+    out.mkdir(parents=True, exist_ok=True)
+    _remove_stale_outputs(out)
+
+    report = JobReport(
+        started_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        mesh=str(mesh_path),
+        out_dir=str(out),
+        profile=_profile_summary(profile),
+        mesh_options=dataclasses.asdict(options),
+        dry_run=dry_run,
+    )
+    job = _Job(report, out, factory)
+    try:
+        prepared = job.run("mesh", lambda p: _mesh_stage(job, mesh_path, options))
+        layout = job.run("flatten", lambda p: _flatten_stage(job, prepared, profile, p))
+        report.heating = heating_instructions(layout, profile)
+        job.check_shrink(layout, profile)
+        plate = job.run("plate", lambda p: _plate_stage(job, layout, profile))
+        job.check_fits_bed(plate, profile)
+        program = job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
+        gcode_name = report.files["gcode"]
+        if not profile.printer.can_stream:
+            job.add_check("can_stream", True, f"{profile.printer.name} takes no serial stream: "
+                          f"print {gcode_name} offline")
+            report.offline = offline_instructions(profile, gcode_name, port, reason="can_stream")
+            _write_log(job, _offline_log(report.offline))
+            report.status = "offline"
+        else:
+            job.add_check("can_stream", True, f"{profile.printer.name} streams over {port}")
+            if dry_run:
+                report.offline = offline_instructions(profile, gcode_name, port, reason="dry_run")
+                _write_log(job, _offline_log(report.offline))
+                report.status = "dry-run"
+            else:
+                job.run("send", lambda p: _send_stage(job, program, profile, port, baud, p))
+                report.status = "printed"
+    except FreeshellError as error:
+        report.status = "failed"
+        report.error = JobError(stage=job.current, kind=type(error).__name__, message=str(error))
+        job.finish(started, with_html=report.stage("slice") is not None)
+        raise
+    job.finish(started, with_html=True)
+    return report
+
+
+def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstructions:
+    """What to do with the printed plate: bath temperature (degrees C), time (min), cut edges.
+
+    The paper heats the plate in water for more than one minute (at 75 C in its experiments, 85 C
+    for the showcased shells); the cut linkages have interlocks that do not close by themselves
+    and are snapped together by hand before the PLA hardens again.
+
+    Example
+    -------
+    >>> heating_instructions(layout, resolve_profile("x1-pla")).cut_linkages[0]
+    CutLinkage(tiles=(12, 40), vertices=(31, 77))
+    """
+    faces, verts, kept = layout.linkage_arrays()
+    cut = [CutLinkage(tiles=(int(f), int(g)), vertices=(int(i), int(j)))
+           for (f, g), (i, j) in zip(faces[~kept], verts[~kept])]
+    temp = profile.process.bath_temperature_c
+    steps = [
+        f"Heat water to {temp:g} C and keep it there (a sous-vide stick or a thermometer on the stove).",
+        "Lay the plate in the water flat, with the side that faced the bed down, fully submerged.",
+        "Leave it for at least 1 minute, until the tiles have stopped moving and every connector "
+        "has pulled its tiles edge to edge.",
+    ]
+    if cut:
+        steps.append(f"While it is still soft, snap the {len(cut)} cut edges listed below together "
+                     "by hand (their interlocks do not close by themselves), then hold the shell "
+                     "until it cools.")
+    else:
+        steps.append("Take the shell out and let it cool; there are no cut edges to join.")
+    steps.append(f"If a gap stays open, a hotter bath shrinks more (the material's rate grows "
+                 f"with temperature); do not exceed the measured range of {profile.material.name}.")
+    return HeatingInstructions(bath_temperature_c=temp, minimum_minutes=1.0, steps=steps, cut_linkages=cut)
+
+
+def offline_instructions(profile: "Profile", gcode_name: str, port: str, reason: str) -> OfflinePrint:
+    """How to print the G-code file when the job did not stream it.
+
+    ``reason`` is ``can_stream`` (the printer takes files only, e.g. a Bambu X1) or ``dry_run``.
+
+    Example
+    -------
+    >>> offline_instructions(resolve_profile("x1-pla"), "plate.gcode.3mf", "mock://", "can_stream").instructions[0]
+    'Copy plate.gcode.3mf to the printer's microSD card (FAT32), e.g. with a card reader.'
+    """
+    if reason == "dry_run":
+        return OfflinePrint(
+            file=gcode_name,
+            reason="dry run: nothing was sent",
+            instructions=[
+                f"Send it when ready: freeshell-fab send {gcode_name} --port {port}",
+                f"or copy {gcode_name} to the printer's SD card and print it from the printer's menu.",
+            ],
+        )
+    if profile.printer.flavor == "bambu":
+        return OfflinePrint(
+            file=gcode_name,
+            reason=f"{profile.printer.name} does not take a serial stream",
+            instructions=[
+                f"Copy {gcode_name} to the printer's microSD card (FAT32), e.g. with a card reader.",
+                "Insert the card into the printer; on its touchscreen open Files (SD card), choose "
+                f"{gcode_name} and start the print.",
+                f"Or open {gcode_name} in Bambu Studio (File > Open), check the preview, and press "
+                "'Print plate' to send it to the printer over LAN or the cloud.",
+                f"Load {profile.material.name} first: the G-code heats the nozzle to "
+                f"{profile.material.nozzle_temp_c:g} C and the bed to {profile.material.bed_temp_c:g} C.",
+            ],
+        )
+    return OfflinePrint(
+        file=gcode_name,
+        reason=f"{profile.printer.name} does not take a serial stream",
+        instructions=[
+            f"Copy {gcode_name} to the printer's SD card or USB stick.",
+            f"On the printer, choose {gcode_name} from the card and start the print.",
+        ],
+    )
+
+
+# --- internals -------------------------------------------------------------------------------
+
+
+class _Job:
+    """Bookkeeping shared by the stages: the report, the folder, the current stage, progress."""
+
+    def __init__(self, report: JobReport, out: Path, factory: ProgressFactory):
+        self.report, self.out, self.factory = report, out, factory
+        self.current = "start"
+
+    def path(self, role: str) -> Path:
+        return self.out / JOB_FILES[role]
+
+    def wrote(self, role: str) -> None:
+        """Record that the file for ``role`` now exists under its final name."""
+        self.report.files[role] = JOB_FILES[role]
+
+    def run(self, name: str, body: Callable[[ProgressCallback], Any]) -> Any:
+        """Run stage ``name`` under its progress display; record its time and files."""
+        self.current = name
+        before = set(self.report.files)
+        start = time.perf_counter()
+        with self.factory(STAGE_TITLES[name]) as progress:
+            result, metrics = body(progress)
+        self.report.stages.append(StageReport(
+            name=name,
+            seconds=round(time.perf_counter() - start, 3),
+            files=[self.report.files[r] for r in self.report.files if r not in before],
+            metrics=metrics,
+        ))
+        return result
+
+    def add_check(self, name: str, passed: bool, message: str) -> None:
+        self.report.checks.append(Check(name=name, passed=passed, message=message))
+
+    def check_shrink(self, layout: "Layout", profile: "Profile") -> None:
+        """Every retained connector's needed shrink within the material's rate (else ProfileError)."""
+        from freeshell_fab.profiles.checks import check_material_shrink
+
+        self.current = "check"
+        needed = float(layout.metrics.get("required_shrink_max", 0.0))
+        try:
+            check_material_shrink(profile, needed)
+        except FreeshellError as error:
+            self.add_check("shrink", False, str(error))
+            raise
+        self.add_check("shrink", True, f"connectors need at most {needed:.3f}; "
+                       f"{profile.material.name} shrinks {self.report.profile.material_shrink_rate:.3f} "
+                       f"at {profile.process.bath_temperature_c:g} C")
+
+    def check_fits_bed(self, plate: Any, profile: "Profile") -> None:
+        """The plate's footprint inside the bed less its margin (else PlateError)."""
+        self.current = "check"
+        xmin, ymin, xmax, ymax = plate.metrics.bbox_mm
+        width, depth = xmax - xmin, ymax - ymin
+        printer = profile.printer
+        usable_x = printer.bed_x_mm - 2 * printer.bed_margin_mm
+        usable_y = printer.bed_y_mm - 2 * printer.bed_margin_mm
+        if not plate.metrics.fits_bed:
+            message = (f"plate is {width:.1f} x {depth:.1f} mm but {printer.name}'s bed takes "
+                       f"{usable_x:.1f} x {usable_y:.1f} mm inside its {printer.bed_margin_mm:g} mm margin "
+                       f"(over by {max(width - usable_x, 0):.1f} x {max(depth - usable_y, 0):.1f} mm); "
+                       "scale the mesh down (--size) or use a larger printer")
+            self.add_check("fits_bed", False, message)
+            raise PlateError(message)
+        self.add_check("fits_bed", True, f"plate {width:.1f} x {depth:.1f} mm on a "
+                       f"{printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm bed")
+
+    def finish(self, started: float, with_html: bool) -> None:
+        """Write report.html (when the geometry is complete) and job.json."""
+        from freeshell_fab.report import render_report
+
+        self.report.seconds = round(time.perf_counter() - started, 3)
+        if with_html:
+            svg = self.path("layout_svg").read_text(encoding="utf-8") if "layout_svg" in self.report.files else ""
+            self.report.files["report"] = JOB_FILES["report"]
+            self.report.files["job"] = JOB_FILES["job"]
+            write_text_atomic(self.path("report"), render_report(self.report, svg))
+        self.report.files["job"] = JOB_FILES["job"]
+        write_text_atomic(self.path("job"), self.report.model_dump_json(indent=1))
+
+
+def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions") -> tuple[Any, dict]:
+    from freeshell_fab.mesh import prepare_mesh, save_mesh
+
+    prepared = prepare_mesh(mesh_path, options)
+    save_mesh(job.path("target"), prepared.vertices, prepared.faces)
+    job.wrote("target")
+    return prepared, prepared.stats.model_dump()
+
+
+def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
+    from freeshell_fab.flatten import flatten_mesh
+    from freeshell_fab.flatten.svg import layout_svg
+    from freeshell_fab.layout import save_layout
+
+    layout = flatten_mesh(prepared, profile, progress=progress)
+    save_layout(layout, job.path("layout"))
+    job.wrote("layout")
+    write_text_atomic(job.path("layout_svg"), layout_svg(layout))
+    job.wrote("layout_svg")
+    return layout, {**layout.params, **layout.metrics}
+
+
+def _plate_stage(job: _Job, layout: "Layout", profile: "Profile") -> tuple[Any, dict]:
+    from freeshell_fab.plate import build_plate, save_plate
+
+    plate = build_plate(layout, profile)
+    save_plate(plate, job.path("plate"))
+    job.wrote("plate")
+    return plate, plate.metrics.model_dump()
+
+
+def _slice_stage(job: _Job, plate: Any, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
+    from freeshell_fab.slicer import save_gcode, slice_plate, write_gcode
+
+    toolpaths = slice_plate(plate, profile, progress=progress)
+    program = write_gcode(toolpaths, profile)
+    role = "gcode" if profile.printer.can_stream else "gcode_3mf"
+    save_gcode(program, job.path(role), profile)
+    job.report.files["gcode"] = JOB_FILES[role]
+    return program, _model_dict(program.stats)
+
+
+def _send_stage(job: _Job, program: Any, profile: "Profile", port: str, baud: int | None,
+                progress: ProgressCallback) -> tuple[Any, dict]:
+    from freeshell_fab.printer import stream_gcode
+
+    baud = baud or profile.printer.baud_rate
+    session = PrinterSession(port=port, baud=baud, status="failed", log_file=JOB_FILES["printer_log"])
+    job.report.printer = session
+    log: list[str] = [f"# freeshell-fab {__version__}: {job.report.files['gcode']} -> {port} at {baud} baud"]
+    try:
+        with _collect(log) as on_line:
+            result = stream_gcode(program.text.splitlines(), port, baud=baud, progress=progress, log=on_line)
+    except PrinterError as error:
+        session.error = str(error)
+        log.append(f"# stopped: {error}")
+        _write_log(job, "\n".join(log) + "\n")
+        raise
+    session.status = "completed"
+    session.summary = _model_dict(result)
+    log.append("# completed: " + ", ".join(f"{k}={v}" for k, v in session.summary.items()))
+    _write_log(job, "\n".join(log) + "\n")
+    return result, session.summary
+
+
+@contextmanager
+def _collect(log: list[str]) -> Iterator[Callable[[str], None]]:
+    yield log.append
+
+
+def _write_log(job: _Job, text: str) -> None:
+    write_text_atomic(job.path("printer_log"), text)
+    job.wrote("printer_log")
+
+
+def _offline_log(offline: OfflinePrint) -> str:
+    return f"# nothing sent: {offline.reason}\n# print {offline.file} offline:\n" + "".join(
+        f"#   {step}\n" for step in offline.instructions)
+
+
+def _model_dict(value: Any) -> dict[str, Any]:
+    """A stage result's metrics as a plain dict (pydantic model, dataclass or dict)."""
+    if hasattr(value, "model_dump"):
+        return value.model_dump(mode="json")
+    if dataclasses.is_dataclass(value):
+        return dataclasses.asdict(value)
+    return dict(value)
+
+
+def _profile_summary(profile: "Profile") -> ProfileSummary:
+    rate = profile.material.shrink_rate_at(profile.process.bath_temperature_c)
+    return ProfileSummary(
+        name=profile.name,
+        printer=profile.printer.name,
+        printer_flavor=profile.printer.flavor,
+        can_stream=profile.printer.can_stream,
+        material=profile.material.name,
+        material_vendor=profile.material.vendor,
+        bath_temperature_c=profile.process.bath_temperature_c,
+        material_shrink_rate=rate,
+        usable_shrink_rate=rate - profile.process.shrink_safety_margin,
+    )
+
+
+def _with_profile_edge(options: "MeshOptions", profile: "Profile") -> "MeshOptions":
+    """The profile's remeshing edge length when the user asked for neither an edge nor a count."""
+    if options.remesh and options.edge_mm is None and options.faces is None:
+        return dataclasses.replace(options, edge_mm=profile.process.edge_length_mm)
+    return options
+
+
+def _refuse_overwriting_input(mesh_path: Path, out: Path) -> None:
+    from freeshell_fab.errors import MeshError
+
+    mesh = mesh_path.resolve()
+    for name in JOB_FILES.values():
+        if (out / name).resolve() == mesh:
+            raise MeshError(f"{mesh_path}: the job would overwrite its own input; rename it or choose another --out")
+
+
+def _remove_stale_outputs(out: Path) -> None:
+    for name in JOB_FILES.values():
+        (out / name).unlink(missing_ok=True)

@@ -1,0 +1,343 @@
+"""``report.html``: one self-contained page describing a finished (or stopped) print job.
+
+Inline CSS, the layout SVG inlined, no scripts and no external assets, so the page can be mailed
+or opened from a USB stick. Sections (each an element with the id in brackets): the job summary
+[summary], the layout picture [layout], the flattening, plate and slicing metrics [flattening,
+plate, slicing], the pre-print checks [checks], the heating instructions with the cut edges to
+snap together [heating], the printer session or the offline file [printer], and the files [files].
+
+Example
+-------
+>>> html = render_report(job_report, Path("mask-job/layout.svg").read_text())
+>>> write_text_atomic("mask-job/report.html", html)
+"""
+
+from __future__ import annotations
+
+import re
+from html import escape
+from typing import TYPE_CHECKING, Any, Iterable
+
+if TYPE_CHECKING:
+    from freeshell_fab.job import JobReport
+
+#: Section ids, in page order (tests and readers rely on them).
+SECTIONS = ("summary", "layout", "flattening", "plate", "slicing", "checks", "heating", "printer", "files")
+
+# Labels for the metrics the stages report; anything else is shown with a label made from its key.
+_LABELS = {
+    "faces": "Faces",
+    "vertices": "Vertices",
+    "boundary_loops": "Boundary loops",
+    "mean_edge_mm": "Mean edge length",
+    "edge_spread": "Edge-length spread",
+    "min_edge_mm": "Shortest edge",
+    "max_edge_mm": "Longest edge",
+    "area_mm2": "Surface area",
+    "bbox_mm": "Bounding box",
+    "linkages": "Linkages",
+    "retained": "Retained (connectors)",
+    "cut": "Cut (interlocks)",
+    "mean_gap_mm": "Mean gap",
+    "max_gap_mm": "Largest gap",
+    "target_gap_mm": "Target gap",
+    "shrink_rate": "Shrink rate used",
+    "cutting_rate": "Cutting rate",
+    "required_shrink_min": "Needed shrink, min",
+    "required_shrink_mean": "Needed shrink, mean",
+    "required_shrink_max": "Needed shrink, max",
+    "max_congruence_error_mm": "Largest congruence error",
+    "overlapping_pairs": "Overlapping tile pairs",
+    "connected": "Tile graph connected",
+    "seconds": "Computing time",
+    "tiles": "Tiles",
+    "connectors": "Connectors",
+    "interlocks": "Interlocks",
+    "tile_volume_mm3": "Tile volume",
+    "connector_volume_mm3": "Connector volume",
+    "fits_bed": "Fits the bed",
+}
+
+_CSS = """
+:root { --ink:#1d2330; --muted:#5b6475; --line:#dde2ea; --bg:#f5f7fa; --ok:#1f7a3f; --bad:#b3261e;
+        --accent:#2456a6; }
+* { box-sizing:border-box; }
+body { margin:0; background:var(--bg); color:var(--ink);
+       font:15px/1.5 system-ui,-apple-system,"Segoe UI",Roboto,"Helvetica Neue",Arial,sans-serif; }
+main { max-width:1100px; margin:0 auto; padding:24px 28px 48px; }
+header h1 { margin:0 0 4px; font-size:26px; }
+header p { margin:0; color:var(--muted); }
+section { background:#fff; border:1px solid var(--line); border-radius:10px; padding:18px 22px;
+          margin-top:18px; }
+h2 { margin:0 0 12px; font-size:18px; }
+h3 { margin:16px 0 8px; font-size:15px; }
+.status { display:inline-block; padding:2px 10px; border-radius:999px; font-weight:600;
+          font-size:13px; color:#fff; background:var(--accent); vertical-align:middle; }
+.status.failed { background:var(--bad); } .status.printed { background:var(--ok); }
+.cards { display:grid; grid-template-columns:repeat(auto-fit,minmax(150px,1fr)); gap:12px; margin-top:14px; }
+.card { border:1px solid var(--line); border-radius:8px; padding:10px 12px; background:#fbfcfe; }
+.card b { display:block; font-size:20px; } .card span { color:var(--muted); font-size:13px; }
+.grid { display:grid; grid-template-columns:repeat(auto-fit,minmax(320px,1fr)); gap:18px; margin-top:18px; }
+.grid section { margin-top:0; }
+.cols { display:grid; grid-template-columns:repeat(auto-fit,minmax(300px,1fr)); gap:8px 28px; }
+.cols h3 { margin-top:0; }
+table { border-collapse:collapse; width:100%; }
+td, th { padding:5px 8px; border-bottom:1px solid var(--line); text-align:left; vertical-align:top; }
+td.num { text-align:right; font-variant-numeric:tabular-nums; white-space:nowrap; }
+th { color:var(--muted); font-weight:600; font-size:13px; }
+.picture { text-align:center; }
+.picture svg { max-width:100%; height:auto; max-height:760px; }
+.pass { color:var(--ok); font-weight:600; } .fail { color:var(--bad); font-weight:600; }
+.error { border-left:4px solid var(--bad); background:#fdf1f0; padding:10px 14px; border-radius:6px; }
+ol li, ul li { margin:4px 0; }
+.pairs { columns:4 140px; margin:0; padding-left:18px; font-variant-numeric:tabular-nums; }
+code { background:#eef1f6; padding:1px 5px; border-radius:4px; font-size:13px; }
+.muted { color:var(--muted); }
+@media print { body { background:#fff; } section { break-inside:avoid; } }
+"""
+
+
+def render_report(report: "JobReport", layout_svg: str = "") -> str:
+    """The job's ``report.html`` as a string (UTF-8 HTML5, self-contained).
+
+    Parameters
+    ----------
+    report : the job's :class:`~freeshell_fab.job.JobReport` (finished, or stopped with ``error``).
+    layout_svg : the text of ``layout.svg``, inlined as the layout picture ('' when there is none).
+
+    Example
+    -------
+    >>> "<section id=\\"heating\\"" in render_report(report, svg)
+    True
+    """
+    mesh = report.stage("mesh")
+    flatten = report.stage("flatten")
+    plate = report.stage("plate")
+    slicing = report.stage("slice")
+    title = f"FreeShell job: {_basename(report.mesh)}"
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>{escape(title)}</title><style>{_CSS}</style></head><body><main>",
+        _summary(report, title),
+        _layout_section(layout_svg),
+        _metrics_section("flattening", "Flattening", [("Target mesh", mesh), ("Layout", flatten)]),
+        '<div class="grid">',
+        _metrics_section("plate", "Plate", [("", plate)]),
+        _metrics_section("slicing", "Slicing", [("", slicing)]),
+        "</div>",
+        _checks_section(report),
+        _heating_section(report),
+        _printer_section(report),
+        _files_section(report),
+        "</main></body></html>",
+    ]
+    return "\n".join(parts) + "\n"
+
+
+# --- sections --------------------------------------------------------------------------------
+
+
+def _summary(report: "JobReport", title: str) -> str:
+    p = report.profile
+    status_text = {
+        "printed": "printed", "dry-run": "dry run (nothing sent)", "offline": "ready for offline printing",
+        "failed": "stopped", "running": "running",
+    }[report.status]
+    cards: list[tuple[str, str]] = []
+    flatten = report.stage("flatten")
+    plate = report.stage("plate")
+    slicing = report.stage("slice")
+    if flatten:
+        cards.append((_fmt(flatten.metrics.get("faces")), "tiles"))
+        cards.append((_fmt(flatten.metrics.get("cut")), "cut edges to snap by hand"))
+    if plate and "bbox_mm" in plate.metrics:
+        x0, y0, x1, y1 = plate.metrics["bbox_mm"]
+        cards.append((f"{x1 - x0:.0f} x {y1 - y0:.0f} mm", "plate footprint"))
+    if slicing:
+        seconds = _find(slicing.metrics, ("estimated_seconds", "print_seconds", "seconds_estimated"))
+        if seconds is not None:
+            cards.append((_duration(seconds), "estimated print time"))
+        grams = _find(slicing.metrics, ("filament_g", "filament_grams", "grams"))
+        if grams is not None:
+            cards.append((f"{grams:.1f} g", "filament"))
+    cards.append((f"{p.bath_temperature_c:g} C", "water bath"))
+    error = ""
+    if report.error:
+        error = (f'<p class="error"><b>The job stopped at the {escape(report.error.stage)} stage '
+                 f"({escape(report.error.kind)}):</b> {escape(report.error.message)}</p>")
+    return (
+        f'<header id="summary"><h1>{escape(title)} <span class="status {escape(report.status)}">'
+        f"{escape(status_text)}</span></h1>"
+        f"<p>Profile <b>{escape(p.name)}</b>: printer {escape(p.printer)} ({escape(p.printer_flavor)}), "
+        f"material {escape(p.material)} ({escape(p.material_vendor)}), shrink rate "
+        f"{p.material_shrink_rate:.3f} at {p.bath_temperature_c:g} C. Started {escape(report.started_utc)}, "
+        f"took {_duration(report.seconds)}; mesh <code>{escape(report.mesh)}</code>.</p>"
+        f"{error}"
+        '<div class="cards">'
+        + "".join(f"<div class=\"card\"><b>{escape(v)}</b><span>{escape(k)}</span></div>" for v, k in cards)
+        + "</div></header>"
+    )
+
+
+def _layout_section(svg: str) -> str:
+    if not svg.strip():
+        body = '<p class="muted">No layout was made: the job stopped before flattening finished.</p>'
+    else:
+        body = f'<div class="picture">{_inline_svg(svg)}</div>'
+        body += ('<p class="muted">The flat plate as it is printed: every tile at its place, connectors '
+                 "coloured by the shrink they need, cut edges dashed.</p>")
+    return f'<section id="layout"><h2>Layout</h2>{body}</section>'
+
+
+def _metrics_section(section_id: str, heading: str, groups: list[tuple[str, Any]]) -> str:
+    body = []
+    for subheading, stage in groups:
+        if stage is None:
+            continue
+        if subheading:
+            body.append(f"<div><h3>{escape(subheading)}</h3>")
+        else:
+            body.append("<div>")
+        rows = "".join(f"<tr><td>{escape(_label(k))}</td><td class=\"num\">{escape(_fmt(v, k))}</td></tr>"
+                       for k, v in stage.metrics.items() if not isinstance(v, (list, dict)) or k == "bbox_mm")
+        rows += f"<tr><td>Stage time (with files)</td><td class=\"num\">{stage.seconds:.2f} s</td></tr>"
+        body.append(f"<table>{rows}</table></div>")
+    if not body:
+        body.append('<p class="muted">Not reached: the job stopped before this stage.</p>')
+    return f'<section id="{section_id}"><h2>{escape(heading)}</h2><div class="cols">{"".join(body)}</div></section>'
+
+
+def _checks_section(report: "JobReport") -> str:
+    if not report.checks:
+        return '<section id="checks"><h2>Checks before printing</h2><p class="muted">Not reached.</p></section>'
+    rows = "".join(
+        f"<tr><td>{escape(_CHECK_NAMES[c.name])}</td>"
+        f"<td class=\"{'pass' if c.passed else 'fail'}\">{'passed' if c.passed else 'failed'}</td>"
+        f"<td>{escape(c.message)}</td></tr>" for c in report.checks)
+    return (f'<section id="checks"><h2>Checks before printing</h2><table>'
+            f"<tr><th>Check</th><th>Result</th><th>Detail</th></tr>{rows}</table></section>")
+
+
+_CHECK_NAMES = {"fits_bed": "Plate fits the bed", "shrink": "Material shrinks enough",
+                "can_stream": "Printer link"}
+
+
+def _heating_section(report: "JobReport") -> str:
+    heating = report.heating
+    if heating is None:
+        return '<section id="heating"><h2>Heating</h2><p class="muted">Not reached.</p></section>'
+    steps = "".join(f"<li>{escape(step)}</li>" for step in heating.steps)
+    if heating.cut_linkages:
+        pairs = "".join(f"<li>tile {c.tiles[0]} + tile {c.tiles[1]} "
+                        f"<span class=\"muted\">(edge {c.vertices[0]}-{c.vertices[1]})</span></li>"
+                        for c in heating.cut_linkages)
+        cuts = (f"<h3>Cut edges to snap together by hand ({len(heating.cut_linkages)})</h3>"
+                "<p class=\"muted\">Tile ids are the numbers printed on the tiles; the edge is the pair "
+                "of target vertices the two tiles share.</p>"
+                f'<ul class="pairs">{pairs}</ul>')
+    else:
+        cuts = "<h3>Cut edges to snap together by hand</h3><p>None: every edge has a connector.</p>"
+    return (f'<section id="heating"><h2>Heating: {heating.bath_temperature_c:g} C water, at least '
+            f"{heating.minimum_minutes:g} min</h2><ol>{steps}</ol>{cuts}</section>")
+
+
+def _printer_section(report: "JobReport") -> str:
+    body = []
+    if report.printer is not None:
+        s = report.printer
+        rows = [("Port", s.port), ("Baud", _fmt(s.baud)), ("Result", s.status)]
+        rows += [(_label(k), _fmt(v, k)) for k, v in s.summary.items() if not isinstance(v, (list, dict))]
+        if s.log_file:
+            rows.append(("Session log", s.log_file))
+        body.append("<table>" + "".join(f"<tr><td>{escape(k)}</td><td>{escape(v)}</td></tr>" for k, v in rows)
+                    + "</table>")
+        if s.error:
+            body.append(f'<p class="error">{escape(s.error)}</p>')
+    if report.offline is not None:
+        o = report.offline
+        steps = "".join(f"<li>{escape(step)}</li>" for step in o.instructions)
+        body.append(f"<p>Nothing was streamed: {escape(o.reason)}. Print <code>{escape(o.file)}</code>:</p>"
+                    f"<ol>{steps}</ol>")
+    if not body:
+        body.append('<p class="muted">Not reached: nothing was sent.</p>')
+    return f'<section id="printer"><h2>Printer session</h2>{"".join(body)}</section>'
+
+
+def _files_section(report: "JobReport") -> str:
+    items = "".join(f"<li><code>{escape(name)}</code> <span class=\"muted\">{escape(role)}</span></li>"
+                    for role, name in report.files.items())
+    return (f'<section id="files"><h2>Files in {escape(report.out_dir)}</h2>'
+            f"<ul>{items}</ul></section>")
+
+
+# --- formatting ------------------------------------------------------------------------------
+
+
+def _inline_svg(svg: str) -> str:
+    """The SVG element alone (no XML prolog or doctype), ready to sit inside HTML."""
+    start = svg.find("<svg")
+    return svg[start:] if start >= 0 else ""
+
+
+def _label(key: str) -> str:
+    if key in _LABELS:
+        return _LABELS[key]
+    text = re.sub(r"_(mm3|mm2|mm_s|mm|s|g|c|percent)$", "", key).replace("_", " ")
+    return text[:1].upper() + text[1:]
+
+
+def _fmt(value: Any, key: str = "") -> str:
+    """A metric value with its unit (taken from the key's suffix)."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if key == "bbox_mm" and isinstance(value, (list, tuple)):
+        if len(value) == 4:
+            return f"{value[2] - value[0]:.1f} x {value[3] - value[1]:.1f} mm at ({value[0]:.1f}, {value[1]:.1f})"
+        return " x ".join(f"{v:.1f}" for v in value) + " mm"
+    if isinstance(value, int):
+        return f"{value:,}"
+    if isinstance(value, float):
+        if key == "seconds" or key.endswith("_seconds") or key.endswith("_s") and "mm_s" not in key:
+            return _duration(value) if value >= 60 else f"{value:.2f} s"
+        for suffix, unit in (("_mm3", "mm3"), ("_mm2", "mm2"), ("_mm_s", "mm/s"), ("_mm", "mm"),
+                             ("_g", "g"), ("_c", "C"), ("_percent", "%")):
+            if key.endswith(suffix):
+                return f"{_num(value)} {unit}"
+        return _num(value)
+    return str(value)
+
+
+def _num(value: float) -> str:
+    if value == 0:
+        return "0"
+    if abs(value) >= 1000:
+        return f"{value:,.0f}"
+    if abs(value) >= 1:
+        return f"{value:.2f}"
+    if abs(value) >= 1e-3:
+        return f"{value:.3f}"
+    return f"{value:.1e}"
+
+
+def _duration(seconds: float) -> str:
+    seconds = float(seconds)
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    minutes = int(round(seconds / 60))
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours} h {minutes:02d} min" if hours else f"{minutes} min"
+
+
+def _find(metrics: dict[str, Any], keys: Iterable[str]) -> float | None:
+    for key in keys:
+        if isinstance(metrics.get(key), (int, float)):
+            return float(metrics[key])
+    return None
+
+
+def _basename(path: str) -> str:
+    return re.split(r"[\\/]", path)[-1]
