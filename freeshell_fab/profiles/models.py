@@ -15,6 +15,7 @@ Example
 
 from __future__ import annotations
 
+import string
 from typing import Literal
 
 import numpy as np
@@ -24,6 +25,31 @@ from freeshell_fab.errors import ProfileError
 
 #: Fine connector layers are the unit every other layer height must be a multiple of.
 FINE_LAYER_MM = 0.06
+
+#: The ``{placeholders}`` a start/end G-code template may use (str.format syntax, format specs allowed).
+GCODE_PLACEHOLDERS = (
+    "nozzle_temp_c",
+    "bed_temp_c",
+    "first_layer_nozzle_temp_c",
+    "first_layer_bed_temp_c",
+    "print_min_x",
+    "print_min_y",
+    "print_max_x",
+    "print_max_y",
+    "print_size_x",
+    "print_size_y",
+    "filament_diameter_mm",
+    "max_z_mm",
+)
+
+
+def template_placeholders(template: str) -> list[str]:
+    """The placeholder names used in a G-code template, in order (raises ValueError on bad braces).
+
+    >>> template_placeholders("M104 S{nozzle_temp_c:.0f}\\nG28")
+    ['nozzle_temp_c']
+    """
+    return [field for _, field, _, _ in string.Formatter().parse(template) if field is not None]
 
 
 class _Strict(BaseModel):
@@ -36,7 +62,9 @@ class PrinterProfile(_Strict):
     ``start_gcode`` / ``end_gcode`` are templates with ``{placeholders}``: ``nozzle_temp_c``,
     ``bed_temp_c``, ``first_layer_nozzle_temp_c``, ``first_layer_bed_temp_c``, ``print_min_x``,
     ``print_min_y``, ``print_max_x``, ``print_max_y`` (mm, the area printed, for bed levelling),
-    ``filament_diameter_mm``, ``max_z_mm``.
+    ``print_size_x``, ``print_size_y`` (mm, max - min), ``filament_diameter_mm``, ``max_z_mm``.
+    Fill them with :meth:`render_gcode`, which derives the sizes, the first-layer temperatures (when
+    not given) and the printer's own values; an unknown placeholder is refused when the profile loads.
     """
 
     name: str
@@ -62,6 +90,42 @@ class PrinterProfile(_Strict):
     can_stream: bool = True
     baud_rate: int = Field(default=115200, gt=0)
     bambu_model_id: str | None = Field(default=None, description="printer_model_id in slice_info.config")
+
+    @field_validator("start_gcode", "end_gcode")
+    @classmethod
+    def _known_placeholders(cls, template: str) -> str:
+        try:
+            used = template_placeholders(template)
+        except ValueError as error:  # an unmatched brace
+            raise ValueError(f"bad template braces ({error}); write a literal brace as {{{{ or }}}}") from None
+        unknown = [name for name in used if name not in GCODE_PLACEHOLDERS]
+        if unknown:
+            raise ValueError(
+                f"unknown placeholder {{{unknown[0]}}}; allowed placeholders: " + ", ".join(GCODE_PLACEHOLDERS)
+            )
+        return template
+
+    def render_gcode(self, template: str, values: dict[str, float]) -> str:
+        """Fill a start/end template (``self.start_gcode`` or ``self.end_gcode``) with ``values``
+        (temperatures in degrees C, print area in mm). ``print_size_x/y`` are derived from the
+        print area, ``first_layer_*`` default to the plain temperatures, ``filament_diameter_mm``
+        and ``max_z_mm`` come from this printer. Raises ProfileError naming a missing placeholder.
+
+        >>> printer.render_gcode(printer.start_gcode, {"nozzle_temp_c": 220, "bed_temp_c": 60,
+        ...     "print_min_x": 20, "print_min_y": 30, "print_max_x": 200, "print_max_y": 180})
+        """
+        full = {"filament_diameter_mm": self.filament_diameter_mm, "max_z_mm": self.max_z_mm, **values}
+        if "print_min_x" in full and "print_max_x" in full:
+            full.setdefault("print_size_x", full["print_max_x"] - full["print_min_x"])
+        if "print_min_y" in full and "print_max_y" in full:
+            full.setdefault("print_size_y", full["print_max_y"] - full["print_min_y"])
+        for plain in ("nozzle_temp_c", "bed_temp_c"):
+            if plain in full:
+                full.setdefault(f"first_layer_{plain}", full[plain])
+        missing = [name for name in template_placeholders(template) if name not in full]
+        if missing:
+            raise ProfileError(f"printer '{self.name}': no value for G-code placeholder {{{missing[0]}}}")
+        return template.format(**full)
 
 
 class MaterialProfile(_Strict):
