@@ -4,12 +4,22 @@ Files live in ``profiles/{printers,materials,processes,presets}/<name>.toml`` at
 level (shipped), and optionally in the same sub-folders of a user directory (``--profiles-dir`` or
 the ``FREESHELL_PROFILES`` environment variable), whose files replace shipped ones of the same name.
 
-A preset names a ``printer``, a ``material`` and optionally a ``process`` (default ``default``), and
-may carry ``[printer]``, ``[material]`` and ``[process]`` tables that override single values.
+A preset names a ``printer``, a ``material`` and optionally a ``process`` (default ``default``).
+Each may instead be a table naming the profile with ``profile = "<name>"`` and overriding single
+values (``[process]`` alone may leave ``profile`` out)::
+
+    printer = "x1"
+    [material]
+    profile = "pla"
+    nozzle_temp_c = 215.0
+    [process]
+    bath_temperature_c = 78.0
+
 Resolution order, later wins: the profile files, the preset's tables (a ``[printer]`` or
 ``[material]`` table is dropped when ``--printer`` / ``--material`` replaces that profile),
 ``--set section.field=value``, ``--temperature``. :attr:`Profile.sources` records for every field
-where its value came from.
+where its value came from. The resolved printer must be able to run the process (speeds, line
+width) and, unless disabled, the material must have a measured shrink rate at the bath temperature.
 
 Every problem is a :class:`~freeshell_fab.errors.ProfileError` with a one-line message naming the
 file, the field and the allowed range.
@@ -51,7 +61,7 @@ KINDS: dict[str, tuple[str, type[BaseModel] | None]] = {
 SECTIONS = ("printer", "material", "process")
 DEFAULT_PRESET = "x1-pla"
 DEFAULT_PROCESS = "default"
-_PRESET_KEYS = {"description", "printer", "material", "process"}
+_PRESET_KEYS = {"description", *SECTIONS}
 
 
 # ----------------------------------------------------------------------------- locating files
@@ -286,6 +296,37 @@ def _parse_override(item: str, fields: dict[str, list[str]]) -> tuple[str, str, 
 # ----------------------------------------------------------------------------- presets
 
 
+def read_preset(name: str | os.PathLike, profiles_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+    """A preset file, checked: ``{"printer": name, "material": name, "process": name,
+    "description": str, "overrides": {section: {field: value}}, "file": display path}``.
+
+    >>> read_preset("x1-polyterra")["material"]
+    'polyterra'
+    """
+    path = profile_path("preset", name, profiles_dir)
+    where = _display(path)
+    spec = _read_toml(path)
+    unknown = sorted(set(spec) - _PRESET_KEYS)
+    if unknown:
+        raise ProfileError(
+            f"{where}: unknown preset key {unknown[0]!r}: allowed are printer, material, process "
+            f"(a name, or a table with profile = NAME and field overrides) and description"
+        )
+    out: dict[str, Any] = {"description": str(spec.get("description", "")), "overrides": {}, "file": where}
+    for section in SECTIONS:
+        fallback = DEFAULT_PROCESS if section == "process" else None
+        entry = spec.get(section, fallback)
+        if isinstance(entry, dict):  # [section] table: profile = "<name>" plus field overrides
+            out["overrides"][section] = {k: v for k, v in entry.items() if k != "profile"}
+            entry = entry.get("profile", fallback)
+        if entry is None:
+            raise ProfileError(f"{where}: preset.{section} is required (the name of a {section} profile)")
+        if not isinstance(entry, str):
+            raise ProfileError(f"{where}: preset.{section} = {_fmt(entry)}: must be a profile name (a string)")
+        out[section] = entry
+    return out
+
+
 def resolve_profile(
     preset: str | None = DEFAULT_PRESET,
     *,
@@ -313,28 +354,13 @@ def resolve_profile(
     0.175
     """
     preset_name = preset or DEFAULT_PRESET
-    preset_file = profile_path("preset", preset_name, profiles_dir)
-    preset_where = _display(preset_file)
-    spec = _read_toml(preset_file)
-    unknown = sorted(set(spec) - _PRESET_KEYS - set(SECTIONS))
-    if unknown:
-        raise ProfileError(
-            f"{preset_where}: unknown preset key {unknown[0]!r}: allowed are printer, material, process, "
-            f"description and [printer]/[material]/[process] override tables"
-        )
+    spec = read_preset(preset_name, profiles_dir)
+    preset_where = spec["file"]
     names = {"printer": printer, "material": material, "process": process}
-    tables: dict[str, dict[str, Any]] = {}
+    tables = dict(spec["overrides"])
     for section in SECTIONS:
-        entry = spec.get(section, DEFAULT_PROCESS if section == "process" else None)
-        if isinstance(entry, dict):  # [section] table: profile = "<name>" plus field overrides
-            tables[section] = {k: v for k, v in entry.items() if k != "profile"}
-            entry = entry.get("profile", DEFAULT_PROCESS if section == "process" else None)
-        if entry is None:
-            raise ProfileError(f"{preset_where}: preset.{section} is required (the name of a {section} profile)")
-        if not isinstance(entry, str):
-            raise ProfileError(f"{preset_where}: preset.{section} = {_fmt(entry)}: must be a profile name (a string)")
         if names[section] is None:
-            names[section] = entry
+            names[section] = spec[section]
         elif section != "process":
             tables.pop(section, None)  # the preset's tweaks belong to the profile it named, not to the replacement
 
@@ -366,9 +392,30 @@ def resolve_profile(
         for field in fields[section]:
             sources.setdefault(f"{section}.{field}", "default")
     profile = Profile(name=Path(preset_name).stem, sources=dict(sorted(sources.items())), **built)
+    _check_compatible(profile)
     if check_temperature:
         _check_bath_temperature(profile)
     return profile
+
+
+def _check_compatible(profile: Profile) -> None:
+    """The process must be printable on the printer: speeds within its limit, a line width its
+    nozzle can lay (0.75-2 x the nozzle diameter, the usual slicer bounds)."""
+    printer, process, src = profile.printer, profile.process, profile.sources
+    for field in ("connector_speed_mm_s", "tile_speed_mm_s", "first_layer_speed_mm_s"):
+        speed = getattr(process, field)
+        if speed > printer.max_print_speed_mm_s:
+            raise ProfileError(
+                f"{src[f'process.{field}']}: process.{field} = {speed:g}: above printer "
+                f"'{printer.name}' max_print_speed_mm_s {printer.max_print_speed_mm_s:g} "
+                f"(allowed up to {printer.max_print_speed_mm_s:g} on this printer)"
+            )
+    lo, hi = 0.75 * printer.nozzle_diameter_mm, 2.0 * printer.nozzle_diameter_mm
+    if not lo <= process.line_width_mm <= hi:
+        raise ProfileError(
+            f"{src['process.line_width_mm']}: process.line_width_mm = {process.line_width_mm:g}: a "
+            f"{printer.nozzle_diameter_mm:g} mm nozzle lays {lo:g}-{hi:g} mm lines (allowed {lo:g}-{hi:g})"
+        )
 
 
 def _check_bath_temperature(profile: Profile) -> None:

@@ -56,6 +56,35 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
 
+def _template_moves_outside(template: str, bed_x: float, bed_y: float, max_z: float) -> str | None:
+    """Why an absolute G0/G1 move of a template leaves the build volume (bed 0..bed_x, 0..bed_y, z up
+    to max_z, all mm), or None. Relative (G91) moves and placeholder values are not checked."""
+    limits = {"X": bed_x, "Y": bed_y, "Z": max_z}
+    absolute = True
+    for number, line in enumerate(template.strip("\n").splitlines(), start=1):
+        words = line.split(";")[0].split()
+        if not words:
+            continue
+        command = words[0].upper()
+        if command in ("G90", "G91"):
+            absolute = command == "G90"
+        elif command in ("G0", "G1") and absolute:
+            for word in words[1:]:
+                axis, value = word[:1].upper(), word[1:]
+                if axis not in limits:
+                    continue
+                try:
+                    coordinate = float(value)
+                except ValueError:  # a {placeholder}
+                    continue
+                if not 0.0 <= coordinate <= limits[axis]:
+                    return (
+                        f"line {number} '{line.split(';')[0].strip()}': {axis}{value} is outside the printer "
+                        f"(allowed {axis} 0-{limits[axis]:g} mm)"
+                    )
+    return None
+
+
 class PrinterProfile(_Strict):
     """A printer: bed, kinematics limits, extrusion conventions, G-code templates, serial link.
 
@@ -104,6 +133,22 @@ class PrinterProfile(_Strict):
                 f"unknown placeholder {{{unknown[0]}}}; allowed placeholders: " + ", ".join(GCODE_PLACEHOLDERS)
             )
         return template
+
+    @model_validator(mode="after")
+    def _templates_fit_printer(self) -> "PrinterProfile":
+        # Mode the job itself runs in: the writer emits E values in relative_e's convention, so the
+        # start code must leave the extruder in that mode.
+        for field in ("start_gcode", "end_gcode"):
+            problem = _template_moves_outside(getattr(self, field), self.bed_x_mm, self.bed_y_mm, self.max_z_mm)
+            if problem:
+                raise ValueError(f"{field} {problem}")
+        modes = [w for line in self.start_gcode.splitlines() for w in line.split(";")[0].split()[:1] if w in ("M82", "M83")]
+        if modes and (modes[-1] == "M83") != self.relative_e:
+            raise ValueError(
+                f"start_gcode leaves the extruder in {modes[-1]} ({'relative' if modes[-1] == 'M83' else 'absolute'} E) "
+                f"but relative_e = {str(self.relative_e).lower()}; end start_gcode with {'M83' if self.relative_e else 'M82'}"
+            )
+        return self
 
     def render_gcode(self, template: str, values: dict[str, float]) -> str:
         """Fill a start/end template (``self.start_gcode`` or ``self.end_gcode``) with ``values``
@@ -216,15 +261,21 @@ class ProcessProfile(_Strict):
             k = round(a / b)
             return k >= 1 and abs(a - k * b) < 1e-6
 
+        def multiples(unit: float, lo: float, hi: float) -> str:
+            ks = range(max(1, int(np.ceil(lo / unit - 1e-9))), int(np.floor(hi / unit + 1e-9)) + 1)
+            return ", ".join(f"{k * unit:g}" for k in ks[:8]) + (", ..." if len(ks) > 8 else "")
+
         if not multiple(self.tile_layer_height_mm, self.connector_layer_height_mm):
             raise ValueError(
                 f"tile_layer_height_mm {self.tile_layer_height_mm:g} must be a multiple of "
-                f"connector_layer_height_mm {self.connector_layer_height_mm:g} so the layers stack"
+                f"connector_layer_height_mm {self.connector_layer_height_mm:g} so the layers stack "
+                f"(allowed {multiples(self.connector_layer_height_mm, 0.12, 0.32)})"
             )
         if not multiple(self.connector_thickness_mm, self.tile_layer_height_mm):
             raise ValueError(
                 f"connector_thickness_mm {self.connector_thickness_mm:g} must be a multiple of "
-                f"tile_layer_height_mm {self.tile_layer_height_mm:g} so the layers stack"
+                f"tile_layer_height_mm {self.tile_layer_height_mm:g} so the layers stack "
+                f"(allowed {multiples(self.tile_layer_height_mm, 0.12, 3.0)})"
             )
         if self.connector_thickness_mm + 2 * self.tile_layer_height_mm > self.tile_thickness_mm + 1e-9:
             raise ValueError(
