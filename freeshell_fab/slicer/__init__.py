@@ -1,0 +1,32 @@
+"""Our own per-region slicer and G-code writer (Marlin and Bambu).
+
+The plate's tiles and connectors are sliced separately: tiles at the coarse layer height with
+perimeters and solid infill, connectors at 0.06 mm as concentric loops along their pull axis at
+100 mm/s, merged by print height. Stages: :func:`slice_plate` -> :class:`Toolpaths`,
+:func:`write_gcode` -> :class:`GcodeProgram`, :func:`save_gcode` (``.gcode`` / ``.gcode.3mf``);
+:func:`read_gcode` parses our G-code back (preview, tests).
+
+Example
+-------
+>>> toolpaths = slice_plate(plate, profile)
+>>> program = write_gcode(toolpaths, profile)
+>>> save_gcode(program, "plate.gcode.3mf", profile)
+"""
+
+from freeshell_fab.slicer.bambu import save_gcode
+from freeshell_fab.slicer.gcode import GcodeProgram, GcodeStats, write_gcode
+from freeshell_fab.slicer.parse import Moves, parse_gcode, read_gcode
+from freeshell_fab.slicer.slicing import ToolLayer, Toolpaths, slice_plate
+
+__all__ = [
+    "GcodeProgram",
+    "GcodeStats",
+    "Moves",
+    "ToolLayer",
+    "Toolpaths",
+    "parse_gcode",
+    "read_gcode",
+    "save_gcode",
+    "slice_plate",
+    "write_gcode",
+]

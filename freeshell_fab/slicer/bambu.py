@@ -1,0 +1,166 @@
+"""Offline job files: plain ``.gcode`` or the Bambu ``.gcode.3mf`` archive an X1 prints from SD.
+
+The archive is a 3MF zip holding ``Metadata/plate_1.gcode``, ``Metadata/plate_1.gcode.md5``
+(upper-case hex MD5 of the G-code bytes), ``Metadata/slice_info.config`` (printer model, nozzle,
+predicted seconds, weight, filament), ``Metadata/plate_1.png`` (a top-view thumbnail drawn here
+from the plate footprint, PNG written with zlib and struct), ``[Content_Types].xml``,
+``_rels/.rels`` and ``3D/3dmodel.model``. Files are written atomically.
+
+Example
+-------
+>>> save_gcode(program, "plate.gcode.3mf", resolve_profile("x1-pla"))
+>>> save_gcode(program, "plate.gcode", resolve_profile("mk4-pla"))
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+import zipfile
+import zlib
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from freeshell_fab import __version__
+from freeshell_fab.errors import SliceError
+from freeshell_fab.fileio import atomic_path, write_text_atomic
+from freeshell_fab.slicer.paths import scanline_fill
+
+THUMBNAIL_PX = 256
+_BACKGROUND = (32, 32, 36)
+_TILE = (236, 160, 48)
+_CONNECTOR = (64, 160, 255)
+
+CONTENT_TYPES = """<?xml version="1.0" encoding="UTF-8"?>
+<Types xmlns="http://schemas.openxmlformats.org/package/2006/content-types">
+ <Default Extension="rels" ContentType="application/vnd.openxmlformats-package.relationships+xml"/>
+ <Default Extension="model" ContentType="application/vnd.ms-package.3dmanufacturing-3dmodel+xml"/>
+ <Default Extension="png" ContentType="image/png"/>
+ <Default Extension="gcode" ContentType="text/x.gcode"/>
+</Types>
+"""
+
+RELS = """<?xml version="1.0" encoding="UTF-8"?>
+<Relationships xmlns="http://schemas.openxmlformats.org/package/2006/relationships">
+ <Relationship Target="/3D/3dmodel.model" Id="rel-1" Type="http://schemas.microsoft.com/3dmanufacturing/2013/01/3dmodel"/>
+ <Relationship Target="/Metadata/plate_1.png" Id="rel-2" Type="http://schemas.openxmlformats.org/package/2006/relationships/metadata/thumbnail"/>
+</Relationships>
+"""
+
+MODEL = f"""<?xml version="1.0" encoding="UTF-8"?>
+<model unit="millimeter" xml:lang="en-US" xmlns="http://schemas.microsoft.com/3dmanufacturing/core/2015/02" xmlns:BambuStudio="http://schemas.bambulab.com/package/2021">
+ <metadata name="Application">freeshell-fab {__version__}</metadata>
+ <metadata name="BambuStudio:3mfVersion">1</metadata>
+ <resources/>
+ <build/>
+</model>
+"""
+
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """Encode an (h, w, 3) uint8 image as PNG (8-bit RGB, no filtering).
+
+    >>> png_bytes(np.zeros((2, 2, 3), np.uint8))[:8] == b"\\x89PNG\\r\\n\\x1a\\n"
+    True
+    """
+    h, w, _ = rgb.shape
+    raw = np.concatenate([np.zeros((h, 1), np.uint8), rgb.reshape(h, w * 3)], axis=1).tobytes()
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
+
+
+def _paint(image: np.ndarray, region, colour: tuple[int, int, int]) -> None:
+    """Fill the pixels whose centres lie in ``region`` (already in pixel units, y up)."""
+    if region is None or region.is_empty():
+        return
+    size = image.shape[0]
+    for line in scanline_fill(region, 1.0, 0.0):
+        (x0, y), (x1, _) = line[np.argsort(line[:, 0])]
+        row = size - 1 - int(np.floor(y))
+        lo, hi = int(np.ceil(x0 - 0.5)), int(np.floor(x1 - 0.5))
+        if 0 <= row < size and hi >= lo:
+            image[row, max(lo, 0): min(hi, size - 1) + 1] = colour
+
+
+def thumbnail(program, size: int = THUMBNAIL_PX) -> np.ndarray:
+    """A top view (size x size RGB, uint8) of the plate: tiles orange, connectors blue."""
+    image = np.empty((size, size, 3), np.uint8)
+    image[:] = _BACKGROUND
+    xmin, ymin, xmax, ymax = program.stats.bbox_mm
+    scale = 0.92 * size / max(xmax - xmin, ymax - ymin, 1e-6)
+    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+
+    def to_pixels(region):
+        if region is None:
+            return None
+        return region.translate((-cx, -cy)).scale((scale, scale)).translate((size / 2, size / 2))
+
+    _paint(image, to_pixels(program.footprint), _TILE)
+    _paint(image, to_pixels(program.connector_footprint), _CONNECTOR)
+    return image
+
+
+def slice_info(program, profile) -> str:
+    """``Metadata/slice_info.config``: the plate's printer, prediction (s), weight (g), filament."""
+    printer, material = profile.printer, profile.material
+    used_m = program.stats.filament_mm / 1000.0
+    items = {
+        "index": "1",
+        "printer_model_id": printer.bambu_model_id or "",
+        "nozzle_diameters": f"{printer.nozzle_diameter_mm:g}",
+        "timelapse_type": "0",
+        "prediction": f"{program.stats.estimated_seconds:.0f}",
+        "weight": f"{program.stats.filament_g:.2f}",
+        "outside": "false",
+        "support_used": "false",
+        "label_object_enabled": "false",
+    }
+    meta = "\n".join(f'    <metadata key="{k}" value={quoteattr(v)}/>' for k, v in items.items())
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n<config>\n  <header>\n'
+        '    <header_item key="X-BBL-Client-Type" value="slicer"/>\n'
+        f'    <header_item key="X-BBL-Client-Version" value={quoteattr("freeshell-fab " + __version__)}/>\n'
+        f'  </header>\n  <plate>\n{meta}\n'
+        f'    <object identify_id="1" name="freeshell-plate" skipped="false"/>\n'
+        f'    <filament id="1" type="PLA" color="#FFFFFF" used_m="{used_m:.2f}" used_g="{program.stats.filament_g:.2f}"'
+        f" vendor={quoteattr(material.vendor)} name={quoteattr(material.name)}/>\n"
+        "  </plate>\n</config>\n"
+    )
+
+
+def save_gcode(program, path: str | os.PathLike, profile) -> None:
+    """Write ``program`` to ``path``: ``.gcode`` as text, ``.gcode.3mf`` as the Bambu archive (only
+    for a ``bambu`` flavour printer). Raises SliceError for another extension or a flavour mismatch.
+    """
+    name = os.fspath(path)
+    lower = name.lower()
+    if lower.endswith(".gcode.3mf"):
+        if profile.printer.flavor != "bambu":
+            raise SliceError(
+                f"{name}: a .gcode.3mf archive is for Bambu printers; printer '{profile.printer.name}' "
+                f"is {profile.printer.flavor}, write a .gcode file instead"
+            )
+        gcode = program.text.encode("utf-8")
+        members = {
+            "[Content_Types].xml": CONTENT_TYPES,
+            "_rels/.rels": RELS,
+            "3D/3dmodel.model": MODEL,
+            "Metadata/plate_1.gcode": gcode,
+            "Metadata/plate_1.gcode.md5": hashlib.md5(gcode).hexdigest().upper(),
+            "Metadata/slice_info.config": slice_info(program, profile),
+            "Metadata/plate_1.png": png_bytes(thumbnail(program)),
+        }
+        with atomic_path(name) as tmp:
+            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+                for member, data in members.items():
+                    archive.writestr(member, data)
+    elif lower.endswith(".gcode"):
+        write_text_atomic(name, program.text)
+    else:
+        raise SliceError(f"{name}: unknown output type; use .gcode or .gcode.3mf")

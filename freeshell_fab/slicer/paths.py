@@ -1,0 +1,187 @@
+"""Toolpaths of one layer region: concentric connector loops and tile perimeters plus solid infill.
+
+Regions are manifold3d ``CrossSection`` objects (mm, bed coordinates). Paths are numpy arrays of xy
+points (mm): closed loops (the first point is not repeated) and open infill lines.
+
+- Connectors: concentric loops (Clipper2 insets: ``w/2`` for the first loop, then the line spacing
+  ``s``) of each connector strip, so the long passes run along the strip, i.e. along its pull axis.
+  The bead width is adapted per strip so the loops fill it exactly (see
+  :func:`freeshell_fab.slicer.flow.width_filling_strip`).
+- Tiles: ``perimeters`` loops, then solid rectilinear infill: scanlines spaced ``s`` at ``angle_deg``,
+  clipped to the region inside the perimeters with a vectorised even-odd crossing test.
+
+Example
+-------
+>>> import manifold3d as m3d
+>>> square = m3d.CrossSection.square((10.0, 10.0))
+>>> loops = concentric_loops(square, 0.225, 0.437)
+>>> len(loops), len(scanline_fill(square.offset(-0.9, m3d.JoinType.Miter), 0.437, 45.0)) > 10
+(12, True)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+PathKind = Literal["connector", "perimeter", "infill"]
+
+
+@dataclass
+class Path:
+    """One extrusion: xy ``points`` (n, 2) mm, ``closed`` loop or open line, bead ``width_mm``,
+    feed ``speed_mm_s`` and its ``kind`` (viewer type)."""
+
+    points: np.ndarray
+    closed: bool
+    kind: PathKind
+    width_mm: float
+    speed_mm_s: float
+
+
+@dataclass
+class Island:
+    """The paths of one connected part of a layer, in print order, and its ``centre`` (xy mm)."""
+
+    centre: np.ndarray
+    paths: list[Path] = field(default_factory=list)
+
+
+def to_loops(region) -> list[np.ndarray]:
+    """The contours of a CrossSection as float64 (n, 2) arrays (outer CCW, holes CW), mm."""
+    return [np.asarray(loop, dtype=float) for loop in region.to_polygons() if len(loop) >= 3]
+
+
+def concentric_loops(region, first_inset_mm: float, spacing_mm: float, max_loops: int | None = None) -> list[np.ndarray]:
+    """Centre lines (mm) of concentric loops filling ``region``: inset by ``first_inset_mm``, then by
+    ``spacing_mm`` each loop, until nothing is left (or ``max_loops`` insets). Outer loops first.
+
+    >>> import manifold3d as m3d
+    >>> [len(l) for l in concentric_loops(m3d.CrossSection.square((4.0, 1.0)), 0.25, 0.5)]
+    [4]
+    """
+    from manifold3d import JoinType
+
+    loops: list[np.ndarray] = []
+    current = region.offset(-first_inset_mm, JoinType.Miter)
+    count = 0
+    while not current.is_empty() and (max_loops is None or count < max_loops):
+        loops += to_loops(current)
+        count += 1
+        current = current.offset(-spacing_mm, JoinType.Miter)
+    return loops
+
+
+def scanline_fill(region, spacing_mm: float, angle_deg: float) -> list[np.ndarray]:
+    """Rectilinear fill lines (each a (2, 2) array, mm) of ``region`` spaced ``spacing_mm`` at
+    ``angle_deg`` degrees from +x, in boustrophedon order (every other row reversed).
+
+    Each row ``y_k = y_min + (k + 1/2) s`` (rotated frame) is clipped to the region by pairing its
+    sorted crossings with the contour edges (even-odd), all rows and edges at once.
+    """
+    loops = to_loops(region)
+    if not loops:
+        return []
+    theta = math.radians(angle_deg)
+    c, s = math.cos(theta), math.sin(theta)
+    to_frame = np.array([[c, -s], [s, c]])  # rotates by -theta (row vectors times this matrix)
+    starts = np.concatenate([loop for loop in loops]) @ to_frame
+    ends = np.concatenate([np.roll(loop, -1, axis=0) for loop in loops]) @ to_frame
+    y_min = min(starts[:, 1].min(), ends[:, 1].min())
+    lo = np.minimum(starts[:, 1], ends[:, 1])
+    hi = np.maximum(starts[:, 1], ends[:, 1])
+    # rows k with lo <= y_k < hi (half-open, so a vertex on a row is crossed once)
+    k_lo = np.ceil((lo - y_min) / spacing_mm - 0.5).astype(np.int64)
+    k_hi = np.ceil((hi - y_min) / spacing_mm - 0.5).astype(np.int64)
+    counts = np.maximum(k_hi - k_lo, 0)
+    if counts.sum() == 0:
+        return []
+    edge = np.repeat(np.arange(len(starts)), counts)
+    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    row = k_lo[edge] + offsets
+    y = y_min + (row + 0.5) * spacing_mm
+    p, q = starts[edge], ends[edge]
+    x = p[:, 0] + (y - p[:, 1]) * (q[:, 0] - p[:, 0]) / (q[:, 1] - p[:, 1])
+    order = np.lexsort((x, row))
+    row, x, y = row[order], x[order], y[order]
+    # even-odd pairs; a row with an odd count (numerical corner case) drops its last crossing
+    pair_rows, first_index = np.unique(row, return_index=True)
+    counts_per_row = np.diff(np.append(first_index, len(row)))
+    keep = np.ones(len(row), dtype=bool)
+    odd = counts_per_row % 2 == 1
+    keep[(first_index + counts_per_row - 1)[odd]] = False
+    row, x, y = row[keep], x[keep], y[keep]
+    x0, x1, yy, rr = x[0::2], x[1::2], y[0::2], row[0::2]
+    long_enough = x1 - x0 > 1e-6
+    x0, x1, yy, rr = x0[long_enough], x1[long_enough], yy[long_enough], rr[long_enough]
+    flip = (rr - rr.min()) % 2 == 1 if len(rr) else rr.astype(bool)
+    a = np.stack([np.where(flip, x1, x0), yy], axis=1) @ to_frame.T
+    b = np.stack([np.where(flip, x0, x1), yy], axis=1) @ to_frame.T
+    # within a row, reversed rows also run their segments right to left
+    order = np.lexsort((np.where(flip, -x0, x0), rr))
+    return [np.stack([a[i], b[i]]) for i in order]
+
+
+def tile_island(region, width_mm: float, spacing_mm: float, perimeters: int, angle_deg: float, speed_mm_s: float) -> Island:
+    """Perimeters (outer first) and solid infill of one tile island ``region``; widths in mm,
+    speed in mm/s, infill angle in degrees."""
+    from manifold3d import JoinType
+
+    x0, y0, x1, y1 = region.bounds()
+    island = Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
+    for loop in concentric_loops(region, width_mm / 2.0, spacing_mm, max_loops=perimeters):
+        island.paths.append(Path(loop, True, "perimeter", width_mm, speed_mm_s))
+    # each perimeter owns a band s wide, so the infill owns what lies beyond perimeters * s
+    inner = region.offset(-perimeters * spacing_mm, JoinType.Miter)
+    for line in scanline_fill(inner, spacing_mm, angle_deg):
+        island.paths.append(Path(line, False, "infill", width_mm, speed_mm_s))
+    return island
+
+
+def connector_island(region, width_mm: float, height_mm: float, speed_mm_s: float) -> Island:
+    """Concentric loops of one connector strip ``region``, with the bead width (mm) adapted so the
+    loops fill the strip exactly; feed in mm/s."""
+    from freeshell_fab.slicer.flow import line_spacing_mm, width_filling_strip
+
+    loops = to_loops(region)
+    area = region.area()
+    perimeter = sum(float(np.linalg.norm(np.roll(l, -1, 0) - l, axis=1).sum()) for l in loops)
+    # width of the rectangle with this area and perimeter (exact for a rectangular strip)
+    half = perimeter / 4.0
+    strip = half - math.sqrt(max(half * half - area, 0.0))
+    width, _ = width_filling_strip(strip, width_mm, height_mm, min_width_mm=0.75 * width_mm)
+    x0, y0, x1, y1 = region.bounds()
+    island = Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
+    spacing = line_spacing_mm(width, height_mm)
+    for loop in concentric_loops(region, width / 2.0, spacing):
+        island.paths.append(Path(loop, True, "connector", width, speed_mm_s))
+    return island
+
+
+def split_connectors(region, axes: np.ndarray, strip_mm: float) -> list:
+    """Split a connector layer ``region`` into one piece per connector axis (K, 2, 2) mm: the part
+    inside a rectangle along the axis, ``2 * strip_mm`` wide; where strips meet at a tile centroid the
+    earlier connector keeps the overlap. Parts outside every rectangle come last, as their own pieces.
+    """
+    from manifold3d import CrossSection
+
+    pieces = []
+    taken = CrossSection()
+    for a, b in np.asarray(axes, dtype=float):
+        d = b - a
+        length = float(np.hypot(*d))
+        if length < 1e-9:
+            continue
+        n = np.array([-d[1], d[0]]) / length * strip_mm
+        box = CrossSection([np.array([a - n, b - n, b + n, a + n])])
+        piece = (region ^ box) - taken
+        if piece.is_empty():
+            continue
+        taken = taken + box
+        pieces += [p for p in piece.decompose() if p.area() > 1e-6]
+    rest = region - taken
+    pieces += [p for p in rest.decompose() if p.area() > 1e-6]
+    return pieces

@@ -1,0 +1,183 @@
+"""Slice a flat plate into per-region toolpaths: fine connector layers and coarse tile layers.
+
+``slice_plate(plate, profile)`` slices the plate's ``tiles`` and ``connectors`` solids (manifold3d)
+separately at each planned layer's mid-height (:mod:`.layers`), turns each region into paths
+(:mod:`.paths`) and orders them for printing: islands nearest-first from where the nozzle is, and
+every loop starting at its vertex nearest the previous end. Coordinates are printer-bed mm, as the
+plate gives them.
+
+In the connector band, the tile region is the tile slice minus the connector slice: where a
+connector is fused into its tile (the anchor at the centroid), only the connector prints, so no
+volume is extruded twice.
+
+Example
+-------
+>>> toolpaths = slice_plate(build_plate(layout, profile), profile)
+>>> toolpaths.layers[0].kind, round(toolpaths.layers[0].height_mm, 2)
+('tile', 0.24)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from freeshell_fab.errors import SliceError
+from freeshell_fab.progress import ProgressCallback, no_progress
+from freeshell_fab.slicer.flow import line_spacing_mm
+from freeshell_fab.slicer.layers import LayerKind, plan_layers
+from freeshell_fab.slicer.paths import Island, Path, connector_island, split_connectors, tile_island
+
+
+@dataclass
+class ToolLayer:
+    """One printed layer: ``kind``, top ``z_mm``, ``height_mm``, the sliced ``region``
+    (CrossSection, mm) the paths fill, and its ``islands`` in print order."""
+
+    index: int
+    kind: LayerKind
+    z_mm: float
+    height_mm: float
+    region: object
+    islands: list[Island] = field(default_factory=list)
+
+    def paths(self) -> list[Path]:
+        """All paths of the layer in print order."""
+        return [path for island in self.islands for path in island.paths]
+
+
+@dataclass
+class Toolpaths:
+    """The sliced plate: ``layers`` in print order, the nominal ``line_width_mm``, the plate's solid
+    volume (mm^3, tiles and connectors united), its ``connector_axes`` (K, 2, 2) mm and the
+    slicing time in seconds."""
+
+    layers: list[ToolLayer]
+    line_width_mm: float
+    solid_volume_mm3: float
+    connector_axes: np.ndarray
+    connector_band_mm: tuple[float, float]
+    thickness_mm: float
+    seconds: float = 0.0
+
+    def bounds_mm(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of every path point, mm."""
+        points = np.concatenate([p.points for layer in self.layers for p in layer.paths()])
+        return (*points.min(axis=0), *points.max(axis=0))
+
+
+def _key(region, kind: str, angle: float) -> str:
+    """A fingerprint of a region's contours, so identical layers (vertical walls) reuse their paths."""
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(f"{kind}:{angle}".encode())
+    for loop in region.to_polygons():
+        digest.update(np.round(np.asarray(loop, dtype=float), 5).tobytes())
+    return digest.hexdigest()
+
+
+def _order(islands: list[Island], position: np.ndarray) -> tuple[list[Island], np.ndarray]:
+    """Islands nearest-first from ``position``; each closed loop rotated to start nearest the
+    previous end. Returns the ordered islands (copies of the paths) and the final position."""
+    if not islands:
+        return [], position
+    centres = np.array([island.centre for island in islands])
+    left = np.ones(len(islands), dtype=bool)
+    ordered: list[Island] = []
+    for _ in range(len(islands)):
+        distance = np.where(left, np.hypot(*(centres - position).T), np.inf)
+        pick = int(np.argmin(distance))
+        left[pick] = False
+        island = Island(islands[pick].centre)
+        for path in islands[pick].paths:
+            points = path.points
+            if path.closed:
+                start = int(np.argmin(np.hypot(*(points - position).T)))
+                points = np.roll(points, -start, axis=0)
+                end = points[0]
+            else:
+                if np.hypot(*(points[-1] - position)) < np.hypot(*(points[0] - position)):
+                    points = points[::-1]
+                end = points[-1]
+            island.paths.append(Path(points, path.closed, path.kind, path.width_mm, path.speed_mm_s))
+            position = end
+        ordered.append(island)
+    return ordered, position
+
+
+def slice_plate(plate, profile, progress: ProgressCallback | None = None) -> Toolpaths:
+    """Slice ``plate`` (a :class:`freeshell_fab.plate.Plate`: ``tiles`` and ``connectors`` manifolds,
+    ``connector_axes`` (K, 2, 2), ``connector_band_mm``, ``thickness_mm``; mm, bed coordinates) with
+    the process settings of ``profile`` into ordered toolpaths.
+
+    Tile layers get ``process.tile_perimeters`` perimeters and solid infill alternating +45/-45
+    degrees at ``tile_speed_mm_s`` (the first layer at ``first_layer_speed_mm_s``); connector layers
+    get concentric loops at ``connector_speed_mm_s``. Raises SliceError if the plate is empty.
+
+    >>> toolpaths = slice_plate(plate, resolve_profile("x1-pla"))
+    >>> sorted({layer.kind for layer in toolpaths.layers})
+    ['connector', 'tile']
+    """
+    report = progress or no_progress
+    started = time.perf_counter()
+    process = profile.process
+    if plate.tiles.is_empty():
+        raise SliceError("the plate has no tiles to slice")
+    band = (float(plate.connector_band_mm[0]), float(plate.connector_band_mm[1]))
+    plan = plan_layers(
+        float(plate.thickness_mm), band, process.tile_layer_height_mm,
+        process.connector_layer_height_mm, process.first_layer_height_mm,
+    )
+    width = process.line_width_mm
+    axes = np.asarray(plate.connector_axes, dtype=float).reshape(-1, 2, 2)
+    has_connectors = not plate.connectors.is_empty()
+    cache: dict[str, list[Island]] = {}
+    layers: list[ToolLayer] = []
+    position = np.array([0.0, 0.0])
+    tile_count = 0
+    for index, planned in enumerate(plan):
+        z = planned.mid_mm
+        in_band = band[0] < z < band[1]
+        if planned.kind == "connector":
+            region = plate.connectors.slice(z) if has_connectors else None
+            angle = 0.0
+        else:
+            region = plate.tiles.slice(z)
+            if in_band and has_connectors:
+                region = region - plate.connectors.slice(z)
+            angle = 45.0 if tile_count % 2 == 0 else -45.0
+            tile_count += 1
+        if region is None or region.is_empty():
+            continue
+        first = index == 0
+        key = _key(region, planned.kind + ("first" if first else ""), angle) + f"{planned.height_mm:.5f}"
+        if key not in cache:
+            spacing = line_spacing_mm(width, planned.height_mm)
+            if planned.kind == "connector":
+                pieces = split_connectors(region, axes, process.connector_width_mm)
+                cache[key] = [
+                    connector_island(piece, width, planned.height_mm, process.connector_speed_mm_s)
+                    for piece in pieces
+                ]
+            else:
+                speed = process.first_layer_speed_mm_s if first else process.tile_speed_mm_s
+                cache[key] = [
+                    tile_island(part, width, spacing, process.tile_perimeters, angle, speed)
+                    for part in region.decompose()
+                    if part.area() > 1e-6
+                ]
+        islands, position = _order(cache[key], position)
+        layers.append(ToolLayer(len(layers), planned.kind, planned.z_mm, planned.height_mm, region, islands))
+        report((index + 1) / len(plan), f"layer {index + 1}/{len(plan)} at z {planned.z_mm:.2f} mm")
+    solid = (plate.tiles + plate.connectors).volume() if has_connectors else plate.tiles.volume()
+    return Toolpaths(
+        layers=layers,
+        line_width_mm=width,
+        solid_volume_mm3=float(solid),
+        connector_axes=axes,
+        connector_band_mm=band,
+        thickness_mm=float(plate.thickness_mm),
+        seconds=time.perf_counter() - started,
+    )
