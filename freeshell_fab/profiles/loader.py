@@ -206,7 +206,8 @@ def _validation_message(error: ValidationError, model: type[BaseModel], section:
         why = f"must be {op} {_fmt(ctx.get(name))}" + (f" ({allowed})" if allowed else "")
     else:
         why = first["msg"].removeprefix("Value error, ")
-    value = "" if isinstance(first.get("input"), dict) else f" = {_fmt(first.get('input'))}"
+    shown = first.get("input")
+    value = "" if isinstance(shown, dict) or (isinstance(shown, str) and "\n" in shown) else f" = {_fmt(shown)}"
     return f"{origin}: {key}{value}: {why}{more}"
 
 
@@ -371,6 +372,7 @@ def resolve_profile(
     for section in SECTIONS:
         data[section], where = _load(section, names[section], profiles_dir)
         sources.update({f"{section}.{f}": where for f in data[section]})
+        sources[f"{section}.*"] = where  # names the file for a field that is missing from it
         for field, value in tables.get(section, {}).items():
             data[section][field] = value
             sources[f"{section}.{field}"] = preset_where
@@ -388,6 +390,7 @@ def resolve_profile(
         sources["process.bath_temperature_c"] = "--temperature"
 
     built = {section: _build(models[section], data[section], section, sources) for section in SECTIONS}
+    sources = {key: origin for key, origin in sources.items() if not key.endswith(".*")}
     for section in SECTIONS:
         for field in fields[section]:
             sources.setdefault(f"{section}.{field}", "default")
