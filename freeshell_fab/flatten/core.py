@@ -1,0 +1,217 @@
+"""Discrete flattening (paper section 5, Algorithm 1): a curved mesh to rigid 2D tiles.
+
+Pipeline: initial map (harmonic + ARAP) -> split into tiles -> alignment (magnify, weld,
+auto-cut) -> contraction with dynamic weights and auto-cutting (L-BFGS-B) -> rigid snap ->
+local refinement (two-step scaling) -> cut the linkages whose connector would need more than the
+material's rate (never disconnecting the plate) -> metrics.
+
+Gaps are designed from a design rate below the material's rate (``design_fraction`` x rate,
+0.8 by default): a linkage at its target gap then needs 0.8 r in chord form, which leaves room
+for the spread of gaps a non-developable surface forces on the layout.
+
+Example
+-------
+>>> layout = flatten(V, F, shrink_rate=0.14, cutting_rate=0.1)
+>>> layout.metrics["required_shrink_max"] <= 0.14
+True
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from freeshell_fab.flatten.align import align, magnification
+from freeshell_fab.flatten.cutting import auto_cut, cut_selected, cut_threshold
+from freeshell_fab.flatten.energies import PairTerms
+from freeshell_fab.flatten.initial import initial_map
+from freeshell_fab.flatten.metrics import gaps, layout_metrics, required_shrink
+from freeshell_fab.flatten.refine import refine_gaps
+from freeshell_fab.flatten.rigid import snap_tiles
+from freeshell_fab.flatten.targets import linkage_gaps_mm, paper_gap_mm
+from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph, split_tiles
+from freeshell_fab.layout import Layout, Linkage, TargetMesh
+from freeshell_fab.progress import ProgressCallback, no_progress
+
+if TYPE_CHECKING:
+    from freeshell_fab.mesh import PreparedMesh
+    from freeshell_fab.profiles import Profile
+
+W_RIGID = 100.0
+
+
+def dynamic_weight(iteration: int) -> float:
+    """w_gap = w_fair = min(100, 10 + 10 N_iter) (paper section 5.2)."""
+    return min(100.0, 10.0 + 10.0 * iteration)
+
+
+def lbfgs_solver(max_iterations: int = 300):
+    """A solver ``solve(terms, X) -> X`` running scipy's L-BFGS-B on the corner vector (mm)."""
+    from scipy.optimize import minimize
+
+    def solve(terms: PairTerms, X: np.ndarray) -> np.ndarray:
+        result = minimize(terms, X.ravel(), jac=True, method="L-BFGS-B",
+                          options={"maxiter": max_iterations, "maxcor": 10, "gtol": 1e-10, "ftol": 1e-13})
+        return result.x.reshape(X.shape)
+
+    return solve
+
+
+def contraction_terms(graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, iteration: int) -> PairTerms:
+    """Eq. 1 at outer iteration N: 100 E_rigid + w (E_gap + E_fair + E_apex) on retained
+    linkages, plus w (E_sep + one-sided E_apex) on cut ones and w E_sep on the vertex fans
+    (w = :func:`dynamic_weight`)."""
+    w = dynamic_weight(iteration)
+    kept, cut = np.flatnonzero(retained), np.flatnonzero(~retained)
+    return (
+        PairTerms.rigid(graph, 1.0, W_RIGID)
+        + PairTerms.gap(graph, gap_mm, kept, weight=w)
+        + PairTerms.fair(graph, gap_mm, kept, weight=w)
+        + PairTerms.apex(graph, gap_mm, kept, weight=4 * w)
+        + PairTerms.separation(graph, gap_mm, cut, weight=w)
+        + PairTerms.apex(graph, gap_mm, cut, weight=w, one_sided=True)
+        + PairTerms.fan(graph, float(np.mean(gap_mm)) if gap_mm.size else 0.0, weight=w)
+    )
+
+
+def flatten(
+    V: np.ndarray,
+    F: np.ndarray,
+    shrink_rate: float = 0.14,
+    cutting_rate: float = 0.1,
+    target_gap_mm: float | None = None,
+    progress: ProgressCallback | None = None,
+    *,
+    tile_thickness_mm: float = 2.4,
+    design_fraction: float = 0.8,
+    tolerance: float = 0.05,
+    max_iterations: int = 8,
+    solver_iterations: int = 400,
+) -> Layout:
+    """Flatten a target mesh into a layout of rigid tiles.
+
+    Inputs: V (n, 3) mm, F (m, 3) int (a manifold mesh with at least one boundary loop);
+    ``shrink_rate`` the material's connector shrink at the bath temperature (0..1);
+    ``cutting_rate`` c of eq. 6; ``target_gap_mm`` a uniform gap (mm; default: per linkage from
+    ``design_fraction x shrink_rate``); ``tile_thickness_mm`` t for the bevel bound
+    t tan(phi/2) + clearance; ``tolerance`` eps_tor; ``max_iterations`` outer iterations.
+    Output: a :class:`Layout` with params and metrics (see :func:`layout_metrics`), its
+    ``seconds`` the wall time of this call. Retained linkages needing a shrink outside
+    [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
+    counts those that could not be.
+
+    >>> layout = flatten(V, F, shrink_rate=0.14)
+    >>> layout.metrics["connected"], layout.metrics["overlapping_pairs"]
+    (True, 0)
+    """
+    from threadpoolctl import threadpool_limits
+
+    # L-BFGS-B's small vector operations run 6x slower with threaded BLAS on this size of problem
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
+                        design_fraction, tolerance, max_iterations, solver_iterations)
+
+
+def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
+             design_fraction, tolerance, max_iterations, solver_iterations) -> Layout:
+    report = progress or no_progress
+    start = time.perf_counter()
+    V = np.asarray(V, dtype=float)
+    F = np.asarray(F, dtype=np.int64)
+    if not 0.0 < shrink_rate < 1.0:
+        raise ValueError(f"shrink_rate {shrink_rate} is outside (0, 1)")
+    design_rate = design_fraction * shrink_rate
+
+    report(0.0, "initial map")
+    graph = build_tile_graph(V, F)
+    gap_mm = linkage_gaps_mm(graph, design_rate, tile_thickness_mm, target_gap_mm)
+    # the gap at which a linkage needs the full rate: the tolerance eps_tor of eq. 6, per linkage
+    limit_mm = np.maximum(linkage_gaps_mm(graph, shrink_rate, tile_thickness_mm), gap_mm)
+    d = float(gap_mm.mean()) if graph.n_links else paper_gap_mm(graph.mean_edge_mm, design_rate)
+    UV = initial_map(V, F)
+    solve = lbfgs_solver(solver_iterations)
+
+    report(0.1, "alignment")
+    mag = magnification(d, graph.mean_edge_mm)
+    centre = UV.mean(axis=0)
+    X = split_tiles(centre + (UV - centre) * mag, F)
+    retained = np.ones(graph.n_links, dtype=bool)
+    X, retained = align(X, graph, d, retained, cutting_rate, solve, float(limit_mm.mean()) / d - 1.0)
+
+    iterations = 0
+    for iterations in range(max_iterations):
+        report(0.3 + 0.6 * iterations / max_iterations, f"iteration {iterations + 1}, {int((~retained).sum())} cut")
+        X = solve(contraction_terms(graph, gap_mm, retained, iterations), X)
+        ratio = gaps(X, graph) / limit_mm
+        a_max = float(ratio[retained].max()) if retained.any() else 0.0
+        if a_max <= 1.0:
+            break
+        retained = auto_cut(graph.n_tiles, graph.link_faces, retained, ratio, cut_threshold(1.0, ratio, retained, cutting_rate, 0.0))
+
+    report(0.92, "refinement")
+    X = snap_tiles(X, graph.canonical)
+    X = refine_gaps(X, graph, retained, float(gap_mm[retained].mean()) if retained.any() else d)
+    shrink = required_shrink(X, graph)
+    excess = np.where(shrink > shrink_rate, shrink - shrink_rate, np.where(shrink < 0, -shrink, 0.0))
+    retained = cut_selected(graph.n_tiles, graph.link_faces, retained, excess)
+    metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
+    metrics["outer_iterations"] = iterations + 1
+    metrics["seconds"] = time.perf_counter() - start
+    report(1.0, f"{metrics['cut']} cut")
+
+    params = {
+        "shrink_rate": shrink_rate,
+        "design_rate": design_rate,
+        "target_gap_mm": d,
+        "paper_gap_mm": paper_gap_mm(graph.mean_edge_mm, design_rate),
+        "cutting_rate": cutting_rate,
+        "mean_edge_mm": graph.mean_edge_mm,
+        "tile_thickness_mm": tile_thickness_mm,
+        "magnification": mag,
+        "tolerance": tolerance,
+    }
+    return make_layout(V, F, X, graph, retained, params, metrics)
+
+
+def make_layout(V: np.ndarray, F: np.ndarray, X: np.ndarray, graph: TileGraph, retained: np.ndarray, params: dict, metrics: dict) -> Layout:
+    """Assemble the :class:`Layout` model from arrays (mm)."""
+    links = [
+        Linkage(faces=(int(f), int(g)), vertices=(int(i), int(j)), retained=bool(k))
+        for (f, g), (i, j), k in zip(graph.link_faces.tolist(), graph.link_vertices.tolist(), retained.tolist())
+    ]
+    return Layout(
+        target=TargetMesh(vertices=V.tolist(), faces=F.tolist()),
+        tiles=X.tolist(),
+        linkages=links,
+        params=params,
+        metrics=metrics,
+    )
+
+
+def flatten_mesh(
+    prepared: "PreparedMesh",
+    profile: "Profile",
+    shrink_rate: float | None = None,
+    cutting_rate: float | None = None,
+    progress: ProgressCallback | None = None,
+    **options,
+) -> Layout:
+    """Flatten a prepared mesh with a profile's material and process values.
+
+    ``shrink_rate`` defaults to ``profile.shrink_rate()`` (rate at the bath temperature less the
+    margin), ``cutting_rate`` to ``profile.process.cutting_rate``, the tile thickness to
+    ``profile.process.tile_thickness_mm``; other keyword options go to :func:`flatten`.
+
+    >>> layout = flatten_mesh(prepare_mesh("mask.obj", MeshOptions(faces=241)), resolve_profile("x1-pla"))
+    """
+    options.setdefault("tile_thickness_mm", profile.process.tile_thickness_mm)
+    return flatten(
+        prepared.vertices,
+        prepared.faces,
+        shrink_rate=profile.shrink_rate() if shrink_rate is None else shrink_rate,
+        cutting_rate=profile.process.cutting_rate if cutting_rate is None else cutting_rate,
+        progress=progress,
+        **options,
+    )

@@ -1,0 +1,162 @@
+"""The flattening energies (paper eqs. 2-5) and their analytic gradients.
+
+All three terms have one form: a sum over corner pairs (a, b) of ``w (|X_a - X_b| - t)^2 / E^2``
+(E = the mesh's mean edge length, which makes the energy dimensionless):
+
+- E_rigid (eq. 2): the three corner pairs of every tile, target = 3D edge length x magnification;
+- E_gap (eq. 3): the two copies of the shared vertices of every retained linkage (e_im, e_jk),
+  target = the linkage's gap x gamma;
+- E_fair (eqs. 4-5): the two hypotenuses of every retained linkage, target
+  sqrt(edge^2 + gap^2), so the short edges stand at right angles to the shared edge (no shear).
+  The paper writes the current long-edge length under the root; we use the 3D edge length, which
+  the rigid term makes equal to it, so the target is a constant.
+
+Pure distances cannot tell a tile lying beside its neighbour from one lying ON it (a gap of d on
+the wrong side has the same length), and the paper has no term for tiles that only share a
+vertex. Two additions make the layout overlap-free:
+
+- E_apex: the corners opposite the shared edge of a linkage, towards their distance when the
+  pair is unfolded flat with the gap between them (sign-sensitive: overlapping shortens it by
+  about 2 d); one-sided for cut linkages;
+- E_sep (one-sided, only shorter distances cost): copies of a cut linkage's vertices at least
+  its gap apart, and every other pair of corners copying one vertex at least the mean gap.
+
+The variable vector x is the flattened (m, 3, 2) array of tile corners, in mm; corner ``3 f + k``
+is vertex k of tile f. Every function returns (energy, gradient (6 m,)).
+
+Example
+-------
+>>> terms = PairTerms.rigid(graph) + PairTerms.gap(graph, gap_mm, retained)
+>>> energy, grad = terms(x)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from freeshell_fab.flatten.tiles import TileGraph
+
+_TILE_PAIRS = np.array([[0, 1], [1, 2], [2, 0]])
+
+
+@dataclass(frozen=True)
+class PairTerms:
+    """A weighted sum of squared length residuals over corner pairs, evaluated vectorised.
+
+    ``a``, ``b`` (P,) corner ids; ``target`` (P,) mm; ``weight`` (P,) (already divided by E^2);
+    ``one_sided`` (P,) bool: only a length below its target costs. Terms add with ``+``.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    target: np.ndarray
+    weight: np.ndarray
+    one_sided: np.ndarray
+    n_corners: int
+
+    def __add__(self, other: "PairTerms") -> "PairTerms":
+        return PairTerms(
+            *(np.concatenate([getattr(self, k), getattr(other, k)]) for k in ("a", "b", "target", "weight", "one_sided")),
+            n_corners=self.n_corners,
+        )
+
+    def scaled(self, factor: float) -> "PairTerms":
+        """The same terms with every weight multiplied by ``factor``."""
+        return PairTerms(self.a, self.b, self.target, self.weight * factor, self.one_sided, self.n_corners)
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """Energy and gradient at x (flat corner vector, mm)."""
+        X = x.reshape(-1, 2)
+        d = X[self.a] - X[self.b]
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        r = length - self.target
+        r = np.where(self.one_sided, np.minimum(r, 0.0), r)
+        energy = float(np.dot(self.weight, r * r))
+        # d|d|/dX_a = d / |d|; r / |d| stays finite for target 0 (welded copies) as |d| -> 0
+        coef = 2.0 * self.weight * r / np.maximum(length, 1e-12)
+        gd = d * coef[:, None]
+        idx = np.concatenate([self.a, self.b])
+        grad = np.empty((self.n_corners, 2))
+        for k in range(2):  # bincount scatter: much faster than np.add.at
+            grad[:, k] = np.bincount(idx, weights=np.concatenate([gd[:, k], -gd[:, k]]), minlength=self.n_corners)
+        return energy, grad.reshape(-1)
+
+    @staticmethod
+    def empty(n_corners: int) -> "PairTerms":
+        z = np.zeros(0, dtype=np.int64)
+        return PairTerms(z, z, np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool), n_corners)
+
+    @staticmethod
+    def rigid(graph: TileGraph, magnification: float = 1.0, weight: float = 1.0) -> "PairTerms":
+        """E_rigid: tile edges towards their 3D length x ``magnification``."""
+        m = graph.n_tiles
+        base = 3 * np.arange(m)[:, None]
+        a, b = (base + _TILE_PAIRS[:, 0]).reshape(-1), (base + _TILE_PAIRS[:, 1]).reshape(-1)
+        target = graph.tile_edges_mm.reshape(-1) * magnification
+        w = np.full(a.size, weight / graph.mean_edge_mm**2)
+        return PairTerms(a, b, target, w, np.zeros(a.size, dtype=bool), 3 * m)
+
+    @staticmethod
+    def gap(graph: TileGraph, gap_mm: np.ndarray, links: np.ndarray, gamma: float = 1.0, weight: float = 1.0) -> "PairTerms":
+        """E_gap: both short edges of the selected linkages towards ``gap_mm x gamma``."""
+        c = graph.copies[links].reshape(-1, 2)
+        target = np.repeat(np.broadcast_to(gap_mm, (graph.n_links,))[links] * gamma, 2)
+        w = np.full(c.shape[0], weight / graph.mean_edge_mm**2)
+        return PairTerms(c[:, 0], c[:, 1], target, w, np.zeros(c.shape[0], dtype=bool), 3 * graph.n_tiles)
+
+    @staticmethod
+    def fair(graph: TileGraph, gap_mm: np.ndarray, links: np.ndarray, weight: float = 1.0) -> "PairTerms":
+        """E_fair: both hypotenuses of the selected linkages towards sqrt(edge^2 + gap^2)."""
+        c = graph.diagonals[links].reshape(-1, 2)
+        gap = np.broadcast_to(gap_mm, (graph.n_links,))[links]
+        target = np.repeat(np.sqrt(graph.edge_mm[links] ** 2 + gap**2), 2)
+        w = np.full(c.shape[0], weight / graph.mean_edge_mm**2)
+        return PairTerms(c[:, 0], c[:, 1], target, w, np.zeros(c.shape[0], dtype=bool), 3 * graph.n_tiles)
+
+    @staticmethod
+    def apex(graph: TileGraph, gap_mm: np.ndarray, links: np.ndarray, weight: float = 1.0, one_sided: bool = False) -> "PairTerms":
+        """E_apex: opposite corners of the selected linkages towards their unfolded distance,
+        sqrt((3 along)^2 + (3 across + gap)^2) (a corner sits 3x as far from the edge as the
+        centroid)."""
+        c = graph.apexes[links]
+        gap = np.broadcast_to(gap_mm, (graph.n_links,))[links]
+        target = np.sqrt((3.0 * graph.along_mm[links]) ** 2 + (3.0 * graph.across_mm[links] + gap) ** 2)
+        w = np.full(c.shape[0], weight / graph.mean_edge_mm**2)
+        return PairTerms(c[:, 0], c[:, 1], target, w, np.full(c.shape[0], one_sided), 3 * graph.n_tiles)
+
+    @staticmethod
+    def fan(graph: TileGraph, min_gap_mm: float, weight: float = 1.0) -> "PairTerms":
+        """E_sep on the fan pairs: corners copying one vertex at least ``min_gap_mm`` apart."""
+        c = graph.fan_pairs
+        return PairTerms(c[:, 0], c[:, 1], np.full(len(c), min_gap_mm), np.full(len(c), weight / graph.mean_edge_mm**2),
+                         np.ones(len(c), dtype=bool), 3 * graph.n_tiles)
+
+    @staticmethod
+    def separation(graph: TileGraph, gap_mm: np.ndarray, links: np.ndarray, weight: float = 1.0) -> "PairTerms":
+        """E_sep: the copies of the selected (cut) linkages at least ``gap_mm`` apart."""
+        c = graph.copies[links].reshape(-1, 2)
+        target = np.repeat(np.broadcast_to(gap_mm, (graph.n_links,))[links], 2)
+        w = np.full(c.shape[0], weight / graph.mean_edge_mm**2)
+        return PairTerms(c[:, 0], c[:, 1], target, w, np.ones(c.shape[0], dtype=bool), 3 * graph.n_tiles)
+
+
+def rigid_energy(x: np.ndarray, graph: TileGraph, magnification: float = 1.0) -> tuple[float, np.ndarray]:
+    """E_rigid (eq. 2) and its gradient at corners x (6 m,) mm; dimensionless.
+
+    >>> e, g = rigid_energy(split_tiles(UV, F).ravel(), graph)
+    """
+    return PairTerms.rigid(graph, magnification)(x)
+
+
+def gap_energy(x: np.ndarray, graph: TileGraph, gap_mm: np.ndarray | float, retained: np.ndarray | None = None, gamma: float = 1.0) -> tuple[float, np.ndarray]:
+    """E_gap (eq. 3) over the retained linkages (all if None), gap target(s) in mm."""
+    links = np.arange(graph.n_links) if retained is None else np.flatnonzero(retained)
+    return PairTerms.gap(graph, np.asarray(gap_mm, dtype=float), links, gamma)(x)
+
+
+def fair_energy(x: np.ndarray, graph: TileGraph, gap_mm: np.ndarray | float, retained: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """E_fair (eqs. 4-5) over the retained linkages (all if None), gap target(s) in mm."""
+    links = np.arange(graph.n_links) if retained is None else np.flatnonzero(retained)
+    return PairTerms.fair(graph, np.asarray(gap_mm, dtype=float), links)(x)

@@ -1,0 +1,87 @@
+"""Initial 2D map of the target mesh: harmonic disc map scaled to the surface area, then ARAP.
+
+The FreeShell paper starts its discrete flattening from a conformal-like map; ARAP (Sorkine and
+Alexa 2007) from a harmonic start keeps the triangles close to their 3D shape, which is what the
+rigid tiles need. The harmonic map is scaled to the surface's area first: libigl's ARAP started
+from the unit circle flips triangles on meshes measured in mm.
+
+Example
+-------
+>>> UV = initial_map(V, F)        # (n, 2) mm, counter-clockwise faces
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from freeshell_fab.errors import LayoutError
+
+
+def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
+    """All boundary loops of a manifold triangle mesh, longest first (by vertex count).
+
+    Input: F (m, 3) int faces. Output: a list of int arrays of ordered vertex indices.
+    """
+    import igl
+
+    loops = [np.asarray(loop, dtype=np.int64) for loop in igl.boundary_loop_all(np.ascontiguousarray(F, dtype=np.int64))]
+    return sorted(loops, key=len, reverse=True)
+
+
+def _area_3d(V: np.ndarray, F: np.ndarray) -> float:
+    e1, e2 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+    return float(0.5 * np.linalg.norm(np.cross(e1, e2), axis=1).sum())
+
+
+def _signed_area_2d(UV: np.ndarray, F: np.ndarray) -> np.ndarray:
+    e1, e2 = UV[F[:, 1]] - UV[F[:, 0]], UV[F[:, 2]] - UV[F[:, 0]]
+    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def harmonic_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Harmonic map of a disc-like mesh onto a disc of the surface's area.
+
+    Input: V (n, 3) mm, F (m, 3). The longest boundary loop goes to the circle (arc-length
+    spaced); other loops (holes) stay free (natural boundary). Output: UV (n, 2) mm, with the
+    faces counter-clockwise. Raises LayoutError for a closed mesh.
+
+    >>> UV = harmonic_map(V, F); UV.shape
+    (n, 2)
+    """
+    import igl
+
+    loops = boundary_loops(F)
+    if not loops:
+        raise LayoutError("the mesh is closed (no boundary loop); cut it open before flattening")
+    outer = loops[0]
+    circle = igl.map_vertices_to_circle(np.asfortranarray(V, dtype=float), outer.astype(np.int32))
+    UV = igl.harmonic(V, F, outer, np.ascontiguousarray(circle), 1)
+    UV *= np.sqrt(_area_3d(V, F) / max(np.abs(_signed_area_2d(UV, F)).sum(), 1e-300))
+    if _signed_area_2d(UV, F).sum() < 0:  # keep faces counter-clockwise: the tiles' orientation
+        UV[:, 0] *= -1
+    return UV
+
+
+def initial_map(V: np.ndarray, F: np.ndarray, arap_iterations: int = 50) -> np.ndarray:
+    """Initial flattening: :func:`harmonic_map`, then 2D ARAP with one vertex pinned.
+
+    Input: V (n, 3) mm, F (m, 3) int64. Output: UV (n, 2) mm, faces counter-clockwise, triangle
+    shapes close to the 3D ones (ARAP, ``with_dynamics=False``, vertex 0 pinned where the
+    harmonic map put it).
+
+    >>> UV = initial_map(V, F)
+    """
+    import igl
+
+    V = np.ascontiguousarray(V, dtype=float)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    UV = harmonic_map(V, F)
+    data = igl.ARAPData()
+    data.with_dynamics = False
+    data.max_iter = arap_iterations
+    pinned = np.array([F[0, 0]], dtype=np.int32)  # libigl's precomputation fails with no pinned vertex
+    igl.arap_precomputation(V, F, 2, pinned, data)
+    UV = igl.arap_solve(np.ascontiguousarray(UV[pinned]), data, np.ascontiguousarray(UV))
+    if _signed_area_2d(UV, F).sum() < 0:
+        UV[:, 0] *= -1
+    return np.asarray(UV, dtype=float)

@@ -1,0 +1,105 @@
+"""Measurements of a 2D layout: gaps, required shrink, congruence, overlaps, bevels, connectivity.
+
+Required shrink of a linkage (f, g) is ``1 - |c_f - c_g|_3D / |c_f - c_g|_2D`` (c = tile
+centroids): the chord form, a little larger than the folded-strip length the connector really
+needs, so it is the conservative figure. Every retained linkage must need a shrink in
+[0, material rate].
+
+Example
+-------
+>>> shrink = required_shrink(X, graph)         # (L,)
+>>> overlapping_pairs(X)                       # (K, 2) tile pairs whose interiors overlap
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from freeshell_fab.flatten.cutting import is_connected
+from freeshell_fab.flatten.rigid import congruence_error
+from freeshell_fab.flatten.tiles import TileGraph
+
+#: Extra mid-plane gap (mm) on top of t tan(phi / 2), so printed bevels do not fuse.
+BEVEL_CLEARANCE_MM = 0.1
+
+
+def copy_distances(X: np.ndarray, graph: TileGraph) -> np.ndarray:
+    """Distances (L, 2) mm between the two 2D copies of each linkage's vertices i and j."""
+    P = X.reshape(-1, 2)
+    return np.linalg.norm(P[graph.copies[..., 0]] - P[graph.copies[..., 1]], axis=2)
+
+
+def gaps(X: np.ndarray, graph: TileGraph) -> np.ndarray:
+    """The paper's gap a = (|e_im| + |e_jk|) / 2 per linkage: (L,) mm."""
+    return copy_distances(X, graph).mean(axis=1)
+
+
+def required_shrink(X: np.ndarray, graph: TileGraph) -> np.ndarray:
+    """Shrink each linkage's connector needs: 1 - chord_3D / |c_f - c_g|_2D, (L,) (fraction)."""
+    c = X.mean(axis=1)
+    flat = np.linalg.norm(c[graph.link_faces[:, 0]] - c[graph.link_faces[:, 1]], axis=1)
+    return 1.0 - graph.chord_mm / np.maximum(flat, 1e-12)
+
+
+def bevel_gap_mm(graph: TileGraph, tile_thickness_mm: float, clearance_mm: float = BEVEL_CLEARANCE_MM) -> np.ndarray:
+    """Smallest mid-plane gap (L,) mm at which two bevelled tiles of thickness t clear each other
+    in the flat plate: t tan(phi / 2) + clearance (notes section 1)."""
+    return tile_thickness_mm * np.tan(np.radians(graph.dihedral_deg) / 2.0) + clearance_mm
+
+
+def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
+    """Tile pairs (K, 2) whose interiors overlap by more than ``tolerance_mm``.
+
+    Candidate pairs come from a cKDTree over the centroids (radius: twice the largest
+    centroid-corner distance); each candidate gets a vectorised separating-axis test on the six
+    edge normals. Input X (m, 3, 2) mm.
+    """
+    from scipy.spatial import cKDTree
+
+    c = X.mean(axis=1)
+    reach = float(np.linalg.norm(X - c[:, None], axis=2).max()) if len(X) else 0.0
+    pairs = cKDTree(c).query_pairs(2.0 * reach + tolerance_mm, output_type="ndarray")
+    if pairs.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    A, B = X[pairs[:, 0]], X[pairs[:, 1]]
+    edges = np.concatenate([A[:, [1, 2, 0]] - A, B[:, [1, 2, 0]] - B], axis=1)  # (K, 6, 2)
+    axes = np.stack([-edges[..., 1], edges[..., 0]], -1)
+    pa, pb = np.einsum("kad,kvd->kav", axes, A), np.einsum("kad,kvd->kav", axes, B)
+    norm = np.linalg.norm(axes, axis=2)
+    depth = np.minimum(pa.max(2) - pb.min(2), pb.max(2) - pa.min(2)) / np.maximum(norm, 1e-300)
+    return pairs[np.all(depth > tolerance_mm, axis=1)].astype(np.int64)
+
+
+def layout_metrics(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_rate: float, tile_thickness_mm: float) -> dict:
+    """The metrics the layout reports (mm, fractions) for tiles X (m, 3, 2) and retained (L,).
+
+    Keys: faces, linkages, retained, cut, mean_gap_mm, max_gap_mm, min_gap_mm (retained
+    linkages), required_shrink_min/mean/max (retained), shrink_violations (retained linkages
+    outside [0, rate]), max_congruence_error_mm, overlapping_pairs, connected,
+    bevel_violations (linkages whose smaller copy distance is below t tan(phi/2) + clearance).
+    """
+    a = gaps(X, graph)[retained]
+    shrink = required_shrink(X, graph)[retained]
+    bevel = bevel_gap_mm(graph, tile_thickness_mm)
+    kept = int(retained.sum())
+
+    def stat(values: np.ndarray, fn) -> float:
+        return float(fn(values)) if values.size else 0.0
+
+    return {
+        "faces": graph.n_tiles,
+        "linkages": graph.n_links,
+        "retained": kept,
+        "cut": graph.n_links - kept,
+        "mean_gap_mm": stat(a, np.mean),
+        "min_gap_mm": stat(a, np.min),
+        "max_gap_mm": stat(a, np.max),
+        "required_shrink_min": stat(shrink, np.min),
+        "required_shrink_mean": stat(shrink, np.mean),
+        "required_shrink_max": stat(shrink, np.max),
+        "shrink_violations": int(np.count_nonzero((shrink < 0) | (shrink > shrink_rate + 1e-12))),
+        "max_congruence_error_mm": float(congruence_error(X, graph.canonical).max()) if graph.n_tiles else 0.0,
+        "overlapping_pairs": int(len(overlapping_pairs(X))),
+        "connected": bool(is_connected(graph.n_tiles, graph.link_faces[retained])),
+        "bevel_violations": int(np.count_nonzero(copy_distances(X, graph).min(axis=1) < bevel - 1e-9)),
+    }

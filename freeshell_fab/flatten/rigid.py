@@ -1,0 +1,53 @@
+"""Rigid snap: make every tile exactly congruent to its target triangle.
+
+A vectorised 2D Procrustes fit per tile (rotation + translation, no reflection) of the target
+triangle laid flat onto the tile's current corners.
+
+Example
+-------
+>>> X = snap_tiles(X, graph.canonical)          # (m, 3, 2) mm
+>>> congruence_error(X, graph.canonical).max()  # mm
+1.7e-14
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def fit_rigid(X: np.ndarray, canonical: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Best proper rigid motion of each canonical triangle onto X, in least squares.
+
+    Input: X, canonical (m, 3, 2) mm. Output: (cos (m,), sin (m,), translation (m, 2) mm) with
+    ``X ~ R canonical + t`` per tile.
+    """
+    cx, cp = X.mean(axis=1), canonical.mean(axis=1)
+    q, p = X - cx[:, None], canonical - cp[:, None]
+    dot = np.einsum("mkd,mkd->m", p, q)
+    cross = (p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]).sum(axis=1)
+    angle = np.arctan2(cross, dot)
+    c, s = np.cos(angle), np.sin(angle)
+    rotated_cp = np.stack([c * cp[:, 0] - s * cp[:, 1], s * cp[:, 0] + c * cp[:, 1]], 1)
+    return c, s, cx - rotated_cp
+
+
+def apply_rigid(canonical: np.ndarray, c: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``R canonical + t`` per tile: (m, 3, 2) mm."""
+    x, y = canonical[..., 0], canonical[..., 1]
+    return np.stack([c[:, None] * x - s[:, None] * y, s[:, None] * x + c[:, None] * y], -1) + t[:, None]
+
+
+def snap_tiles(X: np.ndarray, canonical: np.ndarray) -> np.ndarray:
+    """Replace each tile by its target triangle, placed by :func:`fit_rigid`: (m, 3, 2) mm.
+
+    >>> snap_tiles(X, graph.canonical).shape
+    (m, 3, 2)
+    """
+    return apply_rigid(canonical, *fit_rigid(X, canonical))
+
+
+def congruence_error(X: np.ndarray, canonical: np.ndarray) -> np.ndarray:
+    """Per tile, the largest corner distance (mm) between the tile and its best rigid fit of the
+    target triangle (0 = exactly congruent, mirror images are not congruent). Output (m,)."""
+    fitted = snap_tiles(X, canonical)
+    return np.linalg.norm(fitted - X, axis=2).max(axis=1)

@@ -1,0 +1,43 @@
+"""Target gaps from the material's shrink rate (paper section 6.2, "Gap between Adjacent Tiles").
+
+The paper's gap for equilateral tiles of edge E and shrink rate r is a = E r / (sqrt(3) (1 - r)):
+the connector (centroid to centroid, E / sqrt(3) + a long flat) then needs exactly r. Real
+linkages are not equilateral and fold, and the acceptance measure is the chord
+1 - |c_f - c_g|_3D / |c_f - c_g|_2D, so each linkage gets its own gap: the one at which a
+shear-free pair (gap perpendicular to the edge) needs exactly the design rate in chord form,
+and never less than the bevel clearance t tan(phi / 2) + clearance.
+
+Example
+-------
+>>> paper_gap_mm(12.0, 0.14)
+1.1276...
+>>> linkage_gaps_mm(graph, design_rate=0.112, tile_thickness_mm=2.4).shape
+(L,)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from freeshell_fab.flatten.metrics import bevel_gap_mm
+from freeshell_fab.flatten.tiles import TileGraph
+
+
+def paper_gap_mm(mean_edge_mm: float, shrink_rate: float) -> float:
+    """a = E r / (sqrt(3) (1 - r)) in mm, for mean edge E (mm) and shrink rate r (0..1)."""
+    return mean_edge_mm * shrink_rate / (np.sqrt(3.0) * (1.0 - shrink_rate))
+
+
+def linkage_gaps_mm(graph: TileGraph, design_rate: float, tile_thickness_mm: float, target_gap_mm: float | None = None) -> np.ndarray:
+    """Per-linkage target gap (L,) mm.
+
+    With ``target_gap_mm`` None: the gap at which the linkage needs ``design_rate`` in chord form,
+    flat length b = chord / (1 - r) = sqrt((across + a)^2 + along^2). With a given
+    ``target_gap_mm``: that gap everywhere. Either way at least :func:`bevel_gap_mm`.
+    """
+    if target_gap_mm is None:
+        flat = graph.chord_mm / (1.0 - design_rate)
+        gap = np.sqrt(np.maximum(flat**2 - graph.along_mm**2, 0.0)) - graph.across_mm
+    else:
+        gap = np.full(graph.n_links, float(target_gap_mm))
+    return np.maximum(gap, bevel_gap_mm(graph, tile_thickness_mm))
