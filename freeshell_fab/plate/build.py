@@ -1,0 +1,298 @@
+"""Build the flat plate from a layout: place it on the bed, make the solids, check them, save them.
+
+``build_plate`` turns a :class:`~freeshell_fab.layout.Layout` into a :class:`Plate`: the bevelled
+tiles (:mod:`.tiles`) placed on the printer bed (rotated in the plane when that is what makes it
+fit), one connector per retained linkage in its slots (:mod:`.connectors`), and a snap interlock
+per cut linkage (:mod:`.interlocks`). Every check of the plate is measured on the solids and
+reported in :class:`PlateMetrics`. ``fold_tiles`` gives the folded preview, ``save_plate`` the
+3MF (objects ``tiles`` and ``connectors``) or STL file.
+
+Example
+-------
+>>> plate = build_plate(load_layout("layout.json"), resolve_profile("x1-pla"))
+>>> save_plate(plate, "plate.3mf")
+>>> fold_tiles(plate).export("folded.stl")
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from freeshell_fab.errors import PlateError
+from freeshell_fab.fileio import atomic_path
+from freeshell_fab.plate.connectors import (
+    connector_band,
+    connector_geometry,
+    extrude_between,
+    polygons_section,
+    rectangles,
+)
+from freeshell_fab.plate.interlocks import FULL, SHORTENED, SKIPPED, interlock_geometry
+from freeshell_fab.plate.model import Plate, PlateMetrics
+from freeshell_fab.plate.tiles import TileGeometry, prism_faces, prism_volumes, tile_geometry
+from freeshell_fab.progress import ProgressCallback, no_progress
+
+#: Connector clearance is checked at this fraction of ``slot_clearance_mm`` (float tolerance).
+_CLEARANCE_CHECK = 0.99
+_ANGLE_STEP_DEG = 1.0
+
+
+def build_plate(layout, profile, progress: ProgressCallback | None = None, require_fit: bool = True) -> Plate:
+    """The printable flat plate of ``layout`` for ``profile``, in bed coordinates (mm).
+
+    Inputs: a Layout (target mesh, 2D tiles, linkages; mm) and a Profile (tile thickness,
+    connector width/thickness, slot clearance, anchor length, layer heights, bed size and margin).
+    Output: :class:`Plate`. Raises PlateError when the layout cannot be built as tiles (mirrored or
+    non-rigid tiles, tiles too small) or, with ``require_fit``, when the plate does not fit the
+    bed (the message says by how much).
+
+    Example: ``build_plate(layout, resolve_profile("x1-pla")).metrics.fits_bed`` is True.
+    """
+    import manifold3d
+
+    report = progress or no_progress
+    started = time.perf_counter()
+    process, printer = profile.process, profile.printer
+    link_faces, link_verts, retained = layout.linkage_arrays()
+
+    report(0.05, "tiles")
+    geom = tile_geometry(
+        layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts, process.tile_thickness_mm
+    )
+    rotation_deg, geom = _place_on_bed(geom, printer, require_fit)
+    band = connector_band(process)
+    centroids = geom.mid_triangles.mean(axis=1)
+
+    report(0.2, "connectors")
+    conns = connector_geometry(
+        centroids, link_faces[retained], process.connector_width_mm, process.anchor_length_mm, process.slot_clearance_mm
+    )
+    report(0.3, "interlocks")
+    locks = interlock_geometry(geom, link_faces[~retained], band, process)
+
+    report(0.45, "solids")
+    # each tile its own solid, so the union resolves (and measures) any overlap in the layout
+    prisms = [manifold3d.Manifold.hull_points(corners) for corners in geom.flat_vertices]
+    bare = manifold3d.Manifold.batch_boolean(prisms, manifold3d.OpType.Add)
+    prism_total = float(prism_volumes(geom.flat_vertices, geom.orientation).sum())
+    flat_overlap = max(prism_total - bare.volume(), 0.0)
+    has_connectors = len(conns.faces) > 0
+    strips = extrude_between(polygons_section(conns.strips), *band.connector_mm) if has_connectors else manifold3d.Manifold()
+    slots = extrude_between(polygons_section(conns.slots), *band.slot_mm) if has_connectors else manifold3d.Manifold()
+    cuts = manifold3d.Manifold.batch_boolean([slots, strips, locks.notch_solid()], manifold3d.OpType.Add)
+    tiles = (bare + locks.tab_solid()) - cuts
+
+    report(0.7, "checks")
+    clearance = _clearance_violation(tiles, conns, band) if has_connectors else 0.0
+    face_error, penetration, folded_overlap = folded_checks(geom, link_faces)
+    valid = all(
+        solid.status() == manifold3d.Error.NoError for solid in (tiles, strips)
+    ) and not tiles.is_empty()
+    lo, hi = _bounds_xy([tiles, strips])
+    usable = _usable_area(printer)
+    fits = _fits(lo, hi, printer)
+    if require_fit and not fits:
+        raise PlateError(_misfit_message(hi - lo, printer, usable))
+
+    metrics = PlateMetrics(
+        tiles=len(geom.flat_vertices),
+        connectors=len(conns.faces),
+        interlocks=int(np.isin(locks.status, (FULL, SHORTENED)).sum()),
+        interlocks_shortened=int((locks.status == SHORTENED).sum()),
+        interlocks_skipped=int((locks.status == SKIPPED).sum()),
+        tile_volume_mm3=round(tiles.volume(), 3),
+        connector_volume_mm3=round(strips.volume(), 3),
+        bbox_mm=[round(float(v), 3) for v in (*lo, *hi)],
+        size_mm=[round(float(v), 3) for v in hi - lo],
+        bed_mm=[printer.bed_x_mm, printer.bed_y_mm],
+        fits_bed=fits,
+        rotation_deg=rotation_deg,
+        thickness_mm=geom.thickness_mm,
+        connector_band_mm=list(band.connector_mm),
+        slot_mm=list(band.slot_mm),
+        max_bevel_deg=round(float(np.degrees(np.arctan(np.abs(geom.bevel_slopes).max(initial=0.0)))), 3),
+        congruence_error_mm=geom.congruence_error_mm,
+        flat_overlap_mm3=round(flat_overlap, 6),
+        clearance_violation_mm3=round(clearance, 6),
+        folded_face_error_mm=face_error,
+        folded_penetration_mm=penetration,
+        folded_overlap_mm3=round(folded_overlap, 6),
+        valid=valid,
+        seconds=round(time.perf_counter() - started, 3),
+    )
+    report(1.0, f"{metrics.tiles} tiles, {metrics.connectors} connectors")
+    return Plate(
+        tiles=tiles,
+        connectors=strips,
+        connector_axes=conns.axes,
+        connector_band_mm=band.connector_mm,
+        thickness_mm=geom.thickness_mm,
+        metrics=metrics,
+        geometry=geom,
+        connector_geometry=conns,
+        interlocks=locks,
+        band=band,
+    )
+
+
+def fold_tiles(plate_or_layout, profile=None):
+    """The folded preview: every bare tile (no slots or interlocks) at its 3D target position.
+
+    Input: a :class:`Plate`, or a Layout with the ``profile`` whose tile thickness to use.
+    Output: a ``trimesh.Trimesh`` in the target's coordinates (mm), one closed prism per tile.
+    Example: ``fold_tiles(plate).export("folded.stl")``."""
+    import trimesh
+
+    if isinstance(plate_or_layout, Plate):
+        geom = plate_or_layout.geometry
+    else:
+        if profile is None:
+            raise PlateError("fold_tiles: a layout needs the profile whose tile thickness to use")
+        layout = plate_or_layout
+        link_faces, link_verts, _ = layout.linkage_arrays()
+        geom = tile_geometry(
+            layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts,
+            profile.process.tile_thickness_mm,
+        )
+    faces = prism_faces(len(geom.folded_vertices), geom.orientation)
+    return trimesh.Trimesh(geom.folded_vertices.reshape(-1, 3), faces, process=False)
+
+
+def folded_checks(geom: TileGeometry, link_faces: np.ndarray) -> tuple[float, float, float]:
+    """Folded fit of the tiles, in mm and mm^3.
+
+    Returns (side-face mismatch, neighbour penetration, overlap volume): the largest distance from
+    a corner of tile f's side face on a linkage to the matching (top or bottom) edge line of tile
+    g's side face (0 when the faces are flush); the deepest any corner of g lies inside f's side
+    plane (0: the shared plane separates them, so neighbours cannot interpenetrate); and the
+    volume shared by all folded tiles (neighbours and tiles meeting only at a vertex).
+    Example: ``folded_checks(plate.geometry, layout.linkage_arrays()[0])`` is about (1e-12, 0, 0.1)."""
+    import manifold3d
+
+    error = penetration = 0.0
+    if len(link_faces):
+        f, g = link_faces[:, 0], link_faces[:, 1]
+        edge_f = np.argmax(geom.neighbours[f] == g[:, None], axis=1)
+        edge_g = np.argmax(geom.neighbours[g] == f[:, None], axis=1)
+        corners_f, corners_g = geom.folded_vertices[f], geom.folded_vertices[g]
+        rows = np.arange(len(f))[:, None]
+        for level in (0, 3):  # bottom corners, then top corners
+            pf = corners_f[rows, level + np.stack([edge_f, (edge_f + 1) % 3], axis=1)]
+            qa, qb = corners_g[rows[:, 0], level + edge_g], corners_g[rows[:, 0], level + (edge_g + 1) % 3]
+            direction = (qb - qa) / np.linalg.norm(qb - qa, axis=1, keepdims=True)
+            rel = pf - qa[:, None]
+            along = np.einsum("lkj,lj->lk", rel, direction)
+            error = max(error, float(np.linalg.norm(rel - along[..., None] * direction[:, None], axis=2).max()))
+        a, b = corners_f[rows[:, 0], edge_f], corners_f[rows[:, 0], (edge_f + 1) % 3]
+        normal = np.cross(b - a, corners_f[rows[:, 0], edge_f + 3] - a)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        normal *= np.sign(np.einsum("lj,lj->l", a - corners_f.mean(axis=1), normal))[:, None]  # outward of f
+        depth = -np.einsum("lkj,lj->lk", corners_g - a[:, None], normal)
+        penetration = max(float(depth.max()), 0.0)
+    prisms = [manifold3d.Manifold.hull_points(corners) for corners in geom.folded_vertices]
+    union = manifold3d.Manifold.batch_boolean(prisms, manifold3d.OpType.Add)
+    total = float(prism_volumes(geom.folded_vertices, geom.orientation).sum())
+    return error, penetration, max(total - union.volume(), 0.0)
+
+
+def save_plate(plate: Plate, path: str | os.PathLike) -> None:
+    """Write the plate as ``.3mf`` (two objects named ``tiles`` and ``connectors``, so slicers can
+    give them different layer heights) or ``.stl`` (both in one mesh), atomically.
+
+    Raises PlateError for another extension. Example: ``save_plate(plate, "plate.3mf")``."""
+    import trimesh
+
+    target = Path(path)
+    suffix = target.suffix.lower()
+    if suffix not in (".3mf", ".stl"):
+        raise PlateError(f"{target}: unknown plate format '{target.suffix}'; use .3mf or .stl")
+    meshes = {"tiles": _to_trimesh(plate.tiles), "connectors": _to_trimesh(plate.connectors)}
+    with atomic_path(target) as tmp:
+        if suffix == ".3mf":
+            scene = trimesh.Scene()
+            for name, mesh in meshes.items():
+                scene.add_geometry(mesh, geom_name=name, node_name=name)
+            data = scene.export(file_type="3mf")
+        else:
+            data = trimesh.util.concatenate(list(meshes.values())).export(file_type="stl")
+        tmp.write_bytes(data)
+
+
+def _to_trimesh(solid):
+    import trimesh
+
+    mesh = solid.to_mesh64()
+    return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts), process=False)
+
+
+def _clearance_violation(tiles, conns, band) -> float:
+    """Tile volume (mm^3) within the clearance of a connector's free part (0 when they are free)."""
+    s = conns.clearance_mm * _CLEARANCE_CHECK
+    axes = conns.axes
+    direction = (axes[:, 1] - axes[:, 0]) / conns.lengths_mm[:, None]
+    start = axes[:, 0] + conns.anchor_length_mm * direction
+    end = axes[:, 1] - conns.anchor_length_mm * direction
+    grown = rectangles(start, end, conns.width_mm / 2.0 + s)
+    z0, z1 = band.connector_mm
+    envelope = extrude_between(polygons_section(grown), z0 - s, z1 + s)
+    return float((envelope ^ tiles).volume())
+
+
+def _usable_area(printer) -> np.ndarray:
+    return np.array([printer.bed_x_mm, printer.bed_y_mm]) - 2 * printer.bed_margin_mm
+
+
+def _bounds_xy(solids) -> tuple[np.ndarray, np.ndarray]:
+    boxes = np.array([s.bounding_box() for s in solids if not s.is_empty()])
+    return boxes[:, :2].min(axis=0), boxes[:, 3:5].max(axis=0)
+
+
+def _fits(lo: np.ndarray, hi: np.ndarray, printer, tolerance: float = 1e-6) -> bool:
+    margin = printer.bed_margin_mm
+    if printer.bed_shape == "circular":
+        centre = np.array([printer.bed_x_mm, printer.bed_y_mm]) / 2.0
+        corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+        return bool(np.linalg.norm(corners - centre, axis=1).max() <= printer.bed_x_mm / 2.0 - margin + tolerance)
+    bed = np.array([printer.bed_x_mm, printer.bed_y_mm])
+    return bool(np.all(lo >= margin - tolerance) and np.all(hi <= bed - margin + tolerance))
+
+
+def _place_on_bed(geom: TileGeometry, printer, require_fit: bool) -> tuple[float, TileGeometry]:
+    """Rotate (if that is what makes it fit) and centre the tiles on the bed."""
+    points = geom.flat_vertices[..., :2].reshape(-1, 2)
+    usable = _usable_area(printer)
+    angles = np.radians(np.arange(0.0, 180.0, _ANGLE_STEP_DEG))
+    c, s = np.cos(angles), np.sin(angles)
+    x = points[:, 0][None] * c[:, None] - points[:, 1][None] * s[:, None]
+    y = points[:, 0][None] * s[:, None] + points[:, 1][None] * c[:, None]
+    size = np.stack([x.max(axis=1) - x.min(axis=1), y.max(axis=1) - y.min(axis=1)], axis=1)
+    if printer.bed_shape == "circular":
+        overflow = np.linalg.norm(size, axis=1) - min(usable)
+    else:
+        overflow = (size - usable).max(axis=1)
+    best = 0 if overflow[0] <= 0 else int(np.argmin(overflow))
+    if require_fit and overflow[best] > 0:
+        raise PlateError(_misfit_message(size[best], printer, usable))
+    rotation = np.array([[c[best], -s[best]], [s[best], c[best]]])
+    rotated = points @ rotation.T
+    centre = (rotated.min(axis=0) + rotated.max(axis=0)) / 2.0
+    offset = np.array([printer.bed_x_mm, printer.bed_y_mm]) / 2.0 - centre
+    return float(np.degrees(angles[best])), geom.moved(rotation, offset)
+
+
+def _misfit_message(size: np.ndarray, printer, usable: np.ndarray) -> str:
+    if printer.bed_shape == "circular":
+        over = float(np.linalg.norm(size) - min(usable))
+        area = f"a {min(usable):.1f} mm circle"
+    else:
+        over = float((size - usable).max())
+        area = f"{usable[0]:.1f} x {usable[1]:.1f} mm"
+    return (
+        f"plate is {size[0]:.1f} x {size[1]:.1f} mm, {over:.1f} mm too large for printer '{printer.name}' "
+        f"(printable area {area}: bed {printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm less "
+        f"{printer.bed_margin_mm:g} mm margins, any rotation); scale the mesh down (--size) or use a bigger printer"
+    )
