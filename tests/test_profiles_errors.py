@@ -219,3 +219,18 @@ def test_missing_profiles_dir(cli, tmp_path):
 def test_options_that_only_apply_to_presets(cli):
     line = _fails(cli, "profiles", "show", "mk4", "--temperature", "75")
     assert "'mk4' is a printer profile" in line
+
+
+def test_circular_beds_are_centred_on_the_origin():
+    data = load_printer("generic-marlin").model_dump()
+    data.update(bed_shape="circular", bed_x_mm=180.0, bed_y_mm=180.0, start_gcode="G28\nG1 X-85 Y0 Z0.3 F3000\nM82\n", end_gcode="M104 S0\n")
+    assert PrinterProfile.model_validate(data).bed_shape == "circular"  # -85 is on a 180 mm round bed
+    data["start_gcode"] = "G28\nG1 X-95 Y0 Z0.3 F3000\nM82\n"
+    with pytest.raises(ValueError, match=r"X-95 is outside the printer \(allowed X -90-90 mm\)"):
+        PrinterProfile.model_validate(data)
+
+
+def test_relative_moves_are_not_checked_against_the_bed():
+    data = load_printer("ender3").model_dump()
+    data["end_gcode"] = "G91\nG1 Z-5 F600\nG90\nG1 X0 Y220\n"  # 5 mm down, relative: fine
+    assert PrinterProfile.model_validate(data).end_gcode == data["end_gcode"]

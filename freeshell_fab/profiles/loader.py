@@ -26,7 +26,7 @@ file, the field and the allowed range.
 
 Example
 -------
->>> profile = resolve_profile("x1-pla", overrides=["process.tile_layer_height_mm=0.3"], temperature_c=80)
+>>> profile = resolve_profile("x1-pla", overrides=["process.tile_layer_height_mm=0.3", "process.connector_thickness_mm=0.6"], temperature_c=80)
 >>> profile.shrink_rate(), profile.sources["process.tile_layer_height_mm"]
 (0.18, '--set')
 """
@@ -277,7 +277,7 @@ def _parse_override(item: str, fields: dict[str, list[str]]) -> tuple[str, str, 
     key, sep, raw = item.partition("=")
     key = key.strip()
     if not sep or not raw.strip():
-        raise ProfileError(f"--set {item!r}: expected section.field=value, e.g. process.tile_layer_height_mm=0.3")
+        raise ProfileError(f"--set {item!r}: expected section.field=value, e.g. process.tile_speed_mm_s=120")
     section, dot, rest = key.partition(".")
     if section not in SECTIONS or not dot:
         close = difflib.get_close_matches(section, SECTIONS, n=1)

@@ -56,10 +56,14 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
 
-def _template_moves_outside(template: str, bed_x: float, bed_y: float, max_z: float) -> str | None:
-    """Why an absolute G0/G1 move of a template leaves the build volume (bed 0..bed_x, 0..bed_y, z up
-    to max_z, all mm), or None. Relative (G91) moves and placeholder values are not checked."""
-    limits = {"X": bed_x, "Y": bed_y, "Z": max_z}
+def _template_moves_outside(template: str, bed_x: float, bed_y: float, max_z: float, circular: bool) -> str | None:
+    """Why an absolute G0/G1 move of a template leaves the build volume, or None. A rectangular bed
+    spans 0..bed_x, 0..bed_y; a circular one (diameter bed_x) is centred on the origin; z 0..max_z
+    (all mm). Relative (G91) moves and placeholder values are not checked."""
+    if circular:
+        limits = {"X": (-bed_x / 2, bed_x / 2), "Y": (-bed_x / 2, bed_x / 2), "Z": (0.0, max_z)}
+    else:
+        limits = {"X": (0.0, bed_x), "Y": (0.0, bed_y), "Z": (0.0, max_z)}
     absolute = True
     for number, line in enumerate(template.strip("\n").splitlines(), start=1):
         words = line.split(";")[0].split()
@@ -77,10 +81,11 @@ def _template_moves_outside(template: str, bed_x: float, bed_y: float, max_z: fl
                     coordinate = float(value)
                 except ValueError:  # a {placeholder}
                     continue
-                if not 0.0 <= coordinate <= limits[axis]:
+                lo, hi = limits[axis]
+                if not lo <= coordinate <= hi:
                     return (
                         f"line {number} '{line.split(';')[0].strip()}': {axis}{value} is outside the printer "
-                        f"(allowed {axis} 0-{limits[axis]:g} mm)"
+                        f"(allowed {axis} {lo:g}-{hi:g} mm)"
                     )
     return None
 
@@ -139,7 +144,9 @@ class PrinterProfile(_Strict):
         # Mode the job itself runs in: the writer emits E values in relative_e's convention, so the
         # start code must leave the extruder in that mode.
         for field in ("start_gcode", "end_gcode"):
-            problem = _template_moves_outside(getattr(self, field), self.bed_x_mm, self.bed_y_mm, self.max_z_mm)
+            problem = _template_moves_outside(
+                getattr(self, field), self.bed_x_mm, self.bed_y_mm, self.max_z_mm, self.bed_shape == "circular"
+            )
             if problem:
                 raise ValueError(f"{field} {problem}")
         modes = [w for line in self.start_gcode.splitlines() for w in line.split(";")[0].split()[:1] if w in ("M82", "M83")]
