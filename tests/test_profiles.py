@@ -283,3 +283,12 @@ def test_save_material_is_atomic_and_checks_the_name(tmp_path):
         save_material(material, tmp_path / "pla.json")
     save_material(material, tmp_path / "pla.toml")
     assert [p.name for p in tmp_path.iterdir()] == ["pla.toml"]  # no temporary left behind
+
+
+def test_set_one_shrink_rate_point_by_temperature():
+    profile = resolve_profile("x1-pla", overrides=["material.shrink_rate.77.5=0.17", "material.shrink_rate.75.0=0.15"])
+    assert profile.material.shrink_rate == {70.0: 0.10, 75.0: 0.15, 77.5: 0.17, 80.0: 0.18}
+    assert resolve_profile("x1-pla", overrides=["material.shrink_rate.77.5=0.17"], temperature_c=76.25).shrink_rate() \
+        == pytest.approx((0.14 + 0.17) / 2)
+    with pytest.raises(ProfileError, match="the key after shrink_rate is a bath temperature"):
+        resolve_profile("x1-pla", overrides=["material.shrink_rate.hot=0.3"])

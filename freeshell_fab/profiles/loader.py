@@ -379,9 +379,13 @@ def resolve_profile(
 
     for item in overrides:
         section, field, sub, value = _parse_override(item, fields)
-        if sub is not None:
-            rates = dict(data[section].get(field, {}))
-            rates[sub] = value
+        if sub is not None:  # one measured point of material.shrink_rate, keyed by its temperature
+            try:
+                rates = {float(t): r for t, r in dict(data[section].get(field, {})).items()}
+                rates[float(sub)] = value
+            except ValueError:
+                raise ProfileError(f"--set {item.partition('=')[0]}: the key after shrink_rate is a bath "
+                                   f"temperature in C, e.g. material.shrink_rate.77.5=0.17") from None
             value = rates
         data[section][field] = value
         sources[f"{section}.{field}"] = "--set"
