@@ -1,0 +1,161 @@
+"""``freeshell-fab flatten``: target mesh -> ``layout.json`` (and an SVG picture of it).
+
+Prepares the mesh (scale, remesh), flattens it with the profile's material rate at the bath
+temperature, writes the layout, prints the metrics as a table (or JSON with ``--json``). A
+``layout.json`` given instead of a mesh is not flattened again: its metrics are printed and
+``--svg`` draws it.
+
+If some retained linkage still needs more shrink than the material gives (or tiles overlap), the
+layout is written anyway, for inspection, and the command exits 2 with a one-line message.
+
+Example
+-------
+$ freeshell-fab flatten mask.obj --profile x1-pla --faces 241 -o mask.layout.json --svg mask.svg
+$ freeshell-fab flatten mask.layout.json --svg mask.svg --json
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from freeshell_fab.cli.options import (
+    DEFAULT_PRESET,
+    EdgeOpt,
+    FacesOpt,
+    JsonOpt,
+    MaterialOpt,
+    NoRemeshOpt,
+    PrinterOpt,
+    ProfileOpt,
+    ProfilesDirOpt,
+    ScaleOpt,
+    SetOpt,
+    SizeOpt,
+    TemperatureOpt,
+    mesh_options,
+    profile_from_options,
+)
+
+#: metrics shown in the table, with their labels and formats
+_ROWS = [
+    ("faces", "tiles", "{}"),
+    ("linkages", "linkages", "{}"),
+    ("retained", "connectors (retained)", "{}"),
+    ("cut", "cut linkages", "{}"),
+    ("mean_gap_mm", "mean gap (mm)", "{:.3f}"),
+    ("min_gap_mm", "min gap (mm)", "{:.3f}"),
+    ("max_gap_mm", "max gap (mm)", "{:.3f}"),
+    ("required_shrink_min", "required shrink min", "{:.4f}"),
+    ("required_shrink_mean", "required shrink mean", "{:.4f}"),
+    ("required_shrink_max", "required shrink max", "{:.4f}"),
+    ("shrink_violations", "linkages beyond the rate", "{}"),
+    ("max_congruence_error_mm", "max congruence error (mm)", "{:.2e}"),
+    ("overlapping_pairs", "overlapping tile pairs", "{}"),
+    ("connected", "connected", "{}"),
+    ("bevel_violations", "bevel clearance violations", "{}"),
+    ("seconds", "flattening time (s)", "{:.3f}"),
+]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``flatten`` command to the app."""
+    app.command("flatten")(flatten_command)
+
+
+def _print_table(layout, source: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    params, metrics = layout.params, layout.metrics
+    table = Table(title=f"{source.name}: shrink rate {params.get('shrink_rate', 0):.3f}, "
+                        f"target gap {params.get('target_gap_mm', 0):.3f} mm")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, label, fmt in _ROWS:
+        if key in metrics:
+            table.add_row(label, fmt.format(metrics[key]))
+    Console().print(table)
+
+
+def flatten_command(
+    source: Annotated[Path, typer.Argument(metavar="MESH|LAYOUT.json", help="Target shell (OBJ, STL, PLY, OFF, 3MF), or a layout.json to report on and draw.")],
+    output: Annotated[Optional[Path], typer.Option("--output", "-o", metavar="LAYOUT.json", help="Where to write the layout (required for a mesh).")] = None,
+    svg: Annotated[Optional[Path], typer.Option("--svg", metavar="FILE.svg", help="Also draw the layout: tiles, connectors coloured by required shrink, cut linkages dashed.")] = None,
+    shrink_rate: Annotated[Optional[float], typer.Option("--shrink-rate", metavar="R", help="Connector shrink rate to design for (default: the material's at the bath temperature).")] = None,
+    cutting_rate: Annotated[Optional[float], typer.Option("--cutting-rate", metavar="C", help="Auto-cutting rate c in [0, 1] (default: the process profile's, 0.1).")] = None,
+    size: SizeOpt = None,
+    scale: ScaleOpt = None,
+    edge: EdgeOpt = None,
+    faces: FacesOpt = None,
+    no_remesh: NoRemeshOpt = False,
+    profile: ProfileOpt = DEFAULT_PRESET,
+    printer: PrinterOpt = None,
+    material: MaterialOpt = None,
+    set_: SetOpt = None,
+    profiles_dir: ProfilesDirOpt = None,
+    temperature: TemperatureOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Flatten a curved mesh into rigid tiles joined by shrinking connectors: writes layout.json."""
+    from freeshell_fab.errors import LayoutError, MeshError, ProfileError
+
+    is_layout = source.suffix.lower() == ".json"
+    if not source.is_file():
+        raise (LayoutError if is_layout else MeshError)(f"{source}: no such file")
+    if shrink_rate is not None and not 0.0 < shrink_rate < 1.0:
+        raise ProfileError(f"--shrink-rate {shrink_rate:g} is outside 0 < R < 1")
+    if cutting_rate is not None and not 0.0 <= cutting_rate <= 1.0:
+        raise ProfileError(f"--cutting-rate {cutting_rate:g} is outside 0 <= C <= 1")
+    if svg is not None and svg.suffix.lower() != ".svg":
+        raise LayoutError(f"{svg}: --svg needs a .svg file name")
+
+    if is_layout:
+        from freeshell_fab.layout import load_layout
+
+        layout = load_layout(source)
+    else:
+        if output is None:
+            raise LayoutError(f"{source}: flattening a mesh needs --output/-o LAYOUT.json")
+        if output.suffix.lower() != ".json":
+            raise LayoutError(f"{output}: the layout is JSON; name it *.json")
+        from freeshell_fab.cli.progress import stage_progress
+        from freeshell_fab.flatten import flatten_mesh
+        from freeshell_fab.layout import save_layout
+        from freeshell_fab.mesh import prepare_mesh
+
+        resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
+        rate = resolved.shrink_rate() if shrink_rate is None else shrink_rate
+        if not 0.0 < rate < 1.0:
+            raise ProfileError(f"profile '{resolved.name}': usable shrink rate {rate:g} is not above 0")
+        with stage_progress("Mesh") as report:
+            prepared = prepare_mesh(source, mesh_options(size, scale, edge, faces, no_remesh))
+            report(1.0, f"{prepared.stats.faces} faces")
+        with stage_progress("Flattening") as report:
+            layout = flatten_mesh(prepared, resolved, shrink_rate=rate, cutting_rate=cutting_rate, progress=report)
+        save_layout(layout, output)
+
+    if svg is not None:
+        from freeshell_fab.flatten.svg import save_layout_svg
+
+        save_layout_svg(layout, svg)
+    if json_:
+        typer.echo(json.dumps({"output": str(output or source), "svg": str(svg) if svg else None,
+                               "params": layout.params, "metrics": layout.metrics}, indent=1))
+    else:
+        _print_table(layout, source)
+
+    metrics = layout.metrics
+    problems = []
+    if metrics.get("shrink_violations", 0):
+        problems.append(f"{metrics['shrink_violations']} retained linkages need a shrink outside 0..{layout.params.get('shrink_rate', 0):.3f}")
+    if metrics.get("overlapping_pairs", 0):
+        problems.append(f"{metrics['overlapping_pairs']} tile pairs overlap")
+    if metrics and not metrics.get("connected", True):
+        problems.append("the tile graph is disconnected")
+    if problems:
+        where = f"written to {output}" if output is not None and not is_layout else f"in {source}"
+        raise LayoutError(f"{'; '.join(problems)} (layout {where}); try a finer --edge, a higher --temperature or a larger --cutting-rate")
