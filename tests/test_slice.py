@@ -106,3 +106,209 @@ def synthetic_plate(profile, tiles: int = 6):
         connector_band_mm=band,
         thickness_mm=t,
     )
+
+
+def inside(points: np.ndarray, loops: list[np.ndarray]) -> np.ndarray:
+    """Even-odd point-in-polygon of ``points`` (n, 2) against closed ``loops``, vectorised."""
+    result = np.zeros(len(points), dtype=bool)
+    x, y = points[:, 0:1], points[:, 1:2]
+    for loop in loops:
+        a, b = loop, np.roll(loop, -1, axis=0)
+        crosses = (a[:, 1] > y) != (b[:, 1] > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+        result ^= (np.count_nonzero(crosses & (x < x_at), axis=1) % 2).astype(bool)
+    return result
+
+
+def path_samples(points: np.ndarray, closed: bool, step: float = 0.1) -> np.ndarray:
+    """Points every ``step`` mm along a path (vertices included)."""
+    pts = np.vstack([points, points[:1]]) if closed else points
+    out = [pts]
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = int(np.hypot(*(b - a)) / step)
+        if n > 1:
+            out.append(a + (b - a) * np.linspace(0, 1, n)[:, None])
+    return np.vstack(out)
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return make_profile("x1-pla")
+
+
+@pytest.fixture(scope="module")
+def plate(profile):
+    return synthetic_plate(profile)
+
+
+@pytest.fixture(scope="module")
+def toolpaths(plate, profile):
+    from freeshell_fab.slicer import slice_plate
+
+    return slice_plate(plate, profile)
+
+
+# ---------------------------------------------------------------------------- flow and layer plan
+
+
+def test_flow_model_matches_the_rounded_rectangle_figures():
+    assert bead_area_mm2(0.45, 0.06) == pytest.approx(0.0262, abs=5e-5)
+    assert bead_area_mm2(0.45, 0.30) == pytest.approx(0.1157, abs=5e-5)
+    assert e_per_mm(0.45, 0.06, 1.75) == pytest.approx(0.0109, abs=5e-5)
+    assert e_per_mm(0.45, 0.30, 1.75) == pytest.approx(0.0481, abs=5e-5)
+    # area = spacing x height: beads spaced s fill a region's volume exactly
+    assert bead_area_mm2(0.45, 0.24) == pytest.approx(line_spacing_mm(0.45, 0.24) * 0.24)
+
+
+@pytest.mark.parametrize("strip", [1.6, 2.2, 3.0])
+def test_adapted_width_fills_the_strip_exactly(strip):
+    w, k = width_filling_strip(strip, 0.45, 0.06, 0.3)
+    s = line_spacing_mm(w, 0.06)
+    assert (w - s) + 2 * k * s == pytest.approx(strip)
+    assert abs(w - 0.45) <= 0.45 * 0.25
+
+
+def test_layer_plan_merges_fine_and_coarse_layers():
+    plan = plan_layers(2.4, (0.96, 1.44), tile_mm=0.24, fine_mm=0.06, first_mm=0.24)
+    tiles = [l for l in plan if l.kind == "tile"]
+    fine = [l for l in plan if l.kind == "connector"]
+    assert [round(l.height_mm, 6) for l in tiles] == [0.24] * 10
+    assert [round(l.height_mm, 6) for l in fine] == [0.06] * 8
+    assert all(0.96 < l.mid_mm < 1.44 for l in fine)
+    assert [l.kind for l in plan[3:14]] == ["tile"] + ["connector"] * 4 + ["tile"] + ["connector"] * 4 + ["tile"]
+    tops = [l.z_mm for l in plan]
+    assert tops == sorted(tops)
+    # both stacks end on the band's boundaries
+    assert fine[-1].z_mm == pytest.approx(1.44) and any(abs(l.z_mm - 1.44) < 1e-9 for l in tiles)
+
+
+def test_layer_plan_with_coarse_030_and_thicker_first_layer():
+    plan = plan_layers(2.4, (0.9, 1.5), tile_mm=0.3, fine_mm=0.06, first_mm=0.3)
+    assert [round(l.height_mm, 6) for l in plan if l.kind == "tile"] == [0.3] * 8
+    assert sum(l.kind == "connector" for l in plan) == 10
+
+
+def test_layer_plan_rejects_a_band_outside_the_plate():
+    with pytest.raises(SliceError, match="connector band"):
+        plan_layers(2.4, (2.0, 2.6), 0.24, 0.06, 0.24)
+    with pytest.raises(SliceError, match="first_layer_height_mm"):
+        plan_layers(2.4, (0.2, 0.68), 0.24, 0.06, 0.3)
+
+
+# ---------------------------------------------------------------------------- toolpaths
+
+
+def test_every_extrusion_lies_in_its_sliced_region(toolpaths):
+    from freeshell_fab.slicer.paths import to_loops
+
+    half = toolpaths.line_width_mm / 2
+    for layer in toolpaths.layers:
+        # centre lines may reach the region's boundary; nothing beyond half a bead
+        grown = to_loops(layer.region.offset(half * 0.999, __import__("manifold3d").JoinType.Round))
+        tight = to_loops(layer.region.offset(1e-3, __import__("manifold3d").JoinType.Round))
+        for path in layer.paths():
+            samples = path_samples(path.points, path.closed)
+            assert inside(samples, grown).all(), f"layer {layer.index} {path.kind} leaves its region"
+            assert inside(samples, tight).all(), f"layer {layer.index} {path.kind} centre line outside"
+
+
+def test_tiles_and_connectors_print_in_their_own_layers(toolpaths, profile):
+    band = toolpaths.connector_band_mm
+    for layer in toolpaths.layers:
+        kinds = {p.kind for p in layer.paths()}
+        if layer.kind == "connector":
+            assert kinds == {"connector"}
+            assert layer.height_mm == pytest.approx(profile.process.connector_layer_height_mm)
+            assert band[0] < layer.z_mm <= band[1] + 1e-9
+        else:
+            assert kinds <= {"perimeter", "infill"} and "perimeter" in kinds
+            assert layer.height_mm == pytest.approx(profile.process.tile_layer_height_mm)
+    speeds = {p.speed_mm_s for l in toolpaths.layers if l.kind == "connector" for p in l.paths()}
+    assert speeds == {profile.process.connector_speed_mm_s}
+    first = {p.speed_mm_s for p in toolpaths.layers[0].paths()}
+    assert first == {profile.process.first_layer_speed_mm_s}
+
+
+def test_connector_passes_run_along_their_connector_axis(toolpaths, profile):
+    axes = toolpaths.connector_axes
+    directions = (axes[:, 1] - axes[:, 0]) / np.linalg.norm(axes[:, 1] - axes[:, 0], axis=1)[:, None]
+    long_passes = 0
+    for layer in toolpaths.layers:
+        for path in layer.paths():
+            if path.kind != "connector":
+                continue
+            pts = np.vstack([path.points, path.points[:1]])
+            for a, b in zip(pts[:-1], pts[1:]):
+                length = np.hypot(*(b - a))
+                if length <= profile.process.connector_width_mm * 1.5:
+                    continue  # loop ends across the strip
+                mid = (a + b) / 2
+                # the axis this pass belongs to: nearest axis segment
+                t = np.clip(np.einsum("kj,kj->k", mid - axes[:, 0], directions), 0,
+                            np.linalg.norm(axes[:, 1] - axes[:, 0], axis=1))
+                nearest = np.argmin(np.linalg.norm(axes[:, 0] + directions * t[:, None] - mid, axis=1))
+                cos = abs(np.dot((b - a) / length, directions[nearest]))
+                assert math.degrees(math.acos(min(cos, 1.0))) < 3.0
+                long_passes += 1
+    assert long_passes >= 2 * len(axes) * 8  # every strip, every fine layer, two sides of a loop
+
+
+def test_extruded_volume_matches_the_plate_solid(toolpaths):
+    from freeshell_fab.slicer.flow import bead_area_mm2
+
+    volume = 0.0
+    for layer in toolpaths.layers:
+        for path in layer.paths():
+            pts = np.vstack([path.points, path.points[:1]]) if path.closed else path.points
+            volume += np.hypot(*np.diff(pts, axis=0).T).sum() * bead_area_mm2(path.width_mm, layer.height_mm)
+    assert volume == pytest.approx(toolpaths.solid_volume_mm3, rel=0.05)
+
+
+def test_connector_volume_matches_the_connector_solid(plate, toolpaths):
+    from freeshell_fab.slicer.flow import bead_area_mm2
+
+    volume = sum(
+        np.hypot(*np.diff(np.vstack([p.points, p.points[:1]]), axis=0).T).sum() * bead_area_mm2(p.width_mm, l.height_mm)
+        for l in toolpaths.layers if l.kind == "connector" for p in l.paths()
+    )
+    assert volume == pytest.approx(plate.connectors.volume(), rel=0.05)
+
+
+def test_islands_nearest_first_and_loops_start_near_the_previous_end(toolpaths):
+    position = None
+    for layer in toolpaths.layers:
+        centres = np.array([island.centre for island in layer.islands])
+        for i, island in enumerate(layer.islands):
+            if position is not None:
+                remaining = np.hypot(*(centres[i:] - position).T)
+                assert remaining[0] == pytest.approx(remaining.min())
+            for path in island.paths:
+                if position is not None and path.closed:
+                    distances = np.hypot(*(path.points - position).T)
+                    assert distances[0] == pytest.approx(distances.min())
+                position = path.points[0] if path.closed else path.points[-1]
+
+
+def test_infill_alternates_plus_minus_45_degrees(toolpaths):
+    angles = []
+    for layer in toolpaths.layers:
+        if layer.kind != "tile":
+            continue
+        lines = [p.points for p in layer.paths() if p.kind == "infill"]
+        d = np.array([l[1] - l[0] for l in lines])
+        a = np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 180
+        assert np.ptp(a) < 1e-6
+        angles.append(round(float(a[0])))
+    assert angles == [45 if i % 2 == 0 else 135 for i in range(len(angles))]
+
+
+def test_an_empty_plate_is_refused(profile):
+    import manifold3d as m3d
+
+    from freeshell_fab.slicer import slice_plate
+
+    empty = SimpleNamespace(tiles=m3d.Manifold(), connectors=m3d.Manifold(), connector_axes=np.zeros((0, 2, 2)),
+                            connector_band_mm=(0.96, 1.44), thickness_mm=2.4)
+    with pytest.raises(SliceError, match="no tiles"):
+        slice_plate(empty, profile)

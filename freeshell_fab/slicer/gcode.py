@@ -183,8 +183,10 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         if not retracted and r_len > 0 and position is not None:
             out.append(f"G1 {e_word(-r_len)} {retract_f}")
             retracted, retracts = True, retracts + 1
-        out.append(f"G1 Z{layer.z_mm + (hop if position is not None else 0.0):.3f} {travel_f}")
-        hopped = position is not None
+        if position is not None:
+            out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
+        # above the layer: lifted here, or wherever the start template left the nozzle
+        hopped = True
         kind = None
         for path in layer.paths():
             points = np.vstack([path.points, path.points[:1]]) if path.closed else path.points

@@ -1,7 +1,7 @@
 """A G-code reader for our own programs: the moves with XYZ, E, F, the viewer TYPE and the layer.
 
 Used by ``preview`` and the tests. Understands G0/G1 (absolute XYZ; G90 only), M82/M83 (absolute /
-relative E), G92 E (E reset), ``;TYPE:`` and ``;LAYER_CHANGE`` comments. Each move row holds its
+relative E), G92 E (E reset), ``;TYPE:``, ``;LAYER_CHANGE`` and ``;END_GCODE`` comments. Each move row holds its
 start and end point, so extrusions and travels can be drawn and checked as segments.
 
 Example
@@ -28,8 +28,9 @@ _WORD = re.compile(r"([XYZEF])(-?\d*\.?\d+)")
 class Moves:
     """Every G0/G1 move: ``start`` and ``end`` (n, 3) xyz mm, ``e`` filament fed (mm, negative on a
     retract), ``e_abs`` the absolute E axis after the move as written (absolute mode only, else
-    NaN), ``f`` feed (mm/min), ``type`` index into ``types``, ``layer`` (0-based, -1 before the
-    first ``;LAYER_CHANGE``), ``line`` (1-based line number)."""
+    NaN), ``f`` feed (mm/min), ``type`` index into ``types``, ``layer`` (0-based; -1 in the start template, before
+    the first ``;LAYER_CHANGE``; -2 in the end template, after ``;END_GCODE``), ``line`` (1-based
+    line number)."""
 
     start: np.ndarray
     end: np.ndarray
@@ -80,6 +81,8 @@ def parse_gcode(text: str, name: str = "<gcode>") -> Moves:
                 type_index = types.index(name_)
             elif line.startswith(";LAYER_CHANGE"):
                 layer += 1
+            elif line.startswith(";END_GCODE"):
+                layer = -2
             continue
         code = line.split(";", 1)[0].strip()
         head = code.split(" ", 1)[0].upper()

@@ -141,18 +141,12 @@ def tile_island(region, width_mm: float, spacing_mm: float, perimeters: int, ang
     return island
 
 
-def connector_island(region, width_mm: float, height_mm: float, speed_mm_s: float) -> Island:
-    """Concentric loops of one connector strip ``region``, with the bead width (mm) adapted so the
-    loops fill the strip exactly; feed in mm/s."""
+def connector_island(region, strip_mm: float, width_mm: float, height_mm: float, speed_mm_s: float) -> Island:
+    """Concentric loops of one connector strip ``region`` of width ``strip_mm``, with the bead width
+    adapted from the nominal ``width_mm`` so the loops fill the strip exactly (mm); feed in mm/s."""
     from freeshell_fab.slicer.flow import line_spacing_mm, width_filling_strip
 
-    loops = to_loops(region)
-    area = region.area()
-    perimeter = sum(float(np.linalg.norm(np.roll(l, -1, 0) - l, axis=1).sum()) for l in loops)
-    # width of the rectangle with this area and perimeter (exact for a rectangular strip)
-    half = perimeter / 4.0
-    strip = half - math.sqrt(max(half * half - area, 0.0))
-    width, _ = width_filling_strip(strip, width_mm, height_mm, min_width_mm=0.75 * width_mm)
+    width, _ = width_filling_strip(strip_mm, width_mm, height_mm, min_width_mm=0.75 * width_mm)
     x0, y0, x1, y1 = region.bounds()
     island = Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
     spacing = line_spacing_mm(width, height_mm)
@@ -161,10 +155,11 @@ def connector_island(region, width_mm: float, height_mm: float, speed_mm_s: floa
     return island
 
 
-def split_connectors(region, axes: np.ndarray, strip_mm: float) -> list:
+def split_connectors(region, axes: np.ndarray, half_width_mm: float) -> list:
     """Split a connector layer ``region`` into one piece per connector axis (K, 2, 2) mm: the part
-    inside a rectangle along the axis, ``2 * strip_mm`` wide; where strips meet at a tile centroid the
-    earlier connector keeps the overlap. Parts outside every rectangle come last, as their own pieces.
+    inside the rectangle along the axis ``half_width_mm`` to each side; where strips meet at a tile
+    centroid the earlier connector keeps the overlap. Parts outside every rectangle come last, as
+    their own pieces.
     """
     from manifold3d import CrossSection
 
@@ -175,11 +170,9 @@ def split_connectors(region, axes: np.ndarray, strip_mm: float) -> list:
         length = float(np.hypot(*d))
         if length < 1e-9:
             continue
-        n = np.array([-d[1], d[0]]) / length * strip_mm
+        n = np.array([-d[1], d[0]]) / length * half_width_mm
         box = CrossSection([np.array([a - n, b - n, b + n, a + n])])
         piece = (region ^ box) - taken
-        if piece.is_empty():
-            continue
         taken = taken + box
         pieces += [p for p in piece.decompose() if p.area() > 1e-6]
     rest = region - taken

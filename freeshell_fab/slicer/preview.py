@@ -64,7 +64,7 @@ def render_svg(moves, layer: int | None = None, line_width_mm: float = 0.45, nam
     w, h = hi - lo
     legend = "".join(
         f'<text x="{lo[0] + 1:.2f}" y="{lo[1] + 3 + 3 * i:.2f}" font-size="2.5" fill="{c}">{k}</text>'
-        for i, (k, c) in enumerate(COLOURS.items())
+        for i, (k, c) in enumerate((k, COLOURS.get(k, OTHER_COLOUR)) for k in sorted(set(kinds[extrude])))
     )
     return (
         f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="{lo[0]:.3f} {lo[1]:.3f} {w:.3f} {h:.3f}" '

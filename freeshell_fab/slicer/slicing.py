@@ -156,9 +156,11 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None) -> Too
         if key not in cache:
             spacing = line_spacing_mm(width, planned.height_mm)
             if planned.kind == "connector":
-                pieces = split_connectors(region, axes, process.connector_width_mm)
+                # a little wider than the strip, so each rectangle holds its whole strip
+                pieces = split_connectors(region, axes, process.connector_width_mm / 2 + 0.05)
                 cache[key] = [
-                    connector_island(piece, width, planned.height_mm, process.connector_speed_mm_s)
+                    connector_island(piece, process.connector_width_mm, width, planned.height_mm,
+                                     process.connector_speed_mm_s)
                     for piece in pieces
                 ]
             else:

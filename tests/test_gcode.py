@@ -1,0 +1,308 @@
+"""G-code: parse our own programs back and check the physics, the bed, the E axis, the header,
+the Bambu archive and the CLI errors."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import struct
+import zipfile
+import zlib
+
+import numpy as np
+import pytest
+
+from freeshell_fab.errors import SliceError
+from freeshell_fab.slicer import parse_gcode, read_gcode, save_gcode, slice_plate, write_gcode
+from freeshell_fab.slicer.flow import filament_area_mm2
+from freeshell_fab.slicer.timing import trapezoid_seconds
+from test_slice import make_profile, synthetic_plate
+
+
+@pytest.fixture(scope="module", params=["x1-pla", "mk4-pla", "mk4-absolute"])
+def job(request):
+    """(profile, toolpaths, program, moves) for the Bambu X1, the MK4, and the MK4 in absolute E."""
+    name = request.param
+    profile = make_profile("mk4-pla", relative_e=False) if name == "mk4-absolute" else make_profile(name)
+    toolpaths = slice_plate(synthetic_plate(profile, tiles=8), profile)
+    program = write_gcode(toolpaths, profile)
+    return profile, toolpaths, program, parse_gcode(program.text)
+
+
+def plate_moves(moves):
+    """Moves after the start template (layers counted from the first ;LAYER_CHANGE)."""
+    return moves.layer >= 0
+
+
+def test_connector_moves_run_at_f6000_and_tiles_at_their_speed(job):
+    profile, _, _, moves = job
+    names = np.array(moves.type_names())
+    extrude = moves.extrusions()
+    connector = extrude & (names == "Connector")
+    assert connector.any()
+    assert set(moves.f[connector]) == {profile.process.connector_speed_mm_s * 60} == {6000.0}
+    tile = extrude & np.isin(names, ["Tile perimeter", "Tile infill"]) & (moves.layer > 0)
+    assert set(moves.f[tile]) == {profile.process.tile_speed_mm_s * 60}
+    first = extrude & (moves.layer == 0)
+    assert set(moves.f[first]) == {profile.process.first_layer_speed_mm_s * 60}
+
+
+def test_layer_heights_fine_in_connector_layers_coarse_in_tile_layers(job):
+    profile, toolpaths, program, moves = job
+    names = np.array(moves.type_names())
+    extrude = moves.extrusions()
+    heights = [float(h) for h in re.findall(r"^;HEIGHT:([\d.]+)", program.text, re.M)]
+    zs = [float(z) for z in re.findall(r"^;Z:([\d.]+)", program.text, re.M)]
+    assert len(heights) == len(zs) == program.stats.layers == len(toolpaths.layers)
+    for layer in range(program.stats.layers):
+        mask = extrude & (moves.layer == layer)
+        kinds = set(names[mask])
+        z = set(np.round(moves.end[mask, 2], 4))
+        assert z == {round(zs[layer], 4)}  # every extrusion of the layer at its nozzle height
+        expected = (profile.process.connector_layer_height_mm if kinds == {"Connector"}
+                    else profile.process.tile_layer_height_mm)
+        assert heights[layer] == pytest.approx(expected)
+    # the coarse stack and the fine stack each rise by their own layer height
+    tile_z = sorted({round(z, 4) for z, l in zip(zs, toolpaths.layers) if l.kind == "tile"})
+    fine_z = sorted({round(z, 4) for z, l in zip(zs, toolpaths.layers) if l.kind == "connector"})
+    assert np.allclose(np.diff(tile_z), profile.process.tile_layer_height_mm)
+    assert np.allclose(np.diff(fine_z), profile.process.connector_layer_height_mm)
+
+
+def test_extruded_volume_within_5_percent_of_the_plate_solid(job):
+    profile, toolpaths, program, moves = job
+    fed = moves.e[moves.extrusions() & plate_moves(moves)].sum()
+    volume = fed * filament_area_mm2(profile.printer.filament_diameter_mm)
+    assert volume == pytest.approx(toolpaths.solid_volume_mm3, rel=0.05)
+    assert program.stats.filament_mm == pytest.approx(fed, rel=1e-4)
+    grams = volume / 1000 * profile.material.density_g_cm3
+    assert program.stats.filament_g == pytest.approx(grams, rel=1e-3)
+
+
+def test_no_move_leaves_the_bed(job):
+    profile, _, _, moves = job
+    p = profile.printer
+    mask = plate_moves(moves)
+    xy = moves.end[mask, :2]  # every start is the previous end (the first one is the start template's)
+    assert xy[:, 0].min() >= p.bed_margin_mm and xy[:, 0].max() <= p.bed_x_mm - p.bed_margin_mm
+    assert xy[:, 1].min() >= p.bed_margin_mm and xy[:, 1].max() <= p.bed_y_mm - p.bed_margin_mm
+    assert moves.end[mask, 2].max() <= p.max_z_mm
+
+
+def test_travels_never_extrude_and_long_travels_retract_and_hop(job):
+    profile, _, program, moves = job
+    p = profile.printer
+    lines = program.text.splitlines()
+    assert not any(line.startswith("G0") and "E" in line.split(";")[0] for line in lines)
+    mask = plate_moves(moves)
+    xy = np.hypot(*(moves.end[:, :2] - moves.start[:, :2]).T)
+    travel = np.flatnonzero(mask & moves.travels())
+    assert (moves.e[travel] == 0).all()
+    first_extrusion = np.flatnonzero(mask & moves.extrusions())[0]
+    # the travel to the first path comes from the start template's own last position and state
+    long = travel[(xy[travel] > p.retract_min_travel_mm) & (travel > first_extrusion)]
+    assert len(long) > 10
+    for i in long:
+        # before a long travel: a retract (E back, no xy) and a z-hop, since the last extrusion
+        before = np.arange(i - 1, -1, -1)
+        last_extrusion = before[moves.extrusions()[before]][0]
+        window = np.arange(last_extrusion + 1, i)
+        assert np.isclose(moves.e[window], -p.retract_length_mm).any()
+        assert (moves.end[window, 2] >= moves.end[last_extrusion, 2] + p.z_hop_mm - 1e-6).any()
+        # and the filament is back before the next extrusion
+        after = np.arange(i + 1, len(moves.e))
+        next_extrusion = after[moves.extrusions()[after]][0]
+        assert moves.e[i + 1: next_extrusion].sum() == pytest.approx(0.0, abs=1e-4) or moves.e[i + 1: next_extrusion].sum() == pytest.approx(p.retract_length_mm)
+
+
+def test_absolute_e_never_decreases_except_on_retracts(job):
+    profile, _, program, moves = job
+    if profile.printer.relative_e:
+        assert "M83" in program.text.split(";LAYER_CHANGE")[0]
+        return
+    assert "M82" in program.text.split(";LAYER_CHANGE")[0]
+    mask = plate_moves(moves) & ~np.isnan(moves.e_abs)
+    e_axis = moves.e_abs[mask]
+    drops = np.flatnonzero(np.diff(e_axis) < -1e-9) + 1
+    assert len(drops) > 0
+    xy = np.hypot(*(moves.end[mask, :2] - moves.start[mask, :2]).T)
+    for k in drops:
+        assert xy[k] == 0.0  # a retract: E only
+        assert e_axis[k - 1] - e_axis[k] == pytest.approx(profile.printer.retract_length_mm, abs=2e-5)
+
+
+def test_header_progress_fan_and_temperatures(job):
+    profile, _, program, _ = job
+    text, stats = program.text, program.stats
+    header = text.split(";START_GCODE")[0]
+    assert f"; estimated printing time seconds = {stats.estimated_seconds:.0f}" in header
+    assert f"; filament used [mm] = {stats.filament_mm:.2f}" in header
+    assert f"; filament used [g] = {stats.filament_g:.2f}" in header
+    percents = [int(p) for p in re.findall(r"^M73 P(\d+) R\d+", text, re.M)]
+    assert percents == sorted(percents) and percents[-1] == 100 and len(percents) == stats.layers + 1
+    start = text.split(";START_GCODE")[1].split(";END_START_GCODE")[0]
+    temps = {"first_layer_nozzle_temp_c": profile.material.first_layer_nozzle_temp_c or profile.material.nozzle_temp_c,
+             "first_layer_bed_temp_c": profile.material.first_layer_bed_temp_c or profile.material.bed_temp_c}
+    template = profile.printer.start_gcode
+    if "{first_layer_nozzle_temp_c" in template:
+        assert f"S{temps['first_layer_nozzle_temp_c']:.0f}" in start
+    plate = text.split(";END_START_GCODE")[1].split(";END_GCODE")[0]
+    for code in ("M104", "M109", "M140", "M190"):
+        for value in re.findall(rf"^{code} S(\d+)", plate, re.M):
+            lo, hi = profile.material.nozzle_temp_range_c if code in ("M104", "M109") else profile.material.bed_temp_range_c
+            assert lo <= float(value) <= hi
+    assert "{" not in text.split(";END_START_GCODE")[0].split(";START_GCODE")[1]  # every placeholder filled
+    for name in ("Connector", "Tile perimeter", "Tile infill"):
+        assert f";TYPE:{name}" in text
+    if profile.printer.flavor == "bambu":
+        assert "; HEADER_BLOCK_START" in header and "; CHANGE_LAYER" in text and "M106 P1 S" in text
+    else:
+        assert "; CHANGE_LAYER" not in text and re.search(r"^M106 S\d+", text, re.M)
+
+
+def test_estimated_time_within_a_factor_of_the_pure_feed_time(job):
+    profile, _, program, moves = job
+    xy = np.hypot(*(moves.end[:, :2] - moves.start[:, :2]).T)
+    mask = plate_moves(moves) & (xy > 0)
+    feed_seconds = (xy[mask] / (moves.f[mask] / 60)).sum()
+    # accelerations only add time; the plate's many short moves at most triple it
+    assert feed_seconds < program.stats.estimated_seconds < 3 * feed_seconds
+
+
+def test_trapezoid_time_model():
+    v, a = 100.0, 1000.0
+    long = trapezoid_seconds(np.array([100.0]), v, a)[0]
+    assert long == pytest.approx(100 / v + v / a)  # cruise plus the time lost ramping up and down
+    short = trapezoid_seconds(np.array([1.0]), v, a)[0]
+    assert short == pytest.approx(2 * np.sqrt(1.0 / a))  # never reaches the feed
+    assert trapezoid_seconds(np.array([100.0]), v, a, v_in=v, v_out=v)[0] == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------------------- refusals
+
+
+def test_paths_off_the_bed_are_refused():
+    profile = make_profile("mk4-pla")
+    plate = synthetic_plate(profile)
+    plate.tiles, plate.connectors = plate.tiles.translate((130, 0, 0)), plate.connectors.translate((130, 0, 0))
+    plate.connector_axes = plate.connector_axes + [130, 0]
+    toolpaths = slice_plate(plate, profile)
+    with pytest.raises(SliceError, match=r"outside the mk4 bed 3\.\.247 mm"):
+        write_gcode(toolpaths, profile)
+
+
+def test_temperatures_outside_the_material_range_are_refused():
+    profile = make_profile("mk4-pla")
+    toolpaths = slice_plate(synthetic_plate(profile), profile)
+    hot = profile.model_copy(update={"material": profile.material.model_copy(update={"first_layer_nozzle_temp_c": 260.0})})
+    with pytest.raises(SliceError, match=r"first_layer_nozzle_temp_c 260 is outside nozzle_temp_range_c"):
+        write_gcode(toolpaths, hot)
+
+
+def test_unknown_template_placeholder_is_refused():
+    profile = make_profile("mk4-pla", start_gcode="M104 S{nozzle_temperature}\nG28\n")
+    toolpaths = slice_plate(synthetic_plate(profile), profile)
+    with pytest.raises(SliceError, match=r"printer 'mk4': start_gcode uses unknown placeholder \{nozzle_temperature\}"):
+        write_gcode(toolpaths, profile)
+
+
+# ---------------------------------------------------------------------------- files
+
+
+@pytest.fixture(scope="module")
+def bambu_job():
+    profile = make_profile("x1-pla")
+    program = write_gcode(slice_plate(synthetic_plate(profile), profile), profile)
+    return profile, program
+
+
+def test_gcode_3mf_archive_members_md5_and_thumbnail(bambu_job, tmp_path):
+    profile, program = bambu_job
+    out = tmp_path / "plate.gcode.3mf"
+    save_gcode(program, out, profile)
+    with zipfile.ZipFile(out) as archive:
+        assert archive.testzip() is None
+        names = set(archive.namelist())
+        assert {"[Content_Types].xml", "_rels/.rels", "3D/3dmodel.model", "Metadata/plate_1.gcode",
+                "Metadata/plate_1.gcode.md5", "Metadata/slice_info.config", "Metadata/plate_1.png"} <= names
+        gcode = archive.read("Metadata/plate_1.gcode")
+        md5 = archive.read("Metadata/plate_1.gcode.md5").decode().strip()
+        info = archive.read("Metadata/slice_info.config").decode()
+        png = archive.read("Metadata/plate_1.png")
+    assert gcode.decode() == program.text
+    assert md5 == hashlib.md5(gcode).hexdigest().upper() and md5 == md5.upper()
+    assert f'key="prediction" value="{program.stats.estimated_seconds:.0f}"' in info
+    assert f'key="printer_model_id" value="{profile.printer.bambu_model_id}"' in info
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = struct.unpack(">II", png[16:24])
+    # decode the single IDAT: tiles (orange) and connectors (blue) both drawn
+    idat_len = struct.unpack(">I", png[33:37])[0]
+    raw = np.frombuffer(zlib.decompress(png[41:41 + idat_len]), np.uint8).reshape(height, width * 3 + 1)[:, 1:]
+    pixels = raw.reshape(height, width, 3)
+    assert (pixels == [236, 160, 48]).all(axis=2).sum() > 500
+    assert (pixels == [64, 160, 255]).all(axis=2).sum() > 100
+    assert read_gcode(out).e.sum() == pytest.approx(parse_gcode(program.text).e.sum())
+
+
+def test_plain_gcode_file_and_wrong_extensions(bambu_job, tmp_path):
+    profile, program = bambu_job
+    save_gcode(program, tmp_path / "plate.gcode", profile)
+    assert (tmp_path / "plate.gcode").read_text() == program.text
+    with pytest.raises(SliceError, match="unknown output type"):
+        save_gcode(program, tmp_path / "plate.txt", profile)
+    mk4 = make_profile("mk4-pla")
+    with pytest.raises(SliceError, match="is marlin, write a .gcode file instead"):
+        save_gcode(program, tmp_path / "plate.gcode.3mf", mk4)
+    assert not list(tmp_path.glob("*.3mf*"))  # nothing half-written left behind
+
+
+# ---------------------------------------------------------------------------- CLI
+
+
+def test_preview_cli_draws_connectors_and_tiles(bambu_job, tmp_path, cli):
+    profile, program = bambu_job
+    gcode = tmp_path / "plate.gcode"
+    save_gcode(program, gcode, profile)
+    result = cli("preview", gcode, "-o", tmp_path / "all.svg")
+    assert result.exit_code == 0, result.output
+    svg = (tmp_path / "all.svg").read_text()
+    assert svg.startswith("<svg") and "#2f8cff" in svg and "#e8891c" in svg and "#f2c94c" in svg
+    connector_layer = next(i for i, l in enumerate(program.text.split(";LAYER_CHANGE")[1:]) if ";TYPE:Connector" in l)
+    result = cli("preview", gcode, "-o", tmp_path / "one.svg", "--layer", connector_layer)
+    assert result.exit_code == 0
+    one = (tmp_path / "one.svg").read_text()
+    assert "#2f8cff" in one and "#e8891c" not in one and "#8a8a8a" in one
+
+
+def test_preview_cli_errors(bambu_job, tmp_path, cli):
+    profile, program = bambu_job
+    gcode = tmp_path / "plate.gcode"
+    save_gcode(program, gcode, profile)
+    result = cli("preview", gcode, "-o", tmp_path / "p.svg", "--layer", 99)
+    assert result.exit_code == 2 and f"--layer 99: plate.gcode has layers 0..{program.stats.layers - 1}" in result.stderr
+    result = cli("preview", tmp_path / "missing.gcode", "-o", tmp_path / "p.svg")
+    assert result.exit_code == 2 and "missing.gcode: no such G-code file" in result.stderr
+    (tmp_path / "bad.gcode.3mf").write_text("not a zip")
+    result = cli("preview", tmp_path / "bad.gcode.3mf", "-o", tmp_path / "p.svg")
+    assert result.exit_code == 2 and "not a .gcode.3mf archive" in result.stderr
+    result = cli("preview", gcode, "-o", tmp_path / "p.png")
+    assert result.exit_code == 2 and "name it .svg" in result.stderr
+    assert "Traceback" not in result.output
+
+
+def test_slice_cli_errors(tmp_path, cli):
+    result = cli("slice", tmp_path / "missing.obj", "-o", tmp_path / "p.gcode")
+    assert result.exit_code == 2 and "missing.obj: no such file" in result.stderr
+    result = cli("slice", tmp_path / "missing.json", "-o", tmp_path / "p.gcode")
+    assert result.exit_code == 2 and "missing.json: no such file" in result.stderr
+    (tmp_path / "a.obj").write_text("v 0 0 0\n")
+    result = cli("slice", tmp_path / "a.obj", "--profile", "mk4-pla", "-o", tmp_path / "p.gcode.3mf")
+    assert result.exit_code == 2 and "a .gcode.3mf archive is for Bambu printers; printer 'mk4' is marlin" in result.stderr
+    result = cli("slice", tmp_path / "a.obj", "--flavor", "marlin", "-o", tmp_path / "p.gcode.3mf")
+    assert result.exit_code == 2 and "is marlin" in result.stderr
+    result = cli("slice", tmp_path / "a.obj", "-o", tmp_path / "p.stl")
+    assert result.exit_code == 2 and "unknown output type; use .gcode or .gcode.3mf" in result.stderr
+    (tmp_path / "bad.json").write_text("{}")
+    result = cli("slice", tmp_path / "bad.json", "-o", tmp_path / "p.gcode")
+    assert result.exit_code == 2 and "bad.json" in result.stderr
+    assert not list(tmp_path.glob("p.*"))
