@@ -42,6 +42,8 @@ MIN_INTERLOCK_LENGTH_MM = 0.6
 ROOT_OVERLAP_MM = 0.3
 
 FULL, SHORTENED, SKIPPED = 0, 1, 2
+#: How far a notch's mouth may reach out of its tile's side faces (mm).
+_MOUTH_MM = 0.05
 _TRIES = 6  # tab lengths tried, from the full length down to the shortest
 
 
@@ -51,8 +53,10 @@ class Interlocks:
 
     ``faces`` (J,2): male and female tile of each cut linkage; ``status`` (J,): FULL, SHORTENED or
     SKIPPED; ``lengths_mm`` (J,): tab length beyond the mid-plane edge (0 when skipped);
-    ``tabs`` / ``notches``: one counter-clockwise polygon per placed interlock; ``tab_mm``: the tabs'
-    z range; ``notch_mm``: each notch's z range.
+    ``tabs``: one counter-clockwise polygon per placed interlock; ``notches``: the notch polygons
+    (normally one per placed interlock, clipped to the female tile); ``tab_mm``: the tabs' z range;
+    ``notch_mm``: each notch polygon's z range; ``tab_of`` / ``notch_of``: the cut linkage (row
+    of ``faces``) each tab / notch polygon belongs to.
     """
 
     faces: np.ndarray
@@ -62,6 +66,8 @@ class Interlocks:
     notches: list[np.ndarray]
     tab_mm: tuple[float, float]
     notch_mm: list[tuple[float, float]]
+    tab_of: np.ndarray
+    notch_of: np.ndarray
 
     def tab_solid(self):
         """All tabs as one ``manifold3d.Manifold`` (empty when there are none)."""
@@ -124,11 +130,12 @@ def interlock_geometry(
 
     lower, upper = geom.section_triangles(tab_mm[0]), geom.section_triangles(tab_mm[1])
     footprints = np.concatenate([lower, upper], axis=1)  # (m,6,2): each tile's extent over the tab heights
+    whole = geom.flat_vertices[..., :2]  # (m,6,2): each tile's extent over its whole height
     box_lo, box_hi = footprints.min(axis=1), footprints.max(axis=1)
 
     status = np.full(len(faces), SKIPPED, dtype=np.int8)
     lengths = np.zeros(len(faces))
-    tabs, notches, notch_mm = [], [], []
+    tabs, notches, notch_mm, tab_of, notch_of = [], [], [], [], []
     # one boolean test per cut linkage against its few neighbours: cut linkages are a small minority
     for j, (f, g) in enumerate(faces):
         p_f, d_f, n_f, e_len, dist_f = _edge_frame(geom.mid_triangles[f], edge_m[j], centroids[f])
@@ -160,16 +167,22 @@ def interlock_geometry(
             inner = tab_outline(length, width, -mouth)
             notch = p_g - inner[:, :1] * n_g + inner[:, 1:] * d_g
             notch_section = polygons_section(_ccw(notch)[None]).offset(clearance_mm, manifold3d.JoinType.Miter)
-            tabs.append(tab)
-            notches.append(np.asarray(notch_section.to_polygons()[0]))
+            # keep the notch's mouth from reaching across the gap into the tab or another tile
+            own = manifold3d.CrossSection.hull_points(whole[g]).offset(_MOUTH_MM, manifold3d.JoinType.Miter)
             lo = max(layer_grid(tab_mm[0] - rise, first, layer, up=False), first)
             hi = min(layer_grid(tab_mm[1] + rise, first, layer, up=True), layer_grid(t - layer, first, layer, up=False))
-            notch_mm.append((round(lo, 6), round(hi, 6)))
+            tabs.append(tab)
+            tab_of.append(j)
+            for polygon in (notch_section ^ own).to_polygons():
+                notches.append(np.asarray(polygon))
+                notch_mm.append((round(lo, 6), round(hi, 6)))
+                notch_of.append(j)
             status[j] = FULL if step == 0 else SHORTENED
             lengths[j] = length
             break
     return Interlocks(
-        faces=faces, status=status, lengths_mm=lengths, tabs=tabs, notches=notches, tab_mm=tab_mm, notch_mm=notch_mm
+        faces=faces, status=status, lengths_mm=lengths, tabs=tabs, notches=notches, tab_mm=tab_mm, notch_mm=notch_mm,
+        tab_of=np.array(tab_of, dtype=np.int64), notch_of=np.array(notch_of, dtype=np.int64),
     )
 
 

@@ -87,6 +87,23 @@ class TileGeometry:
             congruence_error_mm=self.congruence_error_mm,
         )
 
+    def to_folded(self, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Move flat points (K,n,3) bed mm, each set carried by tile ``faces`` (K,), to 3D (K,n,3) mm.
+
+        The inverse of each tile's placement: what the folded shell does to material of that tile.
+        Example: ``geom.to_folded([0], geom.flat_vertices[:1])`` equals ``geom.folded_vertices[:1]``."""
+        faces = np.asarray(faces, dtype=np.int64)
+        rel = points[..., :2] - self.translations[faces][:, None, :]
+        local = np.einsum("kji,knj->kni", self.rotations[faces], rel)  # R^T (x - t)
+        origin, x_axis, y_axis, up = np.moveaxis(self.frames[faces], 1, 0)
+        h = points[..., 2:] - self.thickness_mm / 2.0
+        return (
+            origin[:, None]
+            + local[..., :1] * x_axis[:, None]
+            + local[..., 1:] * y_axis[:, None]
+            + h * up[:, None]
+        )
+
     def section_triangles(self, z_mm: float) -> np.ndarray:
         """Exact flat tile cross-sections at height ``z_mm`` above the bed, (m,3,2) mm.
 
@@ -179,7 +196,7 @@ def tile_geometry(
     half = thickness_mm / 2.0
     bottom = _offset_corners(local, slopes, -half)
     top = _offset_corners(local, slopes, half)
-    _check_section(local, bottom, top, orientation)
+    _check_section(local, bottom, top)
     corners = np.concatenate([bottom, top], axis=1)  # (m,6,2) local
     heights = np.repeat([-half, half], 3)  # (6,)
 
@@ -299,13 +316,20 @@ def _offset_corners(T: np.ndarray, slopes: np.ndarray, h: float) -> np.ndarray:
     return np.linalg.solve(lhs, rhs[..., None])[..., 0]
 
 
-def _check_section(mid: np.ndarray, bottom: np.ndarray, top: np.ndarray, orientation: int) -> None:
-    area = orientation * _signed_area(mid)
+def _check_section(mid: np.ndarray, bottom: np.ndarray, top: np.ndarray) -> None:
+    """Refuse tiles whose top or bottom face narrows to under 5% of the triangle's heights (or turns inside out)."""
+    normal = _outward_normals(mid)  # the section's edges keep these normals, only their offsets move
+    opposite = np.roll(np.arange(3), -2)
+
+    def heights(T: np.ndarray) -> np.ndarray:  # signed distance of each edge's opposite corner, inward
+        return np.einsum("mkj,mkj->mk", normal, T - T[:, opposite])
+
+    base = heights(mid)
     for name, section in (("bottom", bottom), ("top", top)):
-        ratio = orientation * _signed_area(section) / area
+        ratio = (heights(section) / base).min(axis=1)
         if np.any(ratio < 0.05):
             f = int(np.argmin(ratio))
             raise PlateError(
-                f"tile {f} is too small for its bevels: its {name} face shrinks to {max(ratio[f], 0) * 100:.0f}% "
+                f"tile {f} is too small for its bevels: its {name} face narrows to {max(ratio[f], 0) * 100:.0f}% "
                 f"of the triangle; use a thinner tile (process.tile_thickness_mm) or a coarser mesh"
             )
