@@ -88,6 +88,11 @@ def sphere_cap_layout(radius=60.0, cap_deg=45.0, subdivisions=3, spread=1.15) ->
     return _layout(V, F, _spread(tiles, spread))
 
 
+def with_tiles(layout: Layout, tiles: np.ndarray) -> Layout:
+    """The layout with other 2D tiles (validated)."""
+    return Layout.model_validate({**layout.model_dump(), "tiles": tiles.tolist()})
+
+
 @pytest.fixture(scope="module")
 def profile():
     return resolve_profile("x1-pla")
@@ -322,7 +327,7 @@ def test_too_large_plate_says_by_how_much(profile):
 
 def test_mirrored_layout_prints_the_other_side_up(cylinder, profile):
     layout, plate = cylinder
-    mirrored = layout.model_copy(update={"tiles": (layout.tile_array() * [-1.0, 1.0]).tolist()})
+    mirrored = with_tiles(layout, layout.tile_array() * [-1.0, 1.0])
     other = build_plate(mirrored, profile)
     assert other.geometry.orientation == -plate.geometry.orientation
     assert other.metrics.tile_volume_mm3 == pytest.approx(plate.metrics.tile_volume_mm3, rel=1e-6)
@@ -334,7 +339,7 @@ def test_one_mirrored_tile_is_refused(cylinder, profile):
     tiles = layout.tile_array()
     tiles[5] = tiles[5] * [-1.0, 1.0] + [2 * tiles[5, :, 0].mean(), 0]  # reflected in place
     with pytest.raises(PlateError, match=r"1 mirrored tile\(s\) \(first: tile 5\)"):
-        build_plate(layout.model_copy(update={"tiles": tiles.tolist()}), profile)
+        build_plate(with_tiles(layout, tiles), profile)
 
 
 def test_non_rigid_tile_is_refused(cylinder, profile):
@@ -342,7 +347,7 @@ def test_non_rigid_tile_is_refused(cylinder, profile):
     tiles = layout.tile_array()
     tiles[7, 0] += [0.5, 0.0]
     with pytest.raises(PlateError, match=r"layout tile 7 differs from its target triangle by"):
-        build_plate(layout.model_copy(update={"tiles": tiles.tolist()}), profile)
+        build_plate(with_tiles(layout, tiles), profile)
 
 
 def test_tile_too_small_for_its_bevels(profile):

@@ -1,0 +1,101 @@
+"""``freeshell-fab plate``: files written, metrics printed, and every user-facing error (exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from freeshell_fab.layout import save_layout
+from test_plate import cylinder_layout, sphere_cap_layout, with_tiles
+
+
+@pytest.fixture(scope="module")
+def cap_json(tmp_path_factory):
+    path = tmp_path_factory.mktemp("layouts") / "cap.json"
+    save_layout(sphere_cap_layout(), path)
+    return path
+
+
+def test_plate_writes_3mf_and_folded_preview_and_json(cli, cap_json, tmp_path):
+    import trimesh
+
+    out, folded = tmp_path / "plate.3mf", tmp_path / "folded.stl"
+    result = cli("plate", cap_json, "--profile", "x1-pla", "-o", out, "--folded", folded, "--json")
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(result.stdout)
+    assert metrics["tiles"] == 184 and metrics["valid"] and metrics["fits_bed"]
+    assert metrics["flat_overlap_mm3"] < 1e-6 and metrics["clearance_violation_mm3"] < 1e-4
+    scene = trimesh.load(out)
+    assert set(scene.geometry) == {"tiles", "connectors"}
+    assert scene.geometry["tiles"].volume == pytest.approx(metrics["tile_volume_mm3"], rel=1e-6)
+    preview = trimesh.load(folded)
+    assert len(preview.faces) == 8 * metrics["tiles"]
+    # the folded cap: every vertex at most half the thickness off the 60 mm sphere (plus bevel corners)
+    radii = (preview.vertices**2).sum(axis=1) ** 0.5
+    assert radii.min() > 60 - 1.2 - 0.5 and radii.max() < 60 + 1.2 + 0.5
+
+
+def test_plate_prints_a_table(cli, cap_json, tmp_path):
+    result = cli("plate", cap_json, "-o", tmp_path / "plate.stl")
+    assert result.exit_code == 0, result.output
+    assert "tiles / connectors" in result.stdout and "184 / " in result.stdout
+    assert "connector band / slot" in result.stdout and "0.96-1.44" in result.stdout
+    assert (tmp_path / "plate.stl").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("missing.json",), "missing.json: no such file"),
+        (("missing.obj",), "missing.obj: no such file"),
+    ],
+)
+def test_missing_input(cli, tmp_path, args, message):
+    result = cli("plate", tmp_path / args[0], "-o", tmp_path / "plate.3mf")
+    assert result.exit_code == 2
+    assert message in result.stderr and "Traceback" not in result.output
+
+
+def test_bad_layout_file(cli, tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "freeshell-layout/0"}')
+    result = cli("plate", bad, "-o", tmp_path / "plate.3mf")
+    assert result.exit_code == 2
+    assert "bad.json: field 'format' is 'freeshell-layout/0'" in result.stderr
+
+
+@pytest.mark.parametrize("option", ["-o", "--folded"])
+def test_unknown_output_type(cli, cap_json, tmp_path, option):
+    args = ["-o", tmp_path / "plate.3mf", "--folded", tmp_path / "folded.stl"]
+    args[args.index(option) + 1] = tmp_path / "plate.obj"
+    result = cli("plate", cap_json, *args)
+    assert result.exit_code == 2
+    assert "plate.obj: unknown output type '.obj'; use .3mf or .stl" in result.stderr
+    assert not list(tmp_path.iterdir())
+
+
+def test_plate_too_large_for_the_bed(cli, tmp_path):
+    big = tmp_path / "big.json"
+    save_layout(cylinder_layout(radius=200, angle_deg=180, nu=16, nv=6, length=300, spread=1.1), big)
+    result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.3mf")
+    assert result.exit_code == 2
+    assert "mm too large for printer 'mk4'" in result.stderr and "printable area" in result.stderr
+    assert not (tmp_path / "plate.3mf").exists()
+
+
+def test_tile_too_thin_for_the_slot(cli, cap_json, tmp_path):
+    result = cli("plate", cap_json, "-o", tmp_path / "p.3mf", "--set", "process.tile_thickness_mm=1.2")
+    assert result.exit_code == 2
+    assert "process.tile_thickness_mm 1.2 is too thin for a 0.48 mm connector" in result.stderr
+
+
+def test_mirrored_tile_through_the_cli(cli, tmp_path):
+    layout = cylinder_layout()
+    tiles = layout.tile_array()
+    tiles[3] = tiles[3] * [-1.0, 1.0] + [2 * tiles[3, :, 0].mean(), 0]
+    path = tmp_path / "mirrored.json"
+    save_layout(with_tiles(layout, tiles), path)
+    result = cli("plate", path, "-o", tmp_path / "plate.3mf")
+    assert result.exit_code == 2
+    assert "mirrored tile(s) (first: tile 3)" in result.stderr
