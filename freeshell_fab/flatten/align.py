@@ -20,9 +20,10 @@ import numpy as np
 from freeshell_fab.flatten.cutting import auto_cut, cut_threshold
 from freeshell_fab.flatten.energies import PairTerms
 from freeshell_fab.flatten.metrics import gaps
+from freeshell_fab.flatten.rigid import snap_tiles
 from freeshell_fab.flatten.tiles import TileGraph
 
-Solver = Callable[[PairTerms, np.ndarray], np.ndarray]
+Solver = Callable[[PairTerms, np.ndarray, np.ndarray], np.ndarray]
 
 
 def magnification(target_gap_mm: float, mean_edge_mm: float) -> float:
@@ -57,23 +58,37 @@ def align(
     cutting_rate: float,
     solve: Solver,
     tolerance: float = 0.05,
-    max_rounds: int = 4,
+    max_rounds: int = 10,
+    rigid: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run the alignment loop on tiles X (m, 3, 2) mm; returns (welded X, retained mask).
 
+    ``solve(terms, X, shape)`` is a solver from :func:`~freeshell_fab.flatten.core.lbfgs_solver`;
+    with ``rigid`` poses the tiles are exactly the magnified triangles and E_rigid is left out.
     Each round: solve 100 E_rigid(m) + 10 E_gap(target 0) over the retained linkages, measure
-    the gaps, auto-cut (eq. 6) and weld; stop when no retained gap exceeds (1 + tol) d.
+    the gaps, auto-cut (eq. 6), weld, and re-place each tile as its proper magnified triangle;
+    stop when no retained gap exceeds (1 + tol) d, or after ``max_rounds``.
     """
     mag = magnification(target_gap_mm, graph.mean_edge_mm)
     retained = retained.copy()
     for _ in range(max_rounds):
         links = np.flatnonzero(retained)
-        terms = PairTerms.rigid(graph, mag, 100.0) + PairTerms.gap(graph, np.zeros(graph.n_links), links, weight=10.0)
-        X = solve(terms, X)
+        terms = PairTerms.gap(graph, np.zeros(graph.n_links), links, weight=10.0)
+        if not rigid:
+            terms = PairTerms.rigid(graph, mag, 100.0) + terms
+        X = solve(terms, X, graph.canonical * mag)
         a = gaps(X, graph)
         a_max = float(a[retained].max()) if retained.any() else 0.0
         retained = auto_cut(graph.n_tiles, graph.link_faces, retained, a, cut_threshold(target_gap_mm, a, retained, cutting_rate, tolerance))
-        X = weld(X, corner_classes(graph, retained))
+        # welding copies that did not meet can fold a tile over; a length-only energy cannot undo
+        # a mirror image, so every welded tile is re-placed as its proper magnified triangle
+        X = snap_tiles(weld(X, corner_classes(graph, retained)), graph.canonical * mag)
         if a_max <= (1.0 + tolerance) * target_gap_mm:
             break
     return X, retained
+
+
+def contract_start(X: np.ndarray, graph: TileGraph) -> np.ndarray:
+    """True-size tiles placed where the magnified tiles X are (same centroid and rotation): the
+    start of the contraction, with gaps near d between aligned neighbours. (m, 3, 2) mm."""
+    return snap_tiles(X, graph.canonical)

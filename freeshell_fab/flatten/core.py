@@ -23,13 +23,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from freeshell_fab.flatten.align import align, magnification
+from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import PairTerms
 from freeshell_fab.flatten.initial import initial_map
 from freeshell_fab.flatten.metrics import gaps, layout_metrics, required_shrink
 from freeshell_fab.flatten.refine import refine_gaps
-from freeshell_fab.flatten.rigid import snap_tiles
+from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
 from freeshell_fab.flatten.targets import linkage_gaps_mm, paper_gap_mm
 from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph, split_tiles
 from freeshell_fab.layout import Layout, Linkage, TargetMesh
@@ -47,26 +47,43 @@ def dynamic_weight(iteration: int) -> float:
     return min(100.0, 10.0 + 10.0 * iteration)
 
 
-def lbfgs_solver(max_iterations: int = 300):
-    """A solver ``solve(terms, X) -> X`` running scipy's L-BFGS-B on the corner vector (mm)."""
+def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
+    """A solver ``solve(terms, X, shape) -> X`` running scipy's L-BFGS-B on tiles X (m, 3, 2) mm.
+
+    ``rigid=True`` optimises one pose per tile (:class:`RigidPoses` of ``shape``): tiles stay
+    exactly congruent and never mirror, and the problem has 3 m instead of 6 m unknowns.
+    ``rigid=False`` is the paper's form: free corners, shape held by the E_rigid term the caller
+    includes (``shape`` is then unused).
+    """
     from scipy.optimize import minimize
 
-    def solve(terms: PairTerms, X: np.ndarray) -> np.ndarray:
-        result = minimize(terms, X.ravel(), jac=True, method="L-BFGS-B",
-                          options={"maxiter": max_iterations, "maxcor": 10, "gtol": 1e-10, "ftol": 1e-13})
-        return result.x.reshape(X.shape)
+    options = {"maxiter": max_iterations, "maxcor": 10, "gtol": 1e-10, "ftol": 1e-13}
+
+    def solve(terms: PairTerms, X: np.ndarray, shape: np.ndarray) -> np.ndarray:
+        if not rigid:
+            return minimize(terms, X.ravel(), jac=True, method="L-BFGS-B", options=options).x.reshape(X.shape)
+        poses = RigidPoses(shape)
+
+        def fun(flat: np.ndarray) -> tuple[float, np.ndarray]:
+            p = flat.reshape(-1, 3)
+            corners = poses.corners(p)
+            energy, grad = terms(corners.ravel())
+            return energy, poses.pull_back(p, corners, grad.reshape(corners.shape)).ravel()
+
+        result = minimize(fun, poses.fit(X).ravel(), jac=True, method="L-BFGS-B", options=options)
+        return poses.corners(result.x.reshape(-1, 3))
 
     return solve
 
 
-def contraction_terms(graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, iteration: int) -> PairTerms:
+def contraction_terms(graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, iteration: int, rigid: bool = True) -> PairTerms:
     """Eq. 1 at outer iteration N: 100 E_rigid + w (E_gap + E_fair + E_apex) on retained
     linkages, plus w (E_sep + one-sided E_apex) on cut ones and w E_sep on the vertex fans
-    (w = :func:`dynamic_weight`)."""
+    (w = :func:`dynamic_weight`). With ``rigid`` poses E_rigid is identically 0 and left out."""
     w = dynamic_weight(iteration)
     kept, cut = np.flatnonzero(retained), np.flatnonzero(~retained)
     return (
-        PairTerms.rigid(graph, 1.0, W_RIGID)
+        (PairTerms.empty(3 * graph.n_tiles) if rigid else PairTerms.rigid(graph, 1.0, W_RIGID))
         + PairTerms.gap(graph, gap_mm, kept, weight=w)
         + PairTerms.fair(graph, gap_mm, kept, weight=w)
         + PairTerms.apex(graph, gap_mm, kept, weight=4 * w)
@@ -89,6 +106,7 @@ def flatten(
     tolerance: float = 0.05,
     max_iterations: int = 8,
     solver_iterations: int = 400,
+    rigid: bool = True,
 ) -> Layout:
     """Flatten a target mesh into a layout of rigid tiles.
 
@@ -96,7 +114,8 @@ def flatten(
     ``shrink_rate`` the material's connector shrink at the bath temperature (0..1);
     ``cutting_rate`` c of eq. 6; ``target_gap_mm`` a uniform gap (mm; default: per linkage from
     ``design_fraction x shrink_rate``); ``tile_thickness_mm`` t for the bevel bound
-    t tan(phi/2) + clearance; ``tolerance`` eps_tor; ``max_iterations`` outer iterations.
+    t tan(phi/2) + clearance; ``tolerance`` eps_tor; ``max_iterations`` outer iterations;
+    ``rigid`` optimise rigid tile poses (default) or the paper's free corners with E_rigid.
     Output: a :class:`Layout` with params and metrics (see :func:`layout_metrics`), its
     ``seconds`` the wall time of this call. Retained linkages needing a shrink outside
     [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
@@ -111,11 +130,11 @@ def flatten(
     # L-BFGS-B's small vector operations run 6x slower with threaded BLAS on this size of problem
     with threadpool_limits(limits=1, user_api="blas"):
         return _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
-                        design_fraction, tolerance, max_iterations, solver_iterations)
+                        design_fraction, tolerance, max_iterations, solver_iterations, rigid)
 
 
 def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
-             design_fraction, tolerance, max_iterations, solver_iterations) -> Layout:
+             design_fraction, tolerance, max_iterations, solver_iterations, rigid) -> Layout:
     report = progress or no_progress
     start = time.perf_counter()
     V = np.asarray(V, dtype=float)
@@ -131,19 +150,20 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     limit_mm = np.maximum(linkage_gaps_mm(graph, shrink_rate, tile_thickness_mm), gap_mm)
     d = float(gap_mm.mean()) if graph.n_links else paper_gap_mm(graph.mean_edge_mm, design_rate)
     UV = initial_map(V, F)
-    solve = lbfgs_solver(solver_iterations)
+    solve = lbfgs_solver(solver_iterations, rigid)
 
     report(0.1, "alignment")
     mag = magnification(d, graph.mean_edge_mm)
     centre = UV.mean(axis=0)
     X = split_tiles(centre + (UV - centre) * mag, F)
     retained = np.ones(graph.n_links, dtype=bool)
-    X, retained = align(X, graph, d, retained, cutting_rate, solve, float(limit_mm.mean()) / d - 1.0)
+    X, retained = align(X, graph, d, retained, cutting_rate, solve, float(limit_mm.mean()) / d - 1.0, rigid=rigid)
+    X = contract_start(X, graph)
 
     iterations = 0
     for iterations in range(max_iterations):
         report(0.3 + 0.6 * iterations / max_iterations, f"iteration {iterations + 1}, {int((~retained).sum())} cut")
-        X = solve(contraction_terms(graph, gap_mm, retained, iterations), X)
+        X = solve(contraction_terms(graph, gap_mm, retained, iterations, rigid), X, graph.canonical)
         ratio = gaps(X, graph) / limit_mm
         a_max = float(ratio[retained].max()) if retained.any() else 0.0
         if a_max <= 1.0:

@@ -66,8 +66,10 @@ def initial_map(V: np.ndarray, F: np.ndarray, arap_iterations: int = 50) -> np.n
     """Initial flattening: :func:`harmonic_map`, then 2D ARAP with one vertex pinned.
 
     Input: V (n, 3) mm, F (m, 3) int64. Output: UV (n, 2) mm, faces counter-clockwise, triangle
-    shapes close to the 3D ones (ARAP, ``with_dynamics=False``, vertex 0 pinned where the
-    harmonic map put it).
+    shapes close to the 3D ones (ARAP, ``with_dynamics=False``, one vertex pinned where the
+    harmonic map put it). ARAP may fold a few triangles of a strongly curved mesh; the tiles are
+    placed as proper rigid copies afterwards, so that does no harm, while the harmonic map's
+    area distortion would make true-size tiles overlap by far more.
 
     >>> UV = initial_map(V, F)
     """
@@ -81,7 +83,7 @@ def initial_map(V: np.ndarray, F: np.ndarray, arap_iterations: int = 50) -> np.n
     data.max_iter = arap_iterations
     pinned = np.array([F[0, 0]], dtype=np.int32)  # libigl's precomputation fails with no pinned vertex
     igl.arap_precomputation(V, F, 2, pinned, data)
-    UV = igl.arap_solve(np.ascontiguousarray(UV[pinned]), data, np.ascontiguousarray(UV))
-    if _signed_area_2d(UV, F).sum() < 0:
-        UV[:, 0] *= -1
-    return np.asarray(UV, dtype=float)
+    arap = igl.arap_solve(np.ascontiguousarray(UV[pinned]), data, np.ascontiguousarray(UV))
+    if _signed_area_2d(arap, F).sum() < 0:
+        arap[:, 0] *= -1
+    return np.asarray(arap, dtype=float)

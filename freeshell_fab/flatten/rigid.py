@@ -51,3 +51,32 @@ def congruence_error(X: np.ndarray, canonical: np.ndarray) -> np.ndarray:
     target triangle (0 = exactly congruent, mirror images are not congruent). Output (m,)."""
     fitted = snap_tiles(X, canonical)
     return np.linalg.norm(fitted - X, axis=2).max(axis=1)
+
+
+class RigidPoses:
+    """Tiles as rigid bodies: a pose (angle rad, x mm, y mm) per tile instead of 6 free corners.
+
+    Corners are ``R(angle) (shape - centroid) + (x, y)``, so every tile stays exactly congruent to
+    ``shape`` (m, 3, 2) and can never be mirrored. :meth:`pull_back` turns a corner gradient into
+    a pose gradient (chain rule: d/dangle = sum_k g_k . perp(X_k - t)).
+
+    >>> poses = RigidPoses(graph.canonical); p = poses.fit(X); X2 = poses.corners(p)
+    """
+
+    def __init__(self, shape: np.ndarray):
+        self.local = shape - shape.mean(axis=1, keepdims=True)
+
+    def fit(self, X: np.ndarray) -> np.ndarray:
+        """Least-squares poses (m, 3) of the shape onto corners X (m, 3, 2)."""
+        c, s, _ = fit_rigid(X, self.local)
+        return np.column_stack([np.arctan2(s, c), X.mean(axis=1)])
+
+    def corners(self, p: np.ndarray) -> np.ndarray:
+        """Corners (m, 3, 2) mm of poses p (m, 3)."""
+        return apply_rigid(self.local, np.cos(p[:, 0]), np.sin(p[:, 0]), p[:, 1:])
+
+    def pull_back(self, p: np.ndarray, X: np.ndarray, grad_X: np.ndarray) -> np.ndarray:
+        """Pose gradient (m, 3) from the corner gradient grad_X (m, 3, 2) at poses p, corners X."""
+        arm = X - p[:, None, 1:]
+        g_angle = (grad_X[..., 1] * arm[..., 0] - grad_X[..., 0] * arm[..., 1]).sum(axis=1)
+        return np.column_stack([g_angle, grad_X.sum(axis=1)])
