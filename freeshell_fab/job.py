@@ -319,7 +319,7 @@ def offline_instructions(profile: "Profile", gcode_name: str, port: str, reason:
     if reason == "dry_run":
         return OfflinePrint(
             file=gcode_name,
-            reason="dry run: nothing was sent",
+            reason="a dry run (--dry-run) sends nothing",
             instructions=[
                 f"Send it when ready: freeshell-fab send {gcode_name} --port {port}",
                 f"or copy {gcode_name} to the printer's SD card and print it from the printer's menu.",
@@ -358,6 +358,7 @@ class _Job:
     def __init__(self, report: JobReport, out: Path, factory: ProgressFactory):
         self.report, self.out, self.factory = report, out, factory
         self.current = "start"
+        self.layout: "Layout | None" = None
 
     def path(self, role: str) -> Path:
         return self.out / JOB_FILES[role]
@@ -426,7 +427,7 @@ class _Job:
             svg = self.path("layout_svg").read_text(encoding="utf-8") if "layout_svg" in self.report.files else ""
             self.report.files["report"] = JOB_FILES["report"]
             self.report.files["job"] = JOB_FILES["job"]
-            write_text_atomic(self.path("report"), render_report(self.report, svg))
+            write_text_atomic(self.path("report"), render_report(self.report, svg, self.layout))
         self.report.files["job"] = JOB_FILES["job"]
         write_text_atomic(self.path("job"), self.report.model_dump_json(indent=1))
 
@@ -446,6 +447,7 @@ def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: Progr
     from freeshell_fab.layout import save_layout
 
     layout = flatten_mesh(prepared, profile, progress=progress)
+    job.layout = layout
     save_layout(layout, job.path("layout"))
     job.wrote("layout")
     write_text_atomic(job.path("layout_svg"), layout_svg(layout))
@@ -470,7 +472,14 @@ def _slice_stage(job: _Job, plate: Any, profile: "Profile", progress: ProgressCa
     role = "gcode" if profile.printer.can_stream else "gcode_3mf"
     save_gcode(program, job.path(role), profile)
     job.report.files["gcode"] = JOB_FILES[role]
-    return program, _model_dict(program.stats)
+    metrics = _model_dict(program.stats)
+    metrics.update(
+        tile_layers=sum(layer.kind == "tile" for layer in toolpaths.layers),
+        connector_layers=sum(layer.kind == "connector" for layer in toolpaths.layers),
+        solid_volume_mm3=toolpaths.solid_volume_mm3,
+        slicing_seconds=toolpaths.seconds,
+    )
+    return program, metrics
 
 
 def _send_stage(job: _Job, program: Any, profile: "Profile", port: str, baud: int | None,

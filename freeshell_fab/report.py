@@ -18,8 +18,11 @@ import re
 from html import escape
 from typing import TYPE_CHECKING, Any, Iterable
 
+import numpy as np
+
 if TYPE_CHECKING:
     from freeshell_fab.job import JobReport
+    from freeshell_fab.layout import Layout
 
 #: Section ids, in page order (tests and readers rely on them).
 SECTIONS = ("summary", "layout", "flattening", "plate", "slicing", "checks", "heating", "printer", "files")
@@ -56,6 +59,32 @@ _LABELS = {
     "tile_volume_mm3": "Tile volume",
     "connector_volume_mm3": "Connector volume",
     "fits_bed": "Fits the bed",
+    "size_mm": "Size",
+    "bed_mm": "Bed",
+    "rotation_deg": "Rotated on the bed",
+    "thickness_mm": "Thickness",
+    "connector_band_mm": "Connector band",
+    "slot_mm": "Connector slot",
+    "max_bevel_deg": "Steepest bevel",
+    "congruence_error_mm": "Congruence error",
+    "flat_overlap_mm3": "Tile overlap (flat)",
+    "clearance_violation_mm3": "Connector clearance violation",
+    "folded_face_error_mm": "Folded side-face error",
+    "folded_penetration_mm": "Folded penetration",
+    "folded_overlap_mm3": "Folded overlap",
+    "valid": "Valid manifolds",
+    "estimated_seconds": "Estimated print time",
+    "filament_mm": "Filament length",
+    "filament_g": "Filament weight",
+    "extruded_mm3": "Extruded volume",
+    "solid_volume_mm3": "Plate solid volume",
+    "slicing_seconds": "Slicing time",
+    "lines": "G-code lines",
+    "retracts": "Retractions",
+    "layers": "Layers",
+    "tile_layers": "Tile layers",
+    "connector_layers": "Connector layers",
+    "flavor": "G-code flavour",
 }
 
 _CSS = """
@@ -90,20 +119,21 @@ th { color:var(--muted); font-weight:600; font-size:13px; }
 .pass { color:var(--ok); font-weight:600; } .fail { color:var(--bad); font-weight:600; }
 .error { border-left:4px solid var(--bad); background:#fdf1f0; padding:10px 14px; border-radius:6px; }
 ol li, ul li { margin:4px 0; }
-.pairs { columns:4 140px; margin:0; padding-left:18px; font-variant-numeric:tabular-nums; }
+.pairs { columns:4 190px; margin:0; padding-left:28px; font-variant-numeric:tabular-nums; }
 code { background:#eef1f6; padding:1px 5px; border-radius:4px; font-size:13px; }
 .muted { color:var(--muted); }
 @media print { body { background:#fff; } section { break-inside:avoid; } }
 """
 
 
-def render_report(report: "JobReport", layout_svg: str = "") -> str:
+def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | None" = None) -> str:
     """The job's ``report.html`` as a string (UTF-8 HTML5, self-contained).
 
     Parameters
     ----------
     report : the job's :class:`~freeshell_fab.job.JobReport` (finished, or stopped with ``error``).
     layout_svg : the text of ``layout.svg``, inlined as the layout picture ('' when there is none).
+    layout : the job's layout, for the map of the cut edges to snap together (None: no map).
 
     Example
     -------
@@ -128,7 +158,7 @@ def render_report(report: "JobReport", layout_svg: str = "") -> str:
         _metrics_section("slicing", "Slicing", [("", slicing)]),
         "</div>",
         _checks_section(report),
-        _heating_section(report),
+        _heating_section(report, layout),
         _printer_section(report),
         _files_section(report),
         "</main></body></html>",
@@ -201,7 +231,7 @@ def _metrics_section(section_id: str, heading: str, groups: list[tuple[str, Any]
         else:
             body.append("<div>")
         rows = "".join(f"<tr><td>{escape(_label(k))}</td><td class=\"num\">{escape(_fmt(v, k))}</td></tr>"
-                       for k, v in stage.metrics.items() if not isinstance(v, (list, dict)) or k == "bbox_mm")
+                       for k, v in stage.metrics.items() if _shown(v))
         rows += f"<tr><td>Stage time (with files)</td><td class=\"num\">{stage.seconds:.2f} s</td></tr>"
         body.append(f"<table>{rows}</table></div>")
     if not body:
@@ -224,7 +254,63 @@ _CHECK_NAMES = {"fits_bed": "Plate fits the bed", "shrink": "Material shrinks en
                 "can_stream": "Printer link"}
 
 
-def _heating_section(report: "JobReport") -> str:
+def assembly_svg(layout: "Layout") -> str:
+    """A map of the cut edges: every tile outline with its id, each cut edge drawn in red on both
+    tiles' copies and numbered, so edge k on one tile is snapped to edge k on the other.
+
+    Input: a layout (mm). Output: SVG text, 1 user unit = 1 mm, y up as in the layout.
+
+    Example
+    -------
+    >>> svg = assembly_svg(load_layout("layout.json"))
+    >>> svg.count("<polygon")   # one per tile
+    241
+    """
+    X = layout.tile_array()
+    F = layout.face_array()
+    link_faces, link_vertices, retained = layout.linkage_arrays()
+    lo, hi = X.reshape(-1, 2).min(axis=0), X.reshape(-1, 2).max(axis=0)
+    span = float(max(hi - lo))
+    margin = 0.03 * span + 2.0
+    width, height = float(hi[0] - lo[0]) + 2 * margin, float(hi[1] - lo[1]) + 2 * margin
+    edge = float(np.linalg.norm(X[:, 1] - X[:, 0], axis=1).mean()) if len(X) else 10.0
+    font, stroke = 0.2 * edge, max(0.08, 0.003 * span)
+
+    def xy(points: np.ndarray) -> np.ndarray:  # flip y: SVG y grows downwards
+        return np.column_stack([points[:, 0] - lo[0] + margin, hi[1] - points[:, 1] + margin])
+
+    corners = xy(X.reshape(-1, 2)).reshape(-1, 3, 2)
+    centres = corners.mean(axis=1)
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width:.2f} {height:.2f}" '
+             f'width="{width:.1f}mm" height="{height:.1f}mm" font-family="sans-serif">',
+             f'<g fill="#f1f3f7" stroke="#8a93a3" stroke-width="{stroke:.3f}">']
+    parts += [f'<polygon points="{" ".join(f"{x:.2f},{y:.2f}" for x, y in tile)}"/>' for tile in corners]
+    parts.append(f'</g><g fill="#5b6475" font-size="{font:.2f}" text-anchor="middle" dominant-baseline="central">')
+    # tile ids sit a little off-centre so they do not collide with the cut-edge numbers
+    parts += [f'<text x="{x:.2f}" y="{y:.2f}">{i}</text>' for i, (x, y) in enumerate(centres)]
+    parts.append("</g>")
+    cut_faces, cut_vertices = link_faces[~retained], link_vertices[~retained]
+    if len(cut_faces):
+        tiles = cut_faces.reshape(-1)  # both tiles of each cut linkage: f0, g0, f1, g1, ...
+        ends = np.repeat(cut_vertices, 2, axis=0)
+        rows = np.arange(len(tiles))
+        a = corners[tiles, np.argmax(F[tiles] == ends[:, :1], axis=1)]
+        b = corners[tiles, np.argmax(F[tiles] == ends[:, 1:], axis=1)]
+        mid = (a + b) / 2
+        label = mid + 0.3 * (centres[tiles] - mid)  # pulled towards the tile so it sits inside it
+        number = rows // 2 + 1
+        parts.append(f'<g stroke="#d32f2f" stroke-width="{2.5 * stroke:.3f}" stroke-linecap="round">')
+        parts += [f'<line x1="{p[0]:.2f}" y1="{p[1]:.2f}" x2="{q[0]:.2f}" y2="{q[1]:.2f}"/>' for p, q in zip(a, b)]
+        parts.append(f'</g><g fill="#b71c1c" font-weight="bold" font-size="{1.25 * font:.2f}" '
+                     f'text-anchor="middle" dominant-baseline="central" stroke="#fff" '
+                     f'stroke-width="{0.15 * font:.2f}" paint-order="stroke">')
+        parts += [f'<text x="{x:.2f}" y="{y:.2f}">{k}</text>' for k, (x, y) in zip(number, label)]
+        parts.append("</g>")
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+def _heating_section(report: "JobReport", layout: "Layout | None") -> str:
     heating = report.heating
     if heating is None:
         return '<section id="heating"><h2>Heating</h2><p class="muted">Not reached.</p></section>'
@@ -233,10 +319,14 @@ def _heating_section(report: "JobReport") -> str:
         pairs = "".join(f"<li>tile {c.tiles[0]} + tile {c.tiles[1]} "
                         f"<span class=\"muted\">(edge {c.vertices[0]}-{c.vertices[1]})</span></li>"
                         for c in heating.cut_linkages)
-        cuts = (f"<h3>Cut edges to snap together by hand ({len(heating.cut_linkages)})</h3>"
-                "<p class=\"muted\">Tile ids are the numbers printed on the tiles; the edge is the pair "
-                "of target vertices the two tiles share.</p>"
-                f'<ul class="pairs">{pairs}</ul>')
+        cut_map = ""
+        if layout is not None:
+            cut_map = (f'<div class="picture">{assembly_svg(layout)}</div><p class="muted">Tile ids in grey; '
+                       "each cut edge is red and numbered on both of its tiles: join edge k to edge k.</p>")
+        cuts = (f"<h3>Cut edges to snap together by hand ({len(heating.cut_linkages)})</h3>{cut_map}"
+                '<p class="muted">Cut edge k joins these tiles (the edge is the pair of target-mesh '
+                "vertices the two tiles share):</p>"
+                f'<ol class="pairs">{pairs}</ol>')
     else:
         cuts = "<h3>Cut edges to snap together by hand</h3><p>None: every edge has a connector.</p>"
     return (f'<section id="heating"><h2>Heating: {heating.bath_temperature_c:g} C water, at least '
@@ -248,7 +338,7 @@ def _printer_section(report: "JobReport") -> str:
     if report.printer is not None:
         s = report.printer
         rows = [("Port", s.port), ("Baud", _fmt(s.baud)), ("Result", s.status)]
-        rows += [(_label(k), _fmt(v, k)) for k, v in s.summary.items() if not isinstance(v, (list, dict))]
+        rows += [(_label(k), _fmt(v, k)) for k, v in s.summary.items() if _shown(v)]
         if s.log_file:
             rows.append(("Session log", s.log_file))
         body.append("<table>" + "".join(f"<tr><td>{escape(k)}</td><td>{escape(v)}</td></tr>" for k, v in rows)
@@ -281,6 +371,15 @@ def _inline_svg(svg: str) -> str:
     return svg[start:] if start >= 0 else ""
 
 
+def _shown(value: Any) -> bool:
+    """Scalars and short lists of numbers make table rows; nested data stays in job.json."""
+    if isinstance(value, dict):
+        return False
+    if isinstance(value, (list, tuple)):
+        return 0 < len(value) <= 4 and all(isinstance(v, (int, float)) for v in value)
+    return True
+
+
 def _label(key: str) -> str:
     if key in _LABELS:
         return _LABELS[key]
@@ -294,17 +393,20 @@ def _fmt(value: Any, key: str = "") -> str:
         return "-"
     if isinstance(value, bool):
         return "yes" if value else "no"
-    if key == "bbox_mm" and isinstance(value, (list, tuple)):
-        if len(value) == 4:
+    if isinstance(value, (list, tuple)):
+        unit = " mm" if key.endswith("_mm") else ""
+        if key == "bbox_mm" and len(value) == 4:
             return f"{value[2] - value[0]:.1f} x {value[3] - value[1]:.1f} mm at ({value[0]:.1f}, {value[1]:.1f})"
-        return " x ".join(f"{v:.1f}" for v in value) + " mm"
+        if "band" in key and len(value) == 2:
+            return f"z {value[0]:.2f} to {value[1]:.2f}{unit}"
+        return " x ".join(_num(float(v)) for v in value) + unit
     if isinstance(value, int):
         return f"{value:,}"
     if isinstance(value, float):
         if key == "seconds" or key.endswith("_seconds") or key.endswith("_s") and "mm_s" not in key:
             return _duration(value) if value >= 60 else f"{value:.2f} s"
         for suffix, unit in (("_mm3", "mm3"), ("_mm2", "mm2"), ("_mm_s", "mm/s"), ("_mm", "mm"),
-                             ("_g", "g"), ("_c", "C"), ("_percent", "%")):
+                             ("_g", "g"), ("_c", "C"), ("_deg", "deg"), ("_percent", "%")):
             if key.endswith(suffix):
                 return f"{_num(value)} {unit}"
         return _num(value)
