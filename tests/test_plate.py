@@ -180,6 +180,31 @@ def test_overlapping_layout_is_measured(profile):
     layout = cylinder_layout(spread=1.0)  # tiles touching along their mid-edges: the bevels overlap
     plate = build_plate(layout, profile)
     assert plate.metrics.flat_overlap_mm3 > 0.01
+    # the wide sides of neighbours overlap by t tan(phi / 2) on every ruling
+    t, half_angle = profile.process.tile_thickness_mm, np.radians(120.0 / 8) / 2
+    assert plate.metrics.min_flat_gap_mm == pytest.approx(-t * np.tan(half_angle), abs=1e-5)
+    assert plate.metrics.narrow_gaps == len(layout.linkages)  # all touch at mid-plane, none is wider
+
+
+def test_flat_gap_narrows_by_the_bevel(cylinder, profile):
+    from freeshell_fab.plate.build import flat_gaps
+
+    layout, plate = cylinder
+    t, k = profile.process.tile_thickness_mm, np.tan(np.radians(120.0 / 8) / 2)
+    tiles, F = layout.tile_array(), layout.face_array()
+    link_faces, link_verts, _ = layout.linkage_arrays()
+    # the layout position of each linkage's edge in both tiles
+    corner = lambda faces, v: np.argmax(F[faces] == v[:, None], axis=1)  # noqa: E731
+    xf = tiles[link_faces[:, 0], corner(link_faces[:, 0], link_verts[:, 0]), 0]
+    xf2 = tiles[link_faces[:, 0], corner(link_faces[:, 0], link_verts[:, 1]), 0]
+    xg = tiles[link_faces[:, 1], corner(link_faces[:, 1], link_verts[:, 0]), 0]
+    ruling = np.isclose(xf, xf2)  # vertical edges in the unrolled strip: the folded ones
+    assert ruling.sum() == (8 - 1) * 5
+    gaps = flat_gaps(plate.geometry, link_faces)
+    # at the top (wide side) the gap is the mid-plane gap less t tan(phi / 2)
+    assert np.allclose(gaps[ruling], np.abs(xg - xf)[ruling] - t * k, atol=1e-9)
+    assert plate.metrics.min_flat_gap_mm == pytest.approx(gaps.min(), abs=1e-6)
+    assert plate.metrics.min_flat_gap_mm > 0 and plate.metrics.narrow_gaps == 0
 
 
 # --- connectors and slots ------------------------------------------------------------------------

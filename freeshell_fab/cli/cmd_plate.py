@@ -120,6 +120,7 @@ def _print_table(metrics, output: Path, folded: Path | None) -> None:
         ("connector band / slot", f"z {m.connector_band_mm[0]:g}-{m.connector_band_mm[1]:g} / {m.slot_mm[0]:g}-{m.slot_mm[1]:g} mm"),
         ("largest bevel", f"{m.max_bevel_deg:.2f} deg"),
         ("flat tile overlap", f"{m.flat_overlap_mm3:.4f} mm^3"),
+        ("narrowest flat gap", f"{m.min_flat_gap_mm:.3f} mm ({m.narrow_gaps} linkages under 0.2 mm)"),
         ("connector clearance violation", f"{m.clearance_violation_mm3:.4f} mm^3"),
         ("folded side-face mismatch", f"{m.folded_face_error_mm:.2g} mm"),
         ("folded overlap", f"{m.folded_overlap_mm3:.4f} mm^3 (neighbour penetration {m.folded_penetration_mm:.2g} mm)"),

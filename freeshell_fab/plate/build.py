@@ -39,6 +39,8 @@ from freeshell_fab.progress import ProgressCallback, no_progress
 #: Connector clearance is checked at this fraction of ``slot_clearance_mm`` (float tolerance).
 _CLEARANCE_CHECK = 0.99
 _ANGLE_STEP_DEG = 1.0
+#: Neighbouring tiles closer than this (mm, about half a line width) may fuse while printing.
+NARROW_GAP_MM = 0.2
 
 
 def build_plate(layout, profile, progress: ProgressCallback | None = None, require_fit: bool = True) -> Plate:
@@ -89,6 +91,7 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, requi
     report(0.7, "checks")
     clearance = _clearance_violation(tiles, conns, band) if has_connectors else 0.0
     face_error, penetration, folded_overlap = folded_checks(geom, link_faces)
+    gaps = flat_gaps(geom, link_faces)
     valid = all(
         solid.status() == manifold3d.Error.NoError for solid in (tiles, strips)
     ) and not tiles.is_empty()
@@ -118,6 +121,8 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, requi
         congruence_error_mm=geom.congruence_error_mm,
         flat_overlap_mm3=round(flat_overlap, 6),
         clearance_violation_mm3=round(clearance, 6),
+        min_flat_gap_mm=round(float(gaps.min(initial=np.inf)), 6) if len(gaps) else 0.0,
+        narrow_gaps=int((gaps < NARROW_GAP_MM).sum()),
         folded_face_error_mm=face_error,
         folded_penetration_mm=penetration,
         folded_overlap_mm3=round(folded_overlap, 6),
@@ -197,6 +202,32 @@ def folded_checks(geom: TileGeometry, link_faces: np.ndarray) -> tuple[float, fl
     union = manifold3d.Manifold.batch_boolean(prisms, manifold3d.OpType.Add)
     total = float(prism_volumes(geom.folded_vertices, geom.orientation).sum())
     return error, penetration, max(total - union.volume(), 0.0)
+
+
+def flat_gaps(geom: TileGeometry, link_faces: np.ndarray) -> np.ndarray:
+    """The narrowest gap (mm) between the two flat tiles of each linkage, (L,).
+
+    Measured at the bottom and the top face, where the bevels make it smallest: from each of tile
+    g's two corners on the shared edge to tile f's side face (negative: the tiles overlap). For a
+    mid-plane gap a and bevel slope k it is a - t |k| on the side the fold closes towards.
+    Example: ``flat_gaps(plate.geometry, layout.linkage_arrays()[0]).min()``."""
+    if len(link_faces) == 0:
+        return np.zeros(0)
+    f, g = link_faces[:, 0], link_faces[:, 1]
+    edge_f = np.argmax(geom.neighbours[f] == g[:, None], axis=1)
+    edge_g = np.argmax(geom.neighbours[g] == f[:, None], axis=1)
+    gaps = []
+    for level in (0, 3):  # bottom face, top face
+        a = geom.flat_vertices[f, level + edge_f, :2]
+        b = geom.flat_vertices[f, level + (edge_f + 1) % 3, :2]
+        opposite = geom.flat_vertices[f, level + (edge_f + 2) % 3, :2]
+        normal = np.stack([b[:, 1] - a[:, 1], a[:, 0] - b[:, 0]], axis=1)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        normal *= np.sign(np.einsum("lj,lj->l", a - opposite, normal))[:, None]  # outward of f
+        for corner in (edge_g, (edge_g + 1) % 3):
+            q = geom.flat_vertices[g, level + corner, :2]
+            gaps.append(np.einsum("lj,lj->l", q - a, normal))
+    return np.min(gaps, axis=0)
 
 
 def save_plate(plate: Plate, path: str | os.PathLike) -> None:

@@ -26,7 +26,9 @@ class PlateMetrics(BaseModel):
 
     ``flat_overlap_mm3``: volume shared by tiles in the flat plate (0 when none intersect);
     ``clearance_violation_mm3``: tile volume within ``slot_clearance_mm`` of a connector outside
-    its anchors (0 when the connectors are free); ``folded_face_error_mm``: largest distance from
+    its anchors (0 when the connectors are free); ``min_flat_gap_mm``: the narrowest gap between
+    neighbouring flat tiles (at their top or bottom face); ``narrow_gaps``: linkages narrower than
+    ``NARROW_GAP_MM`` there (they may fuse while printing); ``folded_face_error_mm``: largest distance from
     a tile's side-face corner to its neighbour's matching side-face edge lines once folded;
     ``folded_penetration_mm``: deepest a tile reaches through a neighbour's side plane once folded
     (0: neighbours cannot interpenetrate); ``folded_overlap_mm3``: volume shared by all folded tiles,
@@ -53,6 +55,8 @@ class PlateMetrics(BaseModel):
     congruence_error_mm: float
     flat_overlap_mm3: float
     clearance_violation_mm3: float
+    min_flat_gap_mm: float
+    narrow_gaps: int
     folded_face_error_mm: float
     folded_penetration_mm: float
     folded_overlap_mm3: float
