@@ -22,12 +22,13 @@ import time
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.optimize import minimize
 
 from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, cut_selected, cut_threshold
-from freeshell_fab.flatten.energies import PairTerms
+from freeshell_fab.flatten.energies import CentroidSeparation, Energy, PairTerms
 from freeshell_fab.flatten.initial import initial_map
-from freeshell_fab.flatten.metrics import gaps, layout_metrics, required_shrink
+from freeshell_fab.flatten.metrics import gaps, layout_metrics, overlapping_pairs, required_shrink
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
 from freeshell_fab.flatten.targets import linkage_gaps_mm, paper_gap_mm
@@ -55,8 +56,6 @@ def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
     ``rigid=False`` is the paper's form: free corners, shape held by the E_rigid term the caller
     includes (``shape`` is then unused).
     """
-    from scipy.optimize import minimize
-
     options = {"maxiter": max_iterations, "maxcor": 10, "gtol": 1e-10, "ftol": 1e-13}
 
     def solve(terms: PairTerms, X: np.ndarray, shape: np.ndarray) -> np.ndarray:
@@ -93,6 +92,22 @@ def contraction_terms(graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray
     )
 
 
+def _compression(X: np.ndarray, graph: TileGraph, shrink_rate: float) -> np.ndarray:
+    """How far each linkage is pressed together, on the scale of the gap ratio: 1 + (-shrink) /
+    rate where its tiles sit closer in 2D than in 3D (negative required shrink), else 0. A
+    negative-curvature region flattens too long; cutting such linkages lets it open."""
+    shrink = required_shrink(X, graph)
+    return np.where(shrink < 0, 1.0 - shrink / shrink_rate, 0.0)
+
+
+def _unheld_overlaps(X: np.ndarray, graph: TileGraph, retained: np.ndarray) -> np.ndarray:
+    """Overlapping tile pairs (K, 2), sorted, that are not joined by a retained linkage."""
+    pairs = np.sort(overlapping_pairs(X), axis=1)
+    m = graph.n_tiles
+    held = np.sort(graph.link_faces[retained], axis=1)
+    return pairs[~np.isin(pairs[:, 0] * m + pairs[:, 1], held[:, 0] * m + held[:, 1])]
+
+
 def flatten(
     V: np.ndarray,
     F: np.ndarray,
@@ -106,7 +121,7 @@ def flatten(
     tolerance: float = 0.05,
     max_iterations: int = 8,
     solver_iterations: int = 400,
-    rigid: bool = True,
+    rigid: bool = False,
 ) -> Layout:
     """Flatten a target mesh into a layout of rigid tiles.
 
@@ -115,7 +130,9 @@ def flatten(
     ``cutting_rate`` c of eq. 6; ``target_gap_mm`` a uniform gap (mm; default: per linkage from
     ``design_fraction x shrink_rate``); ``tile_thickness_mm`` t for the bevel bound
     t tan(phi/2) + clearance; ``tolerance`` eps_tor; ``max_iterations`` outer iterations;
-    ``rigid`` optimise rigid tile poses (default) or the paper's free corners with E_rigid.
+    ``rigid`` optimise rigid tile poses instead of the paper's free corners with E_rigid
+    (default; then a rigid snap makes every tile exactly congruent, measured to leave as few
+    overlaps as the rigid poses on the test shapes, at less cost).
     Output: a :class:`Layout` with params and metrics (see :func:`layout_metrics`), its
     ``seconds`` the wall time of this call. Retained linkages needing a shrink outside
     [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
@@ -161,12 +178,19 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     X = contract_start(X, graph)
 
     iterations = 0
+    collisions = np.zeros((0, 2), dtype=np.int64)
     for iterations in range(max_iterations):
         report(0.3 + 0.6 * iterations / max_iterations, f"iteration {iterations + 1}, {int((~retained).sum())} cut")
-        X = solve(contraction_terms(graph, gap_mm, retained, iterations, rigid), X, graph.canonical)
-        ratio = gaps(X, graph) / limit_mm
+        terms = contraction_terms(graph, gap_mm, retained, iterations, rigid)
+        if len(collisions):
+            terms = Energy((terms, CentroidSeparation.between(graph, collisions, d, dynamic_weight(iterations))))
+        X = solve(terms, X, graph.canonical)
+        ratio = np.maximum(gaps(X, graph) / limit_mm, _compression(X, graph, shrink_rate))
         a_max = float(ratio[retained].max()) if retained.any() else 0.0
-        if a_max <= 1.0:
+        # overlapping tiles that no linkage term holds apart get a centroid separation from now on
+        found = _unheld_overlaps(X, graph, retained)
+        collisions = np.unique(np.concatenate([collisions, found]), axis=0)
+        if a_max <= 1.0 and len(found) == 0:
             break
         retained = auto_cut(graph.n_tiles, graph.link_faces, retained, ratio, cut_threshold(1.0, ratio, retained, cutting_rate, 0.0))
 

@@ -33,6 +33,7 @@ Example
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -66,22 +67,30 @@ class PairTerms:
         """The same terms with every weight multiplied by ``factor``."""
         return PairTerms(self.a, self.b, self.target, self.weight * factor, self.one_sided, self.n_corners)
 
+    @cached_property
+    def _difference(self):
+        """Sparse (P, corners) operator with +1 at a and -1 at b: d = D X, grad = D^T g."""
+        from scipy.sparse import csr_matrix
+
+        P = self.a.size
+        rows = np.repeat(np.arange(P), 2)
+        cols = np.column_stack([self.a, self.b]).reshape(-1)
+        signs = np.tile([1.0, -1.0], P)
+        D = csr_matrix((signs, (rows, cols)), shape=(P, self.n_corners))
+        return D, D.T.tocsr(), bool(self.one_sided.any())
+
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and gradient at x (flat corner vector, mm)."""
-        X = x.reshape(-1, 2)
-        d = X[self.a] - X[self.b]
+        D, DT, any_one_sided = self._difference
+        d = D @ x.reshape(-1, 2)
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         r = length - self.target
-        r = np.where(self.one_sided, np.minimum(r, 0.0), r)
-        energy = float(np.dot(self.weight, r * r))
+        if any_one_sided:
+            r = np.where(self.one_sided, np.minimum(r, 0.0), r)
+        wr = self.weight * r
         # d|d|/dX_a = d / |d|; r / |d| stays finite for target 0 (welded copies) as |d| -> 0
-        coef = 2.0 * self.weight * r / np.maximum(length, 1e-12)
-        gd = d * coef[:, None]
-        idx = np.concatenate([self.a, self.b])
-        grad = np.empty((self.n_corners, 2))
-        for k in range(2):  # bincount scatter: much faster than np.add.at
-            grad[:, k] = np.bincount(idx, weights=np.concatenate([gd[:, k], -gd[:, k]]), minlength=self.n_corners)
-        return energy, grad.reshape(-1)
+        gd = d * (2.0 * wr / np.maximum(length, 1e-12))[:, None]
+        return float(np.dot(wr, r)), (DT @ gd).reshape(-1)
 
     @staticmethod
     def empty(n_corners: int) -> "PairTerms":
@@ -160,3 +169,55 @@ def fair_energy(x: np.ndarray, graph: TileGraph, gap_mm: np.ndarray | float, ret
     """E_fair (eqs. 4-5) over the retained linkages (all if None), gap target(s) in mm."""
     links = np.arange(graph.n_links) if retained is None else np.flatnonzero(retained)
     return PairTerms.fair(graph, np.asarray(gap_mm, dtype=float), links)(x)
+
+
+@dataclass(frozen=True)
+class CentroidSeparation:
+    """E_collide: tile pairs (K, 2) found overlapping keep their centroids at least
+    ``target`` (K,) mm apart (one-sided). The target is the sum of the two tiles' centroid-to-edge
+    distances plus the gap: closer than that sum the tiles' inner discs, and so the tiles,
+    overlap. ``weight`` (K,) already divided by E^2."""
+
+    pairs: np.ndarray
+    target: np.ndarray
+    weight: np.ndarray
+    n_corners: int
+
+    @staticmethod
+    def between(graph: TileGraph, pairs: np.ndarray, gap_mm: float, weight: float = 1.0) -> "CentroidSeparation":
+        """Separation terms for the tile pairs, from each tile's centroid-to-edge distance."""
+        c = graph.canonical.mean(axis=1, keepdims=True)
+        e = graph.canonical[:, [1, 2, 0]] - graph.canonical
+        rel = c - graph.canonical
+        reach = np.abs(e[..., 0] * rel[..., 1] - e[..., 1] * rel[..., 0]) / np.linalg.norm(e, axis=2)
+        inner = reach.min(axis=1)
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        target = inner[pairs[:, 0]] + inner[pairs[:, 1]] + gap_mm
+        return CentroidSeparation(pairs, target, np.full(len(pairs), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """Energy and gradient at corners x (6 m,) mm."""
+        X = x.reshape(-1, 3, 2)
+        c = X.mean(axis=1)
+        d = c[self.pairs[:, 0]] - c[self.pairs[:, 1]]
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        r = np.minimum(length - self.target, 0.0)
+        gd = d * (2.0 * self.weight * r / np.maximum(length, 1e-12))[:, None] / 3.0  # each corner moves c by 1/3
+        m = X.shape[0]
+        idx = np.concatenate([self.pairs[:, 0], self.pairs[:, 1]])
+        grad_c = np.stack([np.bincount(idx, weights=np.concatenate([gd[:, k], -gd[:, k]]), minlength=m) for k in range(2)], 1)
+        return float(np.dot(self.weight, r * r)), np.repeat(grad_c[:, None, :], 3, axis=1).reshape(-1)
+
+
+@dataclass(frozen=True)
+class Energy:
+    """A sum of energy terms, each ``term(x) -> (energy, gradient)``."""
+
+    terms: tuple
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        energy, grad = self.terms[0](x)
+        for term in self.terms[1:]:
+            e, g = term(x)
+            energy, grad = energy + e, grad + g
+        return energy, grad
