@@ -1,0 +1,45 @@
+"""Calibration prints and recorded measurements (the paper's "Parameter Selection" and Table 2).
+
+:func:`gap_rate_print`, :func:`shrink_print` and :func:`tile_speed_print` build labelled test
+prints through the product's plate stage and slicer; :func:`save_calibration` writes them by
+extension (.gcode, .gcode.3mf, .3mf, .stl). :mod:`.record` turns what the user measured after
+heating into the user's material profile (or preset), so the next ``flatten`` uses it.
+
+Example
+-------
+>>> cal = gap_rate_print(resolve_profile("x1-pla"), parse_rates("0.08:0.20:0.02"), parse_gap_groups("G1,G2,G3"))
+>>> save_calibration(cal, "cal.gcode")
+"""
+
+from freeshell_fab.calibrate.assemble import CalibrationPrint, CalibrationUnit, merge_toolpaths, save_calibration
+from freeshell_fab.calibrate.units import (
+    PAPER_GAP_GROUPS,
+    PAPER_TILE_GROUPS,
+    GapGroup,
+    gap_for_rate,
+    gap_rate_print,
+    parse_gap_groups,
+    parse_numbers,
+    parse_rates,
+    parse_tile_groups,
+    shrink_print,
+    tile_speed_print,
+)
+
+__all__ = [
+    "PAPER_GAP_GROUPS",
+    "PAPER_TILE_GROUPS",
+    "CalibrationPrint",
+    "CalibrationUnit",
+    "GapGroup",
+    "gap_for_rate",
+    "gap_rate_print",
+    "merge_toolpaths",
+    "parse_gap_groups",
+    "parse_numbers",
+    "parse_rates",
+    "parse_tile_groups",
+    "save_calibration",
+    "shrink_print",
+    "tile_speed_print",
+]
