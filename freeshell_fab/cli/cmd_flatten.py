@@ -122,15 +122,15 @@ def flatten_command(
             raise LayoutError(f"{source}: flattening a mesh needs --output/-o LAYOUT.json")
         if output.suffix.lower() != ".json":
             raise LayoutError(f"{output}: the layout is JSON; name it *.json")
+        resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
+        rate = resolved.shrink_rate() if shrink_rate is None else shrink_rate
+        if not 0.0 < rate < 1.0:
+            raise ProfileError(f"profile '{resolved.name}': usable shrink rate {rate:g} is not above 0")
         from freeshell_fab.cli.progress import stage_progress
         from freeshell_fab.flatten import flatten_mesh
         from freeshell_fab.layout import save_layout
         from freeshell_fab.mesh import prepare_mesh
 
-        resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
-        rate = resolved.shrink_rate() if shrink_rate is None else shrink_rate
-        if not 0.0 < rate < 1.0:
-            raise ProfileError(f"profile '{resolved.name}': usable shrink rate {rate:g} is not above 0")
         with stage_progress("Mesh") as report:
             prepared = prepare_mesh(source, mesh_options(size, scale, edge, faces, no_remesh))
             report(1.0, f"{prepared.stats.faces} faces")
