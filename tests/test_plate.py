@@ -178,8 +178,11 @@ def test_flat_tiles_are_separate_valid_solids(built):
 
 def test_overlapping_layout_is_measured(profile):
     layout = cylinder_layout(spread=1.0)  # tiles touching along their mid-edges: the bevels overlap
-    plate = build_plate(layout, profile)
+    with pytest.raises(PlateError, match=r"tiles \d+ and \d+ overlap by 0\.32 mm in the flat plate \(35 linkages overlap"):
+        build_plate(layout, profile)
+    plate = build_plate(layout, profile, strict=False)
     assert plate.metrics.flat_overlap_mm3 > 0.01
+    assert len(plate.tiles.decompose()) < len(layout.tiles)  # such tiles print fused
     # the wide sides of neighbours overlap by t tan(phi / 2) on every ruling
     t, half_angle = profile.process.tile_thickness_mm, np.radians(120.0 / 8) / 2
     assert plate.metrics.min_flat_gap_mm == pytest.approx(-t * np.tan(half_angle), abs=1e-5)
@@ -246,8 +249,8 @@ def test_connectors_touch_tiles_only_at_their_anchors(built, profile):
     # free parts grown by (almost) s on every side: no tile inside
     s = 0.98 * S
     direction = (conns.axes[:, 1] - conns.axes[:, 0]) / conns.lengths_mm[:, None]
-    start = conns.axes[:, 0] + conns.anchor_length_mm * direction
-    end = conns.axes[:, 1] - conns.anchor_length_mm * direction
+    start = conns.axes[:, 0] + conns.anchors_mm[:, None] * direction
+    end = conns.axes[:, 1] - conns.anchors_mm[:, None] * direction
     grown = extrude_between(polygons_section(rectangles(start, end, conns.width_mm / 2 + s)), z0 - s, z1 + s)
     assert (grown ^ plate.tiles).volume() < 1e-4
     # grown by more than the slot is wide, they do reach tile material
@@ -318,6 +321,7 @@ def test_folded_tab_enters_the_notch_without_hitting_its_tile(built):
 
 def test_tight_gaps_shorten_or_skip_interlocks(profile):
     plate = build_plate(cylinder_layout(spread=1.06), profile)
+    assert plate.metrics.min_flat_gap_mm > 0
     m = plate.metrics
     assert m.interlocks_skipped + m.interlocks_shortened > 0
     assert len(plate.tiles.decompose()) == m.tiles
@@ -346,7 +350,7 @@ def test_too_large_plate_says_by_how_much(profile):
     layout = cylinder_layout(radius=200, angle_deg=180, nu=16, nv=6, length=300, spread=1.1)
     with pytest.raises(PlateError, match=r"mm too large for printer 'x1'.*printable area 250\.0 x 250\.0 mm"):
         build_plate(layout, profile)
-    plate = build_plate(layout, profile, require_fit=False)
+    plate = build_plate(layout, profile, strict=False)
     assert not plate.metrics.fits_bed
 
 
@@ -384,6 +388,8 @@ def test_tile_too_small_for_its_bevels(profile):
 
 
 def test_3mf_round_trip_keeps_two_named_objects(cylinder, tmp_path):
+    import zipfile
+
     import trimesh
 
     _, plate = cylinder
@@ -391,6 +397,9 @@ def test_3mf_round_trip_keeps_two_named_objects(cylinder, tmp_path):
     save_plate(plate, path)
     scene = trimesh.load(path)
     assert set(scene.geometry) == {"tiles", "connectors"}
+    with zipfile.ZipFile(path) as archive:
+        model = archive.read("3D/3dmodel.model").decode()
+    assert 'name="tiles"' in model and 'name="connectors"' in model and 'unit="millimeter"' in model
     assert scene.geometry["tiles"].volume == pytest.approx(plate.metrics.tile_volume_mm3, rel=1e-6)
     assert scene.geometry["connectors"].volume == pytest.approx(plate.metrics.connector_volume_mm3, rel=1e-6)
     stl = tmp_path / "plate.stl"
@@ -433,3 +442,13 @@ def test_real_flattened_hemisphere(profile):
     assert m.folded_face_error_mm < 0.01 and m.folded_penetration_mm < 1e-6
     assert m.connectors == layout.metrics["retained"] and m.tiles == len(layout.tiles)
     assert len(plate.tiles.decompose()) == m.tiles
+
+
+def test_short_connectors_keep_half_their_length_free(profile):
+    layout = cylinder_layout(nu=25, nv=5)  # 3.35 mm wide tiles: neighbours' centroids 1-5 mm apart
+    plate = build_plate(layout, profile)
+    conns = plate.connector_geometry
+    lengths = conns.lengths_mm
+    assert (lengths < 4 * profile.process.anchor_length_mm).any()
+    assert np.allclose(conns.anchors_mm, np.minimum(profile.process.anchor_length_mm, lengths / 4))
+    assert plate.metrics.clearance_violation_mm3 < 1e-4 and len(plate.tiles.decompose()) == plate.metrics.tiles

@@ -99,3 +99,24 @@ def test_mirrored_tile_through_the_cli(cli, tmp_path):
     result = cli("plate", path, "-o", tmp_path / "plate.3mf")
     assert result.exit_code == 2
     assert "mirrored tile(s) (first: tile 3)" in result.stderr
+
+
+def test_overlapping_tiles_are_refused_unless_forced(cli, tmp_path):
+    path = tmp_path / "touching.json"
+    save_layout(cylinder_layout(spread=1.0), path)
+    result = cli("plate", path, "-o", tmp_path / "plate.3mf")
+    assert result.exit_code == 2
+    assert "overlap by 0.32 mm in the flat plate" in result.stderr and "process.tile_thickness_mm" in result.stderr
+    assert not (tmp_path / "plate.3mf").exists()
+    forced = cli("plate", path, "-o", tmp_path / "plate.3mf", "--force", "--json")
+    assert forced.exit_code == 0
+    metrics = json.loads(forced.stdout)
+    assert metrics["flat_overlap_mm3"] > 0.01 and metrics["min_flat_gap_mm"] < -0.3
+
+
+def test_forced_plate_too_large_reports_it(cli, tmp_path):
+    big = tmp_path / "big.json"
+    save_layout(cylinder_layout(radius=200, angle_deg=180, nu=16, nv=6, length=300, spread=1.1), big)
+    result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.stl", "--force", "--json")
+    assert result.exit_code == 0
+    assert json.loads(result.stdout)["fits_bed"] is False

@@ -45,6 +45,7 @@ def plate_command(
     source: Annotated[Path, typer.Argument(metavar="LAYOUT.json|MESH", help="A layout.json from 'flatten', or a target shell (OBJ, STL, PLY, OFF, 3MF).")],
     output: Annotated[Path, typer.Option("--output", "-o", metavar="FILE", help="plate.3mf (objects 'tiles' and 'connectors') or plate.stl.")],
     folded: Annotated[Optional[Path], typer.Option("--folded", metavar="FILE", help="Also write the folded preview (every tile at its 3D position), e.g. folded.stl.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Write the plate even if tiles overlap or it does not fit the bed (for inspection).")] = False,
     size: SizeOpt = None,
     scale: ScaleOpt = None,
     edge: EdgeOpt = None,
@@ -87,7 +88,7 @@ def plate_command(
     from freeshell_fab.plate import build_plate, fold_tiles, save_plate
 
     with stage_progress("Plate") as report:
-        plate = build_plate(layout, resolved, progress=report)
+        plate = build_plate(layout, resolved, progress=report, strict=not force)
         save_plate(plate, output)
         if folded is not None:
             _save_folded(fold_tiles(plate), folded)

@@ -41,16 +41,20 @@ _CLEARANCE_CHECK = 0.99
 _ANGLE_STEP_DEG = 1.0
 #: Neighbouring tiles closer than this (mm, about half a line width) may fuse while printing.
 NARROW_GAP_MM = 0.2
+#: Overlap of flat tiles accepted as rounding (mm deep, mm^3).
+OVERLAP_TOLERANCE_MM = 1e-3
+OVERLAP_TOLERANCE_MM3 = 1e-3
 
 
-def build_plate(layout, profile, progress: ProgressCallback | None = None, require_fit: bool = True) -> Plate:
+def build_plate(layout, profile, progress: ProgressCallback | None = None, strict: bool = True) -> Plate:
     """The printable flat plate of ``layout`` for ``profile``, in bed coordinates (mm).
 
     Inputs: a Layout (target mesh, 2D tiles, linkages; mm) and a Profile (tile thickness,
     connector width/thickness, slot clearance, anchor length, layer heights, bed size and margin).
     Output: :class:`Plate`. Raises PlateError when the layout cannot be built as tiles (mirrored or
-    non-rigid tiles, tiles too small) or, with ``require_fit``, when the plate does not fit the
-    bed (the message says by how much).
+    non-rigid tiles, tiles too small) or, when ``strict``, when tiles overlap in the flat plate
+    (they would print fused) or the plate does not fit the bed (the messages say by how much).
+    ``strict=False`` builds and reports such a plate anyway, for inspection.
 
     Example: ``build_plate(layout, resolve_profile("x1-pla")).metrics.fits_bed`` is True.
     """
@@ -65,7 +69,7 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, requi
     geom = tile_geometry(
         layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts, process.tile_thickness_mm
     )
-    rotation_deg, geom = _place_on_bed(geom, printer, require_fit)
+    rotation_deg, geom = _place_on_bed(geom, printer, strict)
     band = connector_band(process)
     centroids = geom.mid_triangles.mean(axis=1)
 
@@ -98,8 +102,10 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, requi
     lo, hi = _bounds_xy([tiles, strips])
     usable = _usable_area(printer)
     fits = _fits(lo, hi, printer)
-    if require_fit and not fits:
+    if strict and not fits:
         raise PlateError(_misfit_message(hi - lo, printer, usable))
+    if strict and (gaps.min(initial=0.0) < -OVERLAP_TOLERANCE_MM or flat_overlap > OVERLAP_TOLERANCE_MM3):
+        raise PlateError(_overlap_message(gaps, link_faces, flat_overlap, geom.thickness_mm))
 
     metrics = PlateMetrics(
         tiles=len(geom.flat_vertices),
@@ -265,8 +271,8 @@ def _clearance_violation(tiles, conns, band) -> float:
     s = conns.clearance_mm * _CLEARANCE_CHECK
     axes = conns.axes
     direction = (axes[:, 1] - axes[:, 0]) / conns.lengths_mm[:, None]
-    start = axes[:, 0] + conns.anchor_length_mm * direction
-    end = axes[:, 1] - conns.anchor_length_mm * direction
+    start = axes[:, 0] + conns.anchors_mm[:, None] * direction
+    end = axes[:, 1] - conns.anchors_mm[:, None] * direction
     grown = rectangles(start, end, conns.width_mm / 2.0 + s)
     z0, z1 = band.connector_mm
     envelope = extrude_between(polygons_section(grown), z0 - s, z1 + s)
@@ -292,7 +298,7 @@ def _fits(lo: np.ndarray, hi: np.ndarray, printer, tolerance: float = 1e-6) -> b
     return bool(np.all(lo >= margin - tolerance) and np.all(hi <= bed - margin + tolerance))
 
 
-def _place_on_bed(geom: TileGeometry, printer, require_fit: bool) -> tuple[float, TileGeometry]:
+def _place_on_bed(geom: TileGeometry, printer, strict: bool) -> tuple[float, TileGeometry]:
     """Rotate (if that is what makes it fit) and centre the tiles on the bed."""
     points = geom.flat_vertices[..., :2].reshape(-1, 2)
     usable = _usable_area(printer)
@@ -306,13 +312,29 @@ def _place_on_bed(geom: TileGeometry, printer, require_fit: bool) -> tuple[float
     else:
         overflow = (size - usable).max(axis=1)
     best = 0 if overflow[0] <= 0 else int(np.argmin(overflow))
-    if require_fit and overflow[best] > 0:
+    if strict and overflow[best] > 0:
         raise PlateError(_misfit_message(size[best], printer, usable))
     rotation = np.array([[c[best], -s[best]], [s[best], c[best]]])
     rotated = points @ rotation.T
     centre = (rotated.min(axis=0) + rotated.max(axis=0)) / 2.0
     offset = np.array([printer.bed_x_mm, printer.bed_y_mm]) / 2.0 - centre
     return float(np.degrees(angles[best])), geom.moved(rotation, offset)
+
+
+def _overlap_message(gaps: np.ndarray, link_faces: np.ndarray, volume: float, thickness: float) -> str:
+    bad = gaps < -OVERLAP_TOLERANCE_MM
+    if bad.any():
+        worst = int(np.argmin(gaps))
+        f, g = link_faces[worst]
+        return (
+            f"tiles {f} and {g} overlap by {-gaps[worst]:.2f} mm in the flat plate ({int(bad.sum())} linkages "
+            f"overlap, {volume:.1f} mm^3 in all): bevelled {thickness:g} mm tiles need a gap of at least "
+            f"t tan(phi/2) there; flatten with larger gaps or use thinner tiles (process.tile_thickness_mm)"
+        )
+    return (
+        f"tiles that are not neighbours overlap in the flat plate ({volume:.1f} mm^3): the layout "
+        f"has intersecting tiles; flatten again or check the layout's overlapping_pairs"
+    )
 
 
 def _misfit_message(size: np.ndarray, printer, usable: np.ndarray) -> str:

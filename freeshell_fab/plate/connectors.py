@@ -41,6 +41,8 @@ import numpy as np
 from freeshell_fab.errors import PlateError
 
 _EPS = 1e-9
+#: Shortest anchor (mm): centroids closer than 4 x this cannot carry a connector.
+MIN_ANCHOR_MM = 0.5
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,8 @@ class ConnectorGeometry:
     ``axes`` (K,2,2): the two tile centroids each strip joins (its pull direction); ``faces`` (K,2):
     those tiles; ``strips`` (K,4,2): the full strip rectangles; ``free`` (K,4,2): the strips less
     their anchors; ``slots`` (K,4,2): the free parts widened by the clearance on both sides. All
-    rectangles are counter-clockwise.
+    rectangles are counter-clockwise. ``anchors_mm`` (K,): each strip's anchor length at both ends,
+    ``anchor_length_mm`` or a quarter of the strip when that is shorter.
     """
 
     faces: np.ndarray
@@ -67,7 +70,7 @@ class ConnectorGeometry:
     free: np.ndarray
     slots: np.ndarray
     width_mm: float
-    anchor_length_mm: float
+    anchors_mm: np.ndarray
     clearance_mm: float
 
     @property
@@ -130,20 +133,23 @@ def connector_geometry(
 ) -> ConnectorGeometry:
     """Strips, free parts and slots of the connectors joining tiles ``faces`` (K,2).
 
-    ``centroids`` (m,2): flat tile centroids in bed coordinates, mm. Raises PlateError when two
-    centroids are closer than the two anchors. Example: see the module docstring."""
+    ``centroids`` (m,2): flat tile centroids in bed coordinates, mm. Each anchor is
+    ``anchor_length_mm`` long, or a quarter of its strip when that is shorter. Raises PlateError
+    when two centroids are closer than ``4 * MIN_ANCHOR_MM``. Example: see the module docstring."""
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 2)
     a, b = centroids[faces[:, 0]], centroids[faces[:, 1]]
     length = np.linalg.norm(b - a, axis=1)
-    short = length <= 2 * anchor_length_mm + 2 * clearance_mm
+    # short connectors (small or thin tiles) keep at least half their length free
+    anchors = np.minimum(anchor_length_mm, length / 4.0)
+    short = anchors < MIN_ANCHOR_MM
     if np.any(short):
         i = int(np.argmax(short))
         raise PlateError(
             f"tiles {faces[i, 0]} and {faces[i, 1]}: their centroids are {length[i]:.2f} mm apart, too close "
-            f"for two {anchor_length_mm:g} mm anchors (process.anchor_length_mm) and a free connector"
+            f"for a connector with {MIN_ANCHOR_MM:g} mm anchors; remesh to a longer edge (--edge)"
         )
     axis = (b - a) / length[:, None]
-    free_a, free_b = a + anchor_length_mm * axis, b - anchor_length_mm * axis
+    free_a, free_b = a + anchors[:, None] * axis, b - anchors[:, None] * axis
     half = width_mm / 2.0
     return ConnectorGeometry(
         faces=faces,
@@ -152,7 +158,7 @@ def connector_geometry(
         free=rectangles(free_a, free_b, half),
         slots=rectangles(free_a, free_b, half + clearance_mm),
         width_mm=float(width_mm),
-        anchor_length_mm=float(anchor_length_mm),
+        anchors_mm=anchors,
         clearance_mm=float(clearance_mm),
     )
 
