@@ -228,8 +228,6 @@ def run_job(
     options = _with_profile_edge(mesh_options or MeshOptions(), profile)
     factory = progress_factory or (lambda title: nullcontext(no_progress))
     _refuse_overwriting_input(mesh_path, out)
-    out.mkdir(parents=True, exist_ok=True)
-    _remove_stale_outputs(out)
 
     report = JobReport(
         started_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -267,7 +265,8 @@ def run_job(
     except FreeshellError as error:
         report.status = "failed"
         report.error = JobError(stage=job.current, kind=type(error).__name__, message=str(error))
-        job.finish(started, with_html=report.stage("slice") is not None)
+        if job.folder_open:  # a mesh that cannot be used leaves no folder behind
+            job.finish(started, with_html=report.stage("slice") is not None)
         raise
     job.finish(started, with_html=True)
     return report
@@ -359,6 +358,14 @@ class _Job:
         self.report, self.out, self.factory = report, out, factory
         self.current = "start"
         self.layout: "Layout | None" = None
+        self.folder_open = False
+
+    def open_folder(self) -> None:
+        """Create the job folder and remove an earlier job's files from it."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        for name in JOB_FILES.values():
+            (self.out / name).unlink(missing_ok=True)
+        self.folder_open = True
 
     def path(self, role: str) -> Path:
         return self.out / JOB_FILES[role]
@@ -436,6 +443,7 @@ def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions") -> tuple[Any
     from freeshell_fab.mesh import prepare_mesh, save_mesh
 
     prepared = prepare_mesh(mesh_path, options)
+    job.open_folder()
     save_mesh(job.path("target"), prepared.vertices, prepared.faces)
     job.wrote("target")
     return prepared, prepared.stats.model_dump()
@@ -558,8 +566,3 @@ def _refuse_overwriting_input(mesh_path: Path, out: Path) -> None:
     for name in JOB_FILES.values():
         if (out / name).resolve() == mesh:
             raise MeshError(f"{mesh_path}: the job would overwrite its own input; rename it or choose another --out")
-
-
-def _remove_stale_outputs(out: Path) -> None:
-    for name in JOB_FILES.values():
-        (out / name).unlink(missing_ok=True)

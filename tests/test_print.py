@@ -1,0 +1,283 @@
+"""`freeshell-fab print`: the whole job on the paper's four models and a real face scan, against the
+mock Marlin printer, and every way a job can stop.
+
+The five full jobs are the slowest tests of the suite: each model runs once (module-scoped fixture)
+at the paper's face count and every assertion reads its job folder.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from freeshell_fab.job import JOB_FILES, JobReport
+from freeshell_fab.report import SECTIONS
+
+PAPER_MODELS = ("hemisphere", "hyperboloid", "car", "mask")
+FULL_JOBS = (*PAPER_MODELS, "face")
+JOB_OUTPUTS = ("target", "layout", "layout_svg", "plate", "gcode", "printer_log", "report", "job")
+
+
+def run_cli(*args):
+    """Run ``freeshell-fab`` in-process (module fixtures cannot use the function-scoped ``cli``)."""
+    from freeshell_fab.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def gcode_commands(text: str) -> list[str]:
+    """The commands of a G-code file as a printer executes them: comments and blank lines dropped."""
+    commands = (line.split(";", 1)[0].strip() for line in text.splitlines())
+    return [c for c in commands if c]
+
+
+def leftovers(folder: Path) -> list[str]:
+    """Temporary files of the atomic writers (a half-written file would be one of these)."""
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(".part") or p.name.startswith("."))
+
+
+@pytest.fixture(scope="module")
+def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[str]]]:
+    """Mesh path and mesh options per model: the paper's examples at their face counts and the
+    shared face scan scaled to 200 mm, about 250 faces."""
+    from freeshell_fab.examples import PAPER_FACES
+
+    folder = tmp_path_factory.mktemp("meshes")
+    meshes = {}
+    for name in PAPER_MODELS:
+        path = folder / f"{name}.obj"
+        result = run_cli("example", name, "-o", path)
+        assert result.exit_code == 0, result.output
+        meshes[name] = (path, ["--faces", PAPER_FACES[name]])
+    meshes["face"] = (shared_meshes / "face.obj", ["--size", 200, "--faces", 250])
+    return meshes
+
+
+@pytest.fixture(scope="module", params=FULL_JOBS)
+def job(request, paper_meshes, tmp_path_factory):
+    """One whole job on the mock printer: (name, CLI result, job folder, mock device)."""
+    from hardware_mocks.marlin import device_for, forget
+
+    name = request.param
+    mesh, options = paper_meshes[name]
+    out = tmp_path_factory.mktemp(f"job-{name}")
+    port = f"mock://?name=print-{name}"
+    forget(f"print-{name}")
+    result = run_cli("print", mesh, *options, "--profile", "mk4-pla", "--port", port, "--out", out)
+    device = device_for(port)
+    yield name, result, out, device
+    forget(f"print-{name}")
+
+
+def test_whole_job_succeeds_and_writes_every_file(job):
+    name, result, out, _ = job
+    assert result.exit_code == 0, result.output
+    for role in JOB_OUTPUTS:
+        assert (out / JOB_FILES[role]).is_file(), f"{name}: {JOB_FILES[role]} missing"
+    assert not (out / JOB_FILES["gcode_3mf"]).exists()
+    assert leftovers(out) == []
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.status == "printed"
+    assert [s.name for s in report.stages] == ["mesh", "flatten", "plate", "slice", "send"]
+    assert all(c.passed for c in report.checks) and {c.name for c in report.checks} == {"shrink", "fits_bed", "can_stream"}
+    # the summary names the folder and the report
+    assert str(out) in result.output and "report.html" in result.output
+
+
+def test_printer_journal_is_the_gcode_once_in_order(job):
+    name, result, out, device = job
+    assert result.exit_code == 0, result.output
+    expected = gcode_commands((out / "plate.gcode").read_text())
+    executed = [text for n, text in device.journal if n is not None and n >= 1]
+    assert executed == expected, f"{name}: journal differs from plate.gcode"
+
+
+def test_job_meets_the_physical_limits(job):
+    name, result, out, _ = job
+    assert result.exit_code == 0, result.output
+    from freeshell_fab.layout import load_layout
+    from freeshell_fab.profiles import resolve_profile
+
+    profile = resolve_profile("mk4-pla")
+    layout = load_layout(out / "layout.json")
+    rate = profile.shrink_rate()
+    # every retained connector can close: 0 <= needed shrink <= the material's rate at 75 C
+    assert 0.0 <= layout.metrics["required_shrink_min"] <= layout.metrics["required_shrink_max"] <= rate + 1e-9
+    assert layout.metrics["connected"] and layout.metrics["overlapping_pairs"] == 0
+    report = json.loads((out / "job.json").read_text())
+    plate = next(s for s in report["stages"] if s["name"] == "plate")["metrics"]
+    xmin, ymin, xmax, ymax = plate["bbox_mm"]
+    assert 0 <= xmin < xmax <= profile.printer.bed_x_mm and 0 <= ymin < ymax <= profile.printer.bed_y_mm
+    slicing = next(s for s in report["stages"] if s["name"] == "slice")["metrics"]
+    assert slicing["estimated_seconds"] > 0 and slicing["filament_g"] > 0
+    # the extruded plastic is the plate's solid volume (the slicer's own 5 % contract)
+    assert slicing["extruded_mm3"] == pytest.approx(slicing["solid_volume_mm3"], rel=0.05)
+
+
+def test_report_is_one_self_contained_page_with_every_section(job):
+    name, result, out, _ = job
+    assert result.exit_code == 0, result.output
+    html = (out / "report.html").read_text()
+    for section in SECTIONS:
+        assert f'id="{section}"' in html, f"{name}: report lacks section {section}"
+    assert html.count("<svg") == 2  # the layout picture and the map of cut edges, inlined
+    for external in ("<link", "<script", "src=", "url(http", "@import"):
+        assert external not in html
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    heating = html[html.index('id="heating"'):html.index('id="printer"')]
+    assert f"{report.profile.bath_temperature_c:g} C water" in heating and "1 min" in heating
+    from freeshell_fab.layout import load_layout
+
+    _, _, kept = load_layout(out / "layout.json").linkage_arrays()
+    assert len(report.heating.cut_linkages) == int((~kept).sum())
+    for cut in report.heating.cut_linkages:
+        assert f"tile {cut.tiles[0]} + tile {cut.tiles[1]}" in heating
+    printer = html[html.index('id="printer"'):html.index('id="files"')]
+    assert "completed" in printer and "mock://" in printer
+    slicing = html[html.index('id="slicing"'):html.index('id="checks"')]
+    assert "Estimated print time" in slicing and "Filament weight" in slicing
+
+
+# --- one small mesh for the other paths through the job ------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_mesh(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("small") / "cap.obj"
+    result = run_cli("example", "hemisphere", "-o", path)
+    assert result.exit_code == 0, result.output
+    return path
+
+
+SMALL = ("--faces", "60")
+
+
+def test_dry_run_sends_nothing_and_replaces_stale_files(small_mesh, tmp_path, monkeypatch):
+    import freeshell_fab.printer
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a dry run must not open the printer")
+
+    monkeypatch.setattr(freeshell_fab.printer, "stream_gcode", refuse)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "cap-job"  # the default --out: named after the mesh
+    out.mkdir()
+    (out / "plate.gcode.3mf").write_text("from an earlier job")
+    result = run_cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--port", "/dev/no-such-printer", "--dry-run")
+    assert result.exit_code == 0, result.output
+    assert not (out / "plate.gcode.3mf").exists()
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.status == "dry-run" and report.printer is None
+    assert "send" not in [s.name for s in report.stages]
+    assert "nothing" in (out / "printer.log").read_text()
+    assert (out / "plate.gcode").stat().st_size > 0 and (out / "report.html").is_file()
+    assert "freeshell-fab send plate.gcode" in result.output
+
+
+def test_x1_writes_the_bambu_archive_and_says_how_to_print_it(small_mesh, tmp_path):
+    out = tmp_path / "x1"
+    result = run_cli("print", small_mesh, *SMALL, "--profile", "x1-pla", "--out", out, "--json")
+    assert result.exit_code == 0, result.output
+    report = JobReport.model_validate_json(result.stdout)
+    assert report.status == "offline" and report.files["gcode"] == "plate.gcode.3mf"
+    assert not (out / "plate.gcode").exists()
+    with zipfile.ZipFile(out / "plate.gcode.3mf") as archive:
+        gcode = archive.read("Metadata/plate_1.gcode").decode()
+    assert gcode_commands(gcode)
+    text = " ".join(report.offline.instructions)
+    assert "SD card" in text and "Bambu Studio" in text
+    assert "SD card" in result.stderr  # the summary, on stderr when --json owns stdout
+    html = (out / "report.html").read_text()
+    assert "Bambu Studio" in html[html.index('id="printer"'):]
+
+
+def test_missing_mesh_stops_before_anything_is_written(tmp_path, cli):
+    out = tmp_path / "job"
+    result = cli("print", tmp_path / "nope.obj", "--out", out)
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: ") and "nope.obj" in result.stderr
+    assert "Traceback" not in result.output
+    assert not out.exists()
+
+
+def test_closed_mesh_is_refused(tmp_path, cli):
+    import trimesh
+
+    closed = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=2, radius=40).export(closed)
+    result = cli("print", closed, "--out", tmp_path / "job")
+    assert result.exit_code == 2
+    assert "ball.obj" in result.stderr and ("closed" in result.stderr or "boundary" in result.stderr)
+
+
+def test_bad_profile_value_names_the_field(small_mesh, tmp_path, cli):
+    result = cli("print", small_mesh, "--set", "process.tile_layer_height_mm=0", "--out", tmp_path / "job")
+    assert result.exit_code == 2
+    assert "tile_layer_height_mm" in result.stderr and result.stderr.count("\n") == 1
+    assert not (tmp_path / "job").exists()
+
+
+def test_too_weak_material_stops_before_the_plate(small_mesh, tmp_path, cli):
+    out = tmp_path / "job"
+    result = cli("print", small_mesh, *SMALL, "--profile", "x1-polyterra", "--out", out)
+    assert result.exit_code == 2
+    assert "polyterra" in result.stderr and "0.04" in result.stderr
+    assert (out / "target.obj").is_file()
+    for later in ("plate.3mf", "plate.gcode", "plate.gcode.3mf", "printer.log", "report.html"):
+        assert not (out / later).exists()
+    assert leftovers(out) == []
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.status == "failed" and "polyterra" in report.error.message
+
+
+def test_tiny_bed_is_refused_with_the_profile(small_mesh, tmp_path, cli):
+    # the MK4's purge line runs to X76: a 50 mm bed is refused before any stage runs
+    result = cli("print", small_mesh, "--profile", "mk4-pla", "--set", "printer.bed_x_mm=50", "--out", tmp_path / "job")
+    assert result.exit_code == 2
+    assert "X70 is outside the printer" in result.stderr and result.stderr.count("\n") == 1
+    assert not (tmp_path / "job").exists()
+
+
+def test_plate_too_large_for_the_bed_stops_before_slicing(small_mesh, tmp_path, cli):
+    out = tmp_path / "job"
+    result = cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--set", "printer.bed_x_mm=100", "--out", out)
+    assert result.exit_code == 2
+    assert "bed" in result.stderr and result.stderr.count("\n") == 1
+    from freeshell_fab.layout import load_layout
+
+    assert load_layout(out / "layout.json").metrics["faces"] > 0  # a finished stage's file stays, whole
+    assert not (out / "plate.gcode").exists() and leftovers(out) == []
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.status == "failed" and report.error.kind == "PlateError"
+
+
+def test_printer_that_disconnects_stops_with_the_resume_hint(small_mesh, tmp_path, cli):
+    out = tmp_path / "job"
+    port = "mock://?fault_at=300:disconnect"
+    result = cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--port", port, "--out", out)
+    assert result.exit_code == 1
+    assert result.stderr.startswith("error: ") and "--resume-from-line" in result.stderr
+    assert "Traceback" not in result.output
+    # the G-code file is whole: it ends with the printer's end G-code
+    from freeshell_fab.profiles import resolve_profile
+
+    end = gcode_commands(resolve_profile("mk4-pla").printer.end_gcode)
+    assert gcode_commands((out / "plate.gcode").read_text())[-len(end):] == end
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.status == "failed" and report.error.stage == "send" and report.printer.status == "failed"
+    assert (out / "printer.log").is_file() and (out / "report.html").is_file()
+    assert leftovers(out) == []
+
+
+def test_mesh_inside_the_job_folder_is_not_overwritten(small_mesh, tmp_path, cli):
+    out = tmp_path / "job"
+    out.mkdir()
+    mesh = out / "target.obj"
+    mesh.write_bytes(small_mesh.read_bytes())
+    result = cli("print", mesh, "--out", out)
+    assert result.exit_code == 2 and "overwrite" in result.stderr
+    assert mesh.read_bytes() == small_mesh.read_bytes()
