@@ -363,7 +363,7 @@ def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None
         connectors_all.append(placed.connectors)
 
     temperature = profile.process.bath_temperature_c
-    measures = " ".join(f"-m {_label_value(r)}:A" for r in rates[:3]) + " ..."
+    measures = f"-m RATE:GAP per unit (e.g. -m {_label_value(rates[0])}:0 -m {_label_value(rates[-1])}:0.4)"
     instructions = [
         f"Heat: lay the print in a water bath at {temperature:g} C (process.bath_temperature_c) for at least "
         f"1 minute, until the connectors stop pulling (the paper heats its units for more than 1 minute).",
