@@ -19,6 +19,7 @@ Example
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +28,7 @@ from pydantic import BaseModel
 from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
-from freeshell_fab.slicer.timing import polyline_seconds, trapezoid_seconds
+from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
@@ -161,6 +162,7 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
     retracts = 0
     position = None
     retracted = False
+    unretracts = 0
     blocks: list[list[str]] = []
     seconds: list[float] = []
 
@@ -173,7 +175,11 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         out: list[str] = [";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}"]
         if bambu:
             out += ["; CHANGE_LAYER", f"; Z_HEIGHT: {layer.z_mm:.3f}", f"; LAYER_HEIGHT: {layer.height_mm:.3f}", f"M73 L{layer.index + 1}"]
-        t = 0.0
+        travels: list[float] = []
+        hops = 0
+        flat: list[list[float]] = []
+        counts: list[int] = []
+        feeds: list[float] = []
         if layer.index == 1:
             out.append(fan_on)
             if temps["nozzle_temp_c"] != temps["first_layer_nozzle_temp_c"]:
@@ -185,56 +191,62 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
             retracted, retracts = True, retracts + 1
         if position is not None:
             out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
+            hops += 1
         # above the layer: lifted here, or wherever the start template left the nozzle
         hopped = True
         kind = None
         for path in layer.paths():
-            points = np.vstack([path.points, path.points[:1]]) if path.closed else path.points
-            start_xy = points[0]
-            distance = np.inf if position is None else float(np.hypot(*(start_xy - position)))
-            long_travel = bool(np.isfinite(distance)) and distance > printer.retract_min_travel_mm
+            # plain floats: paths are short, and numpy's per-call cost would dominate here
+            pts = path.points.tolist()
+            if path.closed:
+                pts.append(pts[0])
+            sx, sy = pts[0]
+            distance = None if position is None else math.hypot(sx - position[0], sy - position[1])
+            long_travel = distance is not None and distance > printer.retract_min_travel_mm
             if long_travel and not retracted and r_len > 0:
                 out.append(f"G1 {e_word(-r_len)} {retract_f}")
                 retracted, retracts = True, retracts + 1
             if long_travel and not hopped and hop > 0:
                 out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
                 hopped = True
-                t += float(trapezoid_seconds(np.array([hop]), travel_v, accel)[0])
-            out.append(f"G0 X{start_xy[0]:.3f} Y{start_xy[1]:.3f} {travel_f}")
-            if np.isfinite(distance):
-                t += float(trapezoid_seconds(np.array([distance]), travel_v, accel)[0])
+                hops += 1
+            out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")
+            if distance is not None:
+                travels.append(distance)
             if hopped:
                 out.append(f"G1 Z{layer.z_mm:.3f} {travel_f}")
                 hopped = False
-                t += float(trapezoid_seconds(np.array([hop]), travel_v, accel)[0])
+                hops += 1
             if retracted:
                 out.append(f"G1 {e_word(r_len)} {retract_f}")
                 retracted = False
-                t += retract_seconds
+                unretracts += 1
             if path.kind != kind:
                 kind = path.kind
                 out.append(f";TYPE:{TYPE_NAMES[kind]}")
                 if bambu:
                     out.append(f"; FEATURE: {TYPE_NAMES[kind]}")
-            d = np.diff(points, axis=0)
-            lengths = np.hypot(d[:, 0], d[:, 1])
-            de = lengths * e_per_mm(path.width_mm, layer.height_mm, printer.filament_diameter_mm)
-            filament += float(de.sum())
-            if relative:
-                e_text = [f"{v:.5f}" for v in de.tolist()]
-                e_total += float(de.sum())
-            else:
-                e_abs = e_total + np.cumsum(de)
-                e_text = [f"{v:.5f}" for v in e_abs.tolist()]
-                e_total = float(e_abs[-1])
-            xy = points[1:].tolist()
-            feed = f" F{path.speed_mm_s * 60:.0f}"
-            out += [f"G1 X{x:.3f} Y{y:.3f} E{e}" for (x, y), e in zip(xy, e_text)]
-            out[len(out) - len(xy)] += feed
-            t += polyline_seconds(points, path.speed_mm_s, accel)
-            position = points[-1]
+            flow = e_per_mm(path.width_mm, layer.height_mm, printer.filament_diameter_mm)
+            first = len(out)
+            before = e_total
+            px, py = sx, sy
+            for x, y in pts[1:]:
+                de = math.hypot(x - px, y - py) * flow
+                e_total += de
+                out.append(f"G1 X{x:.3f} Y{y:.3f} E{de if relative else e_total:.5f}")
+                px, py = x, y
+            out[first] += f" F{path.speed_mm_s * 60:.0f}"
+            filament += e_total - before
+            flat += pts
+            counts.append(len(pts))
+            feeds.append(path.speed_mm_s)
+            position = pts[-1]
         blocks.append(out)
-        seconds.append(t)
+        # each unretract pairs with a retract; z moves are hops of about z_hop_mm
+        moves_s = trapezoid_seconds(np.array(travels + [max(hop, layer.height_mm)] * hops), travel_v, accel).sum()
+        extrude_s = polylines_seconds(np.array(flat), np.array(counts), np.array(feeds), accel).sum()
+        seconds.append(float(moves_s + extrude_s + unretracts * retract_seconds))
+        unretracts = 0
 
     total = float(sum(seconds))
     elapsed = np.concatenate([[0.0], np.cumsum(seconds)[:-1]])

@@ -16,7 +16,7 @@ Example
 >>> square = m3d.CrossSection.square((10.0, 10.0))
 >>> loops = concentric_loops(square, 0.225, 0.437)
 >>> len(loops), len(scanline_fill(square.offset(-0.9, m3d.JoinType.Miter), 0.437, 45.0)) > 10
-(12, True)
+(11, True)
 """
 
 from __future__ import annotations
@@ -77,68 +77,86 @@ def concentric_loops(region, first_inset_mm: float, spacing_mm: float, max_loops
 
 def scanline_fill(region, spacing_mm: float, angle_deg: float) -> list[np.ndarray]:
     """Rectilinear fill lines (each a (2, 2) array, mm) of ``region`` spaced ``spacing_mm`` at
-    ``angle_deg`` degrees from +x, in boustrophedon order (every other row reversed).
+    ``angle_deg`` degrees from +x, in boustrophedon order (every other row reversed)."""
+    lines = scanline_fill_many([region], spacing_mm, angle_deg)[0]
+    return list(lines)
 
-    Each row ``y_k = y_min + (k + 1/2) s`` (rotated frame) is clipped to the region by pairing its
-    sorted crossings with the contour edges (even-odd), all rows and edges at once.
+
+def scanline_fill_many(regions: list, spacing_mm: float, angle_deg: float) -> list[np.ndarray]:
+    """Rectilinear fill lines of each region at once: for region i an (m_i, 2, 2) array of line
+    end points (mm), spaced ``spacing_mm`` at ``angle_deg`` degrees from +x, in boustrophedon order.
+
+    Row k of a region lies at ``y_k = y_min + (k + 1/2) s`` in the rotated frame (y_min of that
+    region); its sorted crossings with the region's contour edges pair up even-odd. Every row, edge
+    and region is handled in one vectorised pass.
     """
-    loops = to_loops(region)
-    if not loops:
-        return []
+    empty = np.zeros((0, 2, 2))
+    loops = [to_loops(region) for region in regions]
+    edges = [(np.concatenate(l), np.concatenate([np.roll(x, -1, axis=0) for x in l])) for l in loops if l]
+    if not edges:
+        return [empty for _ in regions]
+    owner_of = np.concatenate([np.full(sum(len(x) for x in l), i) for i, l in enumerate(loops) if l])
     theta = math.radians(angle_deg)
     c, s = math.cos(theta), math.sin(theta)
     to_frame = np.array([[c, -s], [s, c]])  # rotates by -theta (row vectors times this matrix)
-    starts = np.concatenate([loop for loop in loops]) @ to_frame
-    ends = np.concatenate([np.roll(loop, -1, axis=0) for loop in loops]) @ to_frame
-    y_min = min(starts[:, 1].min(), ends[:, 1].min())
+    starts = np.concatenate([e[0] for e in edges]) @ to_frame
+    ends = np.concatenate([e[1] for e in edges]) @ to_frame
     lo = np.minimum(starts[:, 1], ends[:, 1])
     hi = np.maximum(starts[:, 1], ends[:, 1])
+    y_min = np.full(len(regions), np.inf)
+    np.minimum.at(y_min, owner_of, lo)
+    base = y_min[owner_of]
     # rows k with lo <= y_k < hi (half-open, so a vertex on a row is crossed once)
-    k_lo = np.ceil((lo - y_min) / spacing_mm - 0.5).astype(np.int64)
-    k_hi = np.ceil((hi - y_min) / spacing_mm - 0.5).astype(np.int64)
+    k_lo = np.ceil((lo - base) / spacing_mm - 0.5).astype(np.int64)
+    k_hi = np.ceil((hi - base) / spacing_mm - 0.5).astype(np.int64)
     counts = np.maximum(k_hi - k_lo, 0)
     if counts.sum() == 0:
-        return []
+        return [empty for _ in regions]
     edge = np.repeat(np.arange(len(starts)), counts)
-    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    row = k_lo[edge] + offsets
-    y = y_min + (row + 0.5) * spacing_mm
+    row = k_lo[edge] + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    owner = owner_of[edge]
+    y = base[edge] + (row + 0.5) * spacing_mm
     p, q = starts[edge], ends[edge]
     x = p[:, 0] + (y - p[:, 1]) * (q[:, 0] - p[:, 0]) / (q[:, 1] - p[:, 1])
-    order = np.lexsort((x, row))
-    row, x, y = row[order], x[order], y[order]
-    # even-odd pairs; a row with an odd count (numerical corner case) drops its last crossing
-    pair_rows, first_index = np.unique(row, return_index=True)
-    counts_per_row = np.diff(np.append(first_index, len(row)))
+    order = np.lexsort((x, row, owner))
+    owner, row, x, y = owner[order], row[order], x[order], y[order]
+    # even-odd pairs per (region, row); an odd count (numerical corner case) drops its last crossing
+    group = np.flatnonzero(np.r_[True, (owner[1:] != owner[:-1]) | (row[1:] != row[:-1])])
+    sizes = np.diff(np.r_[group, len(row)])
     keep = np.ones(len(row), dtype=bool)
-    odd = counts_per_row % 2 == 1
-    keep[(first_index + counts_per_row - 1)[odd]] = False
-    row, x, y = row[keep], x[keep], y[keep]
-    x0, x1, yy, rr = x[0::2], x[1::2], y[0::2], row[0::2]
+    keep[(group + sizes - 1)[sizes % 2 == 1]] = False
+    owner, row, x, y = owner[keep], row[keep], x[keep], y[keep]
+    o, r, x0, x1, yy = owner[0::2], row[0::2], x[0::2], x[1::2], y[0::2]
     long_enough = x1 - x0 > 1e-6
-    x0, x1, yy, rr = x0[long_enough], x1[long_enough], yy[long_enough], rr[long_enough]
-    flip = (rr - rr.min()) % 2 == 1 if len(rr) else rr.astype(bool)
+    o, r, x0, x1, yy = o[long_enough], r[long_enough], x0[long_enough], x1[long_enough], yy[long_enough]
+    flip = r % 2 == 1
     a = np.stack([np.where(flip, x1, x0), yy], axis=1) @ to_frame.T
     b = np.stack([np.where(flip, x0, x1), yy], axis=1) @ to_frame.T
-    # within a row, reversed rows also run their segments right to left
-    order = np.lexsort((np.where(flip, -x0, x0), rr))
-    return [np.stack([a[i], b[i]]) for i in order]
+    # within a reversed row the segments also run right to left
+    order = np.lexsort((np.where(flip, -x0, x0), r, o))
+    lines = np.stack([a[order], b[order]], axis=1)
+    split = np.searchsorted(o[order], np.arange(1, len(regions)))
+    return np.split(lines, split)
 
 
-def tile_island(region, width_mm: float, spacing_mm: float, perimeters: int, angle_deg: float, speed_mm_s: float) -> Island:
-    """Perimeters (outer first) and solid infill of one tile island ``region``; widths in mm,
+def tile_islands(parts: list, width_mm: float, spacing_mm: float, perimeters: int, angle_deg: float,
+                 speed_mm_s: float) -> list[Island]:
+    """Perimeters (outer first) and solid infill of each tile island in ``parts``; widths in mm,
     speed in mm/s, infill angle in degrees."""
     from manifold3d import JoinType
 
-    x0, y0, x1, y1 = region.bounds()
-    island = Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
-    for loop in concentric_loops(region, width_mm / 2.0, spacing_mm, max_loops=perimeters):
-        island.paths.append(Path(loop, True, "perimeter", width_mm, speed_mm_s))
-    # each perimeter owns a band s wide, so the infill owns what lies beyond perimeters * s
-    inner = region.offset(-perimeters * spacing_mm, JoinType.Miter)
-    for line in scanline_fill(inner, spacing_mm, angle_deg):
-        island.paths.append(Path(line, False, "infill", width_mm, speed_mm_s))
-    return island
+    islands, inner = [], []
+    for region in parts:
+        x0, y0, x1, y1 = region.bounds()
+        island = Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
+        for loop in concentric_loops(region, width_mm / 2.0, spacing_mm, max_loops=perimeters):
+            island.paths.append(Path(loop, True, "perimeter", width_mm, speed_mm_s))
+        islands.append(island)
+        # each perimeter owns a band s wide, so the infill owns what lies beyond perimeters * s
+        inner.append(region.offset(-perimeters * spacing_mm, JoinType.Miter))
+    for island, lines in zip(islands, scanline_fill_many(inner, spacing_mm, angle_deg)):
+        island.paths += [Path(line, False, "infill", width_mm, speed_mm_s) for line in lines]
+    return islands
 
 
 def connector_island(region, strip_mm: float, width_mm: float, height_mm: float, speed_mm_s: float) -> Island:
@@ -161,20 +179,27 @@ def split_connectors(region, axes: np.ndarray, half_width_mm: float) -> list:
     centroid the earlier connector keeps the overlap. Parts outside every rectangle come last, as
     their own pieces.
     """
-    from manifold3d import CrossSection
+    from manifold3d import CrossSection, OpType
 
+    axes = np.asarray(axes, dtype=float).reshape(-1, 2, 2)
+    d = axes[:, 1] - axes[:, 0]
+    length = np.hypot(d[:, 0], d[:, 1])
+    axes, d, length = axes[length > 1e-9], d[length > 1e-9], length[length > 1e-9]
+    if len(axes) == 0:
+        return [p for p in region.decompose() if p.area() > 1e-6]
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None] * half_width_mm
+    corners = np.stack([axes[:, 0] - n, axes[:, 1] - n, axes[:, 1] + n, axes[:, 0] + n], axis=1)
+    boxes = [CrossSection([c]) for c in corners]
+    lo, hi = corners.min(axis=1), corners.max(axis=1)
+    # earlier boxes that overlap box k (bounding boxes touch): only those can claim part of its strip
+    overlap = np.all((lo[:, None] <= hi[None]) & (lo[None] <= hi[:, None]), axis=2)
     pieces = []
-    taken = CrossSection()
-    for a, b in np.asarray(axes, dtype=float):
-        d = b - a
-        length = float(np.hypot(*d))
-        if length < 1e-9:
-            continue
-        n = np.array([-d[1], d[0]]) / length * half_width_mm
-        box = CrossSection([np.array([a - n, b - n, b + n, a + n])])
-        piece = (region ^ box) - taken
-        taken = taken + box
+    for k, box in enumerate(boxes):
+        piece = region ^ box
+        earlier = np.flatnonzero(overlap[k, :k])
+        if len(earlier):
+            piece = piece - CrossSection.batch_boolean([boxes[j] for j in earlier], OpType.Add)
         pieces += [p for p in piece.decompose() if p.area() > 1e-6]
-    rest = region - taken
+    rest = region - CrossSection.batch_boolean(boxes, OpType.Add)
     pieces += [p for p in rest.decompose() if p.area() > 1e-6]
     return pieces

@@ -19,7 +19,6 @@ Example
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass, field
 
@@ -29,7 +28,7 @@ from freeshell_fab.errors import SliceError
 from freeshell_fab.progress import ProgressCallback, no_progress
 from freeshell_fab.slicer.flow import line_spacing_mm
 from freeshell_fab.slicer.layers import LayerKind, plan_layers
-from freeshell_fab.slicer.paths import Island, Path, connector_island, split_connectors, tile_island
+from freeshell_fab.slicer.paths import Island, Path, connector_island, split_connectors, tile_islands
 
 
 @dataclass
@@ -69,18 +68,20 @@ class Toolpaths:
         return (*points.min(axis=0), *points.max(axis=0))
 
 
-def _key(region, kind: str, angle: float) -> str:
-    """A fingerprint of a region's contours, so identical layers (vertical walls) reuse their paths."""
-    digest = hashlib.blake2b(digest_size=16)
-    digest.update(f"{kind}:{angle}".encode())
-    for loop in region.to_polygons():
-        digest.update(np.round(np.asarray(loop, dtype=float), 5).tobytes())
-    return digest.hexdigest()
+def _cached(cache: dict, params: tuple, region) -> list[Island] | None:
+    """The islands of an earlier layer with the same ``params`` whose region equals ``region``
+    (symmetric difference under 1e-4 mm^2): vertical walls and the connector band repeat."""
+    for other, islands in cache.get(params, []):
+        if abs(other.area() - region.area()) < 1e-4 and (other - region).area() + (region - other).area() < 1e-4:
+            return islands
+    return None
 
 
 def _order(islands: list[Island], position: np.ndarray) -> tuple[list[Island], np.ndarray]:
-    """Islands nearest-first from ``position``; each closed loop rotated to start nearest the
-    previous end. Returns the ordered islands (copies of the paths) and the final position."""
+    """Islands nearest-first from ``position``; each closed loop rotated to start at its vertex
+    nearest the previous end, each island's run of infill lines entered from its nearer end.
+    Returns the ordered islands (new Path objects; the inputs stay as they are) and the end position.
+    """
     if not islands:
         return [], position
     centres = np.array([island.centre for island in islands])
@@ -91,18 +92,19 @@ def _order(islands: list[Island], position: np.ndarray) -> tuple[list[Island], n
         pick = int(np.argmin(distance))
         left[pick] = False
         island = Island(islands[pick].centre)
-        for path in islands[pick].paths:
-            points = path.points
-            if path.closed:
-                start = int(np.argmin(np.hypot(*(points - position).T)))
-                points = np.roll(points, -start, axis=0)
-                end = points[0]
-            else:
-                if np.hypot(*(points[-1] - position)) < np.hypot(*(points[0] - position)):
-                    points = points[::-1]
-                end = points[-1]
-            island.paths.append(Path(points, path.closed, path.kind, path.width_mm, path.speed_mm_s))
-            position = end
+        loops = [p for p in islands[pick].paths if p.closed]
+        lines = [p for p in islands[pick].paths if not p.closed]
+        for path in loops:
+            start = int(np.argmin(np.hypot(*(path.points - position).T)))
+            points = np.concatenate([path.points[start:], path.points[:start]])
+            island.paths.append(Path(points, True, path.kind, path.width_mm, path.speed_mm_s))
+            position = points[0]
+        if lines:
+            # boustrophedon lines: run them forwards or all backwards, whichever starts nearer
+            if np.hypot(*(lines[-1].points[-1] - position)) < np.hypot(*(lines[0].points[0] - position)):
+                lines = [Path(p.points[::-1], False, p.kind, p.width_mm, p.speed_mm_s) for p in reversed(lines)]
+            island.paths += lines
+            position = lines[-1].points[-1]
         ordered.append(island)
     return ordered, position
 
@@ -133,7 +135,7 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None) -> Too
     width = process.line_width_mm
     axes = np.asarray(plate.connector_axes, dtype=float).reshape(-1, 2, 2)
     has_connectors = not plate.connectors.is_empty()
-    cache: dict[str, list[Island]] = {}
+    cache: dict[tuple, list] = {}
     layers: list[ToolLayer] = []
     position = np.array([0.0, 0.0])
     tile_count = 0
@@ -152,25 +154,24 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None) -> Too
         if region is None or region.is_empty():
             continue
         first = index == 0
-        key = _key(region, planned.kind + ("first" if first else ""), angle) + f"{planned.height_mm:.5f}"
-        if key not in cache:
+        params = (planned.kind, first, angle, round(planned.height_mm, 6))
+        found = _cached(cache, params, region)
+        if found is None:
             spacing = line_spacing_mm(width, planned.height_mm)
             if planned.kind == "connector":
                 # a little wider than the strip, so each rectangle holds its whole strip
                 pieces = split_connectors(region, axes, process.connector_width_mm / 2 + 0.05)
-                cache[key] = [
+                found = [
                     connector_island(piece, process.connector_width_mm, width, planned.height_mm,
                                      process.connector_speed_mm_s)
                     for piece in pieces
                 ]
             else:
                 speed = process.first_layer_speed_mm_s if first else process.tile_speed_mm_s
-                cache[key] = [
-                    tile_island(part, width, spacing, process.tile_perimeters, angle, speed)
-                    for part in region.decompose()
-                    if part.area() > 1e-6
-                ]
-        islands, position = _order(cache[key], position)
+                parts = [part for part in region.decompose() if part.area() > 1e-6]
+                found = tile_islands(parts, width, spacing, process.tile_perimeters, angle, speed)
+            cache.setdefault(params, []).append((region, found))
+        islands, position = _order(found, position)
         layers.append(ToolLayer(len(layers), planned.kind, planned.z_mm, planned.height_mm, region, islands))
         report((index + 1) / len(plan), f"layer {index + 1}/{len(plan)} at z {planned.z_mm:.2f} mm")
     solid = (plate.tiles + plate.connectors).volume() if has_connectors else plate.tiles.volume()

@@ -43,26 +43,34 @@ def trapezoid_seconds(
     return np.where(d_ramps <= L, cruise, triangle)
 
 
-def polyline_seconds(points: np.ndarray, speed_mm_s: float, accel_mm_s2: float) -> float:
-    """Seconds to run along the polyline ``points`` (n, 2) mm at ``speed_mm_s`` (mm/s), starting and
-    ending at rest, slowing at corners by junction deviation.
+def polylines_seconds(points: np.ndarray, counts: np.ndarray, speeds_mm_s: np.ndarray, accel_mm_s2: float) -> np.ndarray:
+    """Seconds to run along each of a batch of polylines at its feed ``speeds_mm_s`` (mm/s),
+    starting and ending each at rest and slowing at corners by junction deviation. The polylines
+    are stacked in ``points`` (N, 2) mm, ``counts[i]`` points for polyline i.
 
-    >>> square = np.array([[0, 0], [10, 0], [10, 10], [0, 10], [0, 0]], dtype=float)
-    >>> 0.4 < polyline_seconds(square, 100.0, 3000.0) < 0.6
-    True
+    >>> square = np.array([[0, 0], [10, 0], [10, 10], [0, 10], [0, 0], [0, 0], [10, 0]], dtype=float)
+    >>> t = polylines_seconds(square, np.array([5, 2]), np.array([100.0, 100.0]), 3000.0)
+    >>> bool(0.4 < t[0] < 0.6), round(float(t[1]), 4)
+    (True, 0.1333)
     """
+    counts = np.asarray(counts, dtype=np.int64)
+    if len(counts) == 0:
+        return np.zeros(0)
+    points = np.asarray(points, dtype=float)
+    owner = np.repeat(np.arange(len(counts)), counts)
     d = np.diff(points, axis=0)
     lengths = np.hypot(d[:, 0], d[:, 1])
-    keep = lengths > 1e-9
-    d, lengths = d[keep], lengths[keep]
-    if len(lengths) == 0:
-        return 0.0
+    keep = (owner[1:] == owner[:-1]) & (lengths > 1e-9)
+    d, lengths, path = d[keep], lengths[keep], owner[1:][keep]
+    speed = np.asarray(speeds_mm_s, dtype=float)[path]
     unit = d / lengths[:, None]
+    # junction between consecutive segments of the same path; none between paths
+    joined = path[1:] == path[:-1]
     cos_theta = -np.einsum("ij,ij->i", unit[:-1], unit[1:])
     sin_half = np.sqrt(np.clip(0.5 * (1.0 - cos_theta), 0.0, 1.0))
-    with np.errstate(divide="ignore"):
-        junction = np.sqrt(accel_mm_s2 * JUNCTION_DEVIATION_MM * sin_half / np.maximum(1.0 - sin_half, 1e-12))
-    junction = np.minimum(junction, speed_mm_s)
+    junction = np.sqrt(accel_mm_s2 * JUNCTION_DEVIATION_MM * sin_half / np.maximum(1.0 - sin_half, 1e-12))
+    junction = np.where(joined, np.minimum(junction, np.minimum(speed[1:], speed[:-1])), 0.0)
     v_in = np.concatenate([[0.0], junction])
     v_out = np.concatenate([junction, [0.0]])
-    return float(trapezoid_seconds(lengths, speed_mm_s, accel_mm_s2, v_in, v_out).sum())
+    seconds = trapezoid_seconds(lengths, speed, accel_mm_s2, v_in, v_out)
+    return np.bincount(path, weights=seconds, minlength=len(counts))
