@@ -54,7 +54,7 @@ GLYPHS: dict[str, tuple[tuple[tuple[float, float], ...], ...]] = {
 }
 #: Glyph widths in grid units (2 unless narrower).
 _WIDTHS = {".": 0.6, ":": 0.7, " ": 1.0, "1": 1.9}
-_GAP = 0.9  # letter gap, grid units: leaves about one stroke width between neighbouring strokes
+_CLEAR_MM = 0.5  # free space between the strokes of neighbouring glyphs, so letters stay apart
 _HAIR_MM = 0.01  # half-width of the thin rectangles a stroke starts as
 
 
@@ -72,20 +72,22 @@ def check_text(text: str, what: str = "label") -> str:
     return upper
 
 
-def text_strokes(text: str, height_mm: float) -> tuple[list[np.ndarray], float]:
-    """The strokes of ``text`` as polylines ((n, 2) arrays, mm) with the baseline at y = 0 and the
-    first glyph at x = 0, and the text's advance width (mm). Glyphs are ``height_mm`` tall.
+def text_strokes(text: str, height_mm: float, stroke_mm: float = 0.8) -> tuple[list[np.ndarray], float]:
+    """The stroke centre lines of ``text`` as polylines ((n, 2) arrays, mm), baseline at y = 0 and
+    the first glyph at x = 0, and the text's width between the outer centre lines (mm). Glyphs are
+    ``height_mm`` tall; neighbours are spaced so ``stroke_mm`` wide strokes keep 0.5 mm apart.
 
-    >>> strokes, width = text_strokes("11", 4.0)
+    >>> strokes, width = text_strokes("11", 4.0, 0.8)
     >>> len(strokes), round(width, 2)
-    (4, 4.7)
+    (4, 5.1)
     """
     unit = height_mm / 4.0
+    gap = (stroke_mm + _CLEAR_MM) / unit
     strokes: list[np.ndarray] = []
     x = 0.0
     for index, char in enumerate(check_text(text)):
         if index:
-            x += _GAP
+            x += gap
         strokes += [(np.asarray(line, dtype=float) + [x, 0.0]) * unit for line in GLYPHS[char]]
         x += _WIDTHS.get(char, 2.0)
     return strokes, x * unit
@@ -119,7 +121,7 @@ def text_section(text: str, height_mm: float = 3.2, stroke_mm: float = 0.8, orig
     """
     import manifold3d
 
-    strokes, _ = text_strokes(text, height_mm)
+    strokes, _ = text_strokes(text, height_mm, stroke_mm)
     hair = _segments_section(strokes)
     if hair.is_empty():
         return hair
@@ -138,7 +140,7 @@ class LabelStyle:
 
     def block_size(self, lines: list[str]) -> tuple[float, float]:
         """(width, height) in mm of the tab that holds ``lines``."""
-        width = max(text_strokes(line, self.height_mm)[1] for line in lines)
+        width = max(text_strokes(line, self.height_mm, self.stroke_mm)[1] for line in lines)
         height = len(lines) * self.height_mm + (len(lines) - 1) * self.line_gap_mm
         pad = 2 * self.margin_mm + self.stroke_mm
         return width + pad, height + pad
@@ -152,7 +154,7 @@ def lines_section(lines: list[str], style: LabelStyle = LabelStyle(), centre_mm=
     total = len(lines) * style.height_mm + (len(lines) - 1) * style.line_gap_mm
     parts = []
     for row, line in enumerate(lines):
-        width = text_strokes(line, style.height_mm)[1]
+        width = text_strokes(line, style.height_mm, style.stroke_mm)[1]
         baseline = total / 2.0 - style.height_mm - row * pitch
         origin = (centre_mm[0] - width / 2.0, centre_mm[1] + baseline)
         parts.append(text_section(line, style.height_mm, style.stroke_mm, origin))
