@@ -178,7 +178,7 @@ def test_flat_tiles_are_separate_valid_solids(built):
 
 def test_overlapping_layout_is_measured(profile):
     layout = cylinder_layout(spread=1.0)  # tiles touching along their mid-edges: the bevels overlap
-    with pytest.raises(PlateError, match=r"tiles \d+ and \d+ overlap by 0\.32 mm in the flat plate \(35 linkages overlap"):
+    with pytest.raises(PlateError, match=r"tiles \d+ and \d+ overlap by 0\.32 mm in the flat plate \(\d+ linkages overlap"):
         build_plate(layout, profile)
     plate = build_plate(layout, profile, strict=False)
     assert plate.metrics.flat_overlap_mm3 > 0.01
@@ -186,7 +186,7 @@ def test_overlapping_layout_is_measured(profile):
     # the wide sides of neighbours overlap by t tan(phi / 2) on every ruling
     t, half_angle = profile.process.tile_thickness_mm, np.radians(120.0 / 8) / 2
     assert plate.metrics.min_flat_gap_mm == pytest.approx(-t * np.tan(half_angle), abs=1e-5)
-    assert plate.metrics.narrow_gaps == len(layout.linkages)  # all touch at mid-plane, none is wider
+    assert plate.metrics.narrow_gaps == layout.linkage_arrays()[2].sum()  # all touch at mid-plane
 
 
 def test_flat_gap_narrows_by_the_bevel(cylinder, profile):
@@ -206,7 +206,8 @@ def test_flat_gap_narrows_by_the_bevel(cylinder, profile):
     gaps = flat_gaps(plate.geometry, link_faces)
     # at the top (wide side) the gap is the mid-plane gap less t tan(phi / 2)
     assert np.allclose(gaps[ruling], np.abs(xg - xf)[ruling] - t * k, atol=1e-9)
-    assert plate.metrics.min_flat_gap_mm == pytest.approx(gaps.min(), abs=1e-6)
+    retained = layout.linkage_arrays()[2]
+    assert plate.metrics.min_flat_gap_mm == pytest.approx(gaps[retained].min(), abs=1e-6)
     assert plate.metrics.min_flat_gap_mm > 0 and plate.metrics.narrow_gaps == 0
 
 
@@ -452,3 +453,15 @@ def test_short_connectors_keep_half_their_length_free(profile):
     assert (lengths < 4 * profile.process.anchor_length_mm).any()
     assert np.allclose(conns.anchors_mm, np.minimum(profile.process.anchor_length_mm, lengths / 4))
     assert plate.metrics.clearance_violation_mm3 < 1e-4 and len(plate.tiles.decompose()) == plate.metrics.tiles
+
+
+def test_overlap_away_from_connectors_is_refused(cylinder, profile):
+    layout, _ = cylinder
+    tiles = layout.tile_array()
+    tiles[0] += tiles[30].mean(axis=0) - tiles[0].mean(axis=0)  # onto a tile that is not its neighbour
+    data = with_tiles(layout, tiles).model_dump()
+    for link in data["linkages"]:
+        link["retained"] = link["retained"] and 0 not in link["faces"]
+    moved = Layout.model_validate(data)
+    with pytest.raises(PlateError, match=r"tiles overlap in the flat plate \(\d+\.\d mm\^3, none of them across a connector\)"):
+        build_plate(moved, profile)

@@ -86,6 +86,9 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     bare = manifold3d.Manifold.batch_boolean(prisms, manifold3d.OpType.Add)
     prism_total = float(prism_volumes(geom.flat_vertices, geom.orientation).sum())
     flat_overlap = max(prism_total - bare.volume(), 0.0)
+    gaps = flat_gaps(geom, link_faces[retained])  # connected neighbours face each other across a gap
+    if strict and flat_overlap > OVERLAP_TOLERANCE_MM3:
+        raise PlateError(_overlap_message(gaps, link_faces[retained], flat_overlap, geom.thickness_mm))
     has_connectors = len(conns.faces) > 0
     strips = extrude_between(polygons_section(conns.strips), *band.connector_mm) if has_connectors else manifold3d.Manifold()
     slots = extrude_between(polygons_section(conns.slots), *band.slot_mm) if has_connectors else manifold3d.Manifold()
@@ -95,7 +98,6 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     report(0.7, "checks")
     clearance = _clearance_violation(tiles, conns, band) if has_connectors else 0.0
     face_error, penetration, folded_overlap = folded_checks(geom, link_faces)
-    gaps = flat_gaps(geom, link_faces)
     valid = all(
         solid.status() == manifold3d.Error.NoError for solid in (tiles, strips)
     ) and not tiles.is_empty()
@@ -104,8 +106,6 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     fits = _fits(lo, hi, printer)
     if strict and not fits:
         raise PlateError(_misfit_message(hi - lo, printer, usable))
-    if strict and (gaps.min(initial=0.0) < -OVERLAP_TOLERANCE_MM or flat_overlap > OVERLAP_TOLERANCE_MM3):
-        raise PlateError(_overlap_message(gaps, link_faces, flat_overlap, geom.thickness_mm))
 
     metrics = PlateMetrics(
         tiles=len(geom.flat_vertices),
@@ -211,11 +211,12 @@ def folded_checks(geom: TileGeometry, link_faces: np.ndarray) -> tuple[float, fl
 
 
 def flat_gaps(geom: TileGeometry, link_faces: np.ndarray) -> np.ndarray:
-    """The narrowest gap (mm) between the two flat tiles of each linkage, (L,).
+    """The narrowest gap (mm) between the two flat tiles of each linkage (L,2), (L,).
 
     Measured at the bottom and the top face, where the bevels make it smallest: from each of tile
-    g's two corners on the shared edge to tile f's side face (negative: the tiles overlap). For a
-    mid-plane gap a and bevel slope k it is a - t |k| on the side the fold closes towards.
+    g's two corners on the shared edge to the line of tile f's side face (negative: the tiles
+    overlap). For a mid-plane gap a and bevel slope k it is a - t |k| on the side the fold closes
+    towards. Meaningful for tiles that face each other across their edge (retained linkages).
     Example: ``flat_gaps(plate.geometry, layout.linkage_arrays()[0]).min()``."""
     if len(link_faces) == 0:
         return np.zeros(0)
@@ -328,12 +329,12 @@ def _overlap_message(gaps: np.ndarray, link_faces: np.ndarray, volume: float, th
         f, g = link_faces[worst]
         return (
             f"tiles {f} and {g} overlap by {-gaps[worst]:.2f} mm in the flat plate ({int(bad.sum())} linkages "
-            f"overlap, {volume:.1f} mm^3 in all): bevelled {thickness:g} mm tiles need a gap of at least "
-            f"t tan(phi/2) there; flatten with larger gaps or use thinner tiles (process.tile_thickness_mm)"
+            f"overlap, {volume:.1f} mm^3 in all): bevelled {thickness:g} mm tiles need a gap of at least t tan(phi/2) there; "
+            f"flatten with larger gaps or use thinner tiles (process.tile_thickness_mm)"
         )
     return (
-        f"tiles that are not neighbours overlap in the flat plate ({volume:.1f} mm^3): the layout "
-        f"has intersecting tiles; flatten again or check the layout's overlapping_pairs"
+        f"tiles overlap in the flat plate ({volume:.1f} mm^3, none of them across a connector): the "
+        f"layout has intersecting tiles; flatten again or check the layout's overlapping_pairs"
     )
 
 

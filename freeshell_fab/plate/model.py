@@ -24,11 +24,12 @@ from freeshell_fab.plate.tiles import TileGeometry
 class PlateMetrics(BaseModel):
     """What was built and what was checked (mm, mm^3, degrees, seconds).
 
+    ``max_bevel_deg``: the largest lean of a side face from vertical (half a dihedral angle);
     ``flat_overlap_mm3``: volume shared by tiles in the flat plate (0 when none intersect);
     ``clearance_violation_mm3``: tile volume within ``slot_clearance_mm`` of a connector outside
     its anchors (0 when the connectors are free); ``min_flat_gap_mm``: the narrowest gap between
-    neighbouring flat tiles (at their top or bottom face); ``narrow_gaps``: linkages narrower than
-    ``NARROW_GAP_MM`` there (they may fuse while printing); ``folded_face_error_mm``: largest distance from
+    the flat tiles of a retained linkage (at their top or bottom face); ``narrow_gaps``: retained
+    linkages narrower than ``NARROW_GAP_MM`` there (they may fuse while printing); ``folded_face_error_mm``: largest distance from
     a tile's side-face corner to its neighbour's matching side-face edge lines once folded;
     ``folded_penetration_mm``: deepest a tile reaches through a neighbour's side plane once folded
     (0: neighbours cannot interpenetrate); ``folded_overlap_mm3``: volume shared by all folded tiles,
