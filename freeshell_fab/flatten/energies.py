@@ -18,6 +18,8 @@ vertex. Two additions make the layout overlap-free:
 - E_apex: the corners opposite the shared edge of a linkage, towards their distance when the
   pair is unfolded flat with the gap between them (sign-sensitive: overlapping shortens it by
   about 2 d); one-sided for cut linkages;
+- E_cross: each apex to the two shared-edge corners of the other tile, likewise (a corner
+  poking into the neighbour shortens one of them);
 - E_sep (one-sided, only shorter distances cost): copies of a cut linkage's vertices at least
   its gap apart, and every other pair of corners copying one vertex at least the mean gap.
 
@@ -134,6 +136,23 @@ class PairTerms:
         target = np.sqrt((3.0 * graph.along_mm[links]) ** 2 + (3.0 * graph.across_mm[links] + gap) ** 2)
         w = np.full(c.shape[0], weight / graph.mean_edge_mm**2)
         return PairTerms(c[:, 0], c[:, 1], target, w, np.full(c.shape[0], one_sided), 3 * graph.n_tiles)
+
+    @staticmethod
+    def cross(graph: TileGraph, gap_mm: np.ndarray, links: np.ndarray, weight: float = 1.0, one_sided: bool = False) -> "PairTerms":
+        """E_cross: each apex to both shared-edge copies of the other tile, towards their distance
+        in the unfolded pair with the gap (a corner of g poking into f shortens one of them)."""
+        gap = np.broadcast_to(gap_mm, (graph.n_links,))[links]
+        E = graph.edge_mm[links]
+        pairs, targets = [], []
+        for side, other in ((0, 1), (1, 0)):
+            p, h = graph.apex_along_mm[links, side], graph.apex_height_mm[links, side]
+            up = h + gap
+            pairs += [np.stack([graph.apexes[links, side], graph.copies[links, 0, other]], 1),
+                      np.stack([graph.apexes[links, side], graph.copies[links, 1, other]], 1)]
+            targets += [np.sqrt(p**2 + up**2), np.sqrt((E - p) ** 2 + up**2)]
+        c, target = np.concatenate(pairs), np.concatenate(targets)
+        w = np.full(len(c), weight / graph.mean_edge_mm**2)
+        return PairTerms(c[:, 0], c[:, 1], target, w, np.full(len(c), one_sided), 3 * graph.n_tiles)
 
     @staticmethod
     def fan(graph: TileGraph, min_gap_mm: float, weight: float = 1.0) -> "PairTerms":

@@ -30,7 +30,9 @@ class TileGraph:
     ``copies[l, 1]`` the same for j (the paper's short edges e_im, e_jk); ``diagonals`` (L, 2, 2)
     the hypotenuses (i in f, j in g) and (j in f, i in g); ``apexes`` (L, 2) the corners opposite
     the shared edge in f and g; ``fan_pairs`` (P, 2) the other pairs of corners that copy one mesh
-    vertex (tiles sharing only that vertex, or across a linkage's diagonal). ``edge_mm`` (L,) the 3D edge length,
+    vertex (tiles sharing only that vertex, or across a linkage's diagonal); ``apex_along_mm``,
+    ``apex_height_mm`` (L, 2) where each apex sits in its own tile's plane: along the edge from i,
+    and its distance from the edge line. ``edge_mm`` (L,) the 3D edge length,
     ``dihedral_deg`` (L,) the angle between the face normals, ``chord_mm`` (L,) |c_f - c_g| in 3D,
     ``across_mm`` (L,) the in-plane distances of both centroids to the edge line, summed,
     ``along_mm`` (L,) the offset of the centroids along the edge. ``canonical`` (m, 3, 2) each
@@ -44,6 +46,8 @@ class TileGraph:
     copies: np.ndarray
     diagonals: np.ndarray
     apexes: np.ndarray
+    apex_along_mm: np.ndarray
+    apex_height_mm: np.ndarray
     fan_pairs: np.ndarray
     edge_mm: np.ndarray
     dihedral_deg: np.ndarray
@@ -146,6 +150,8 @@ def build_tile_graph(V: np.ndarray, F: np.ndarray) -> TileGraph:
         copies=copies,
         diagonals=diagonals,
         apexes=apexes,
+        apex_along_mm=np.stack([3 * along_f - edge_len, 3 * along_g - edge_len], 1),
+        apex_height_mm=np.stack([3 * perp_f, 3 * perp_g], 1),
         fan_pairs=_fan_pairs(a, copies),
         edge_mm=edge_len,
         dihedral_deg=dihedral,
