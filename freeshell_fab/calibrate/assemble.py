@@ -151,7 +151,7 @@ def piece_toolpaths(solid, tops, profile, kind: str, speed_mm_s: float, first_sp
     """
     from freeshell_fab.slicer import ToolLayer, Toolpaths
     from freeshell_fab.slicer.flow import line_spacing_mm
-    from manifold3d import JoinType
+    from manifold3d import CrossSection, JoinType
 
     from freeshell_fab.slicer.paths import Island, Path, scanline_fill, tile_islands
 
@@ -174,8 +174,11 @@ def piece_toolpaths(solid, tops, profile, kind: str, speed_mm_s: float, first_sp
             for part in parts:
                 x0, y0, x1, y1 = part.bounds()
                 island = Island(np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
-                # inset by half a bead, so the bead ends lie on the sheet's edges
-                lines = scanline_fill(part.offset(-width / 2.0, JoinType.Miter), spacing, 0.0)
+                # rows start half a bead in from the sides and beads end on the ends: the printed
+                # sheet is the solid's outline, and its edge beads touch whatever abuts it
+                inner = part.offset(-(width - spacing) / 2.0, JoinType.Miter) ^ CrossSection.square(
+                    (x1 - x0 - width, y1 - y0 + 2.0)).translate((x0 + width / 2.0, y0 - 1.0))
+                lines = scanline_fill(inner, spacing, 0.0)
                 island.paths = [Path(line, False, "connector", width, speed) for line in lines]
                 islands.append(island)
         else:
@@ -233,7 +236,11 @@ def merge_toolpaths(parts):
 
 def gcode_program(calibration: CalibrationPrint):
     """The G-code program of a calibration print (the product's writer), with a comment block
-    listing every unit, its label, settings and place on the bed, before the start G-code."""
+    listing every unit, its label, settings and place on the bed, before the start G-code.
+
+    >>> gcode_program(shrink_print(resolve_profile("mk4-pla"))).text.count("; unit ")
+    3
+    """
     from freeshell_fab.slicer import write_gcode
     from freeshell_fab.slicer.gcode import GcodeProgram
 
