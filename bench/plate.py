@@ -4,7 +4,8 @@ For each model (``freeshell_fab.examples``, remeshed to the paper's face count a
 times ``build_plate`` (best of 3) and a naive build of the same solids: one boolean per tile and
 cut (each tile's hull minus each of its slots, pockets and notches, plus its tabs), unioned one
 tile at a time, the way a per-object CAD script does it. It prints both times and their ratio,
-and the plate's checks. A 250-tile developable strip is timed too (the issue's < 2 s target).
+and the plate's checks (built with ``strict=False`` so a layout with overlapping tiles is
+reported, not refused). A 250-tile developable strip is timed too (the issue's < 2 s target).
 
 Run: ``.venv/bin/python bench/plate.py``
 """
@@ -93,7 +94,7 @@ def main() -> None:
     print(f"{'model':<12}{'tiles':>6}{'conn':>6}{'locks':>6}{'build s':>9}{'naive s':>9}{'ratio':>7}"
           f"{'tile mm3':>10}{'conn mm3':>10}{'overlap':>9}{'clear':>8}{'fold mm':>9}")
     for name, layout in cases:
-        seconds, plate = best_of(3, lambda: build_plate(layout, profile))
+        seconds, plate = best_of(3, lambda: build_plate(layout, profile, strict=False))
         naive_seconds, naive_volume = best_of(1, lambda: naive_build(plate))
         m = plate.metrics
         assert abs(naive_volume - m.tile_volume_mm3) < 1e-3 * m.tile_volume_mm3, (naive_volume, m.tile_volume_mm3)

@@ -143,19 +143,18 @@ def interlock_geometry(
         k_f, k_g = geom.bevel_slopes[f, edge_m[j]], geom.bevel_slopes[g, edge_f[j]]
         width = min(3.0, 0.3 * e_len)
         full = min(INTERLOCK_LENGTH_MM, 0.5 * min(dist_f, dist_g))
-        h_tab = np.array(tab_mm) - t / 2.0
-        root = float(np.min(h_tab * k_f)) - ROOT_OVERLAP_MM
-        others = np.flatnonzero(np.all(box_hi >= (p_f - full - 1.0), axis=1) & np.all(box_lo <= (p_f + full + 1.0), axis=1))
-        others = others[others != f]
-        obstacles = manifold3d.CrossSection.batch_boolean(
-            [manifold3d.CrossSection.hull_points(footprints[o]) for o in others], manifold3d.OpType.Add
-        ) if len(others) else manifold3d.CrossSection()
         if full < MIN_INTERLOCK_LENGTH_MM:
             continue
+        root = float(np.min((np.array(tab_mm) - t / 2.0) * k_f)) - ROOT_OVERLAP_MM
+        reach = full + width + process.slot_clearance_mm  # the tab and its clearance lie within this of p_f
+        near = np.all(box_hi >= p_f - reach, axis=1) & np.all(box_lo <= p_f + reach, axis=1)
+        near[f] = False
+        obstacles = manifold3d.CrossSection.batch_boolean(
+            [manifold3d.CrossSection.hull_points(footprints[o]) for o in np.flatnonzero(near)], manifold3d.OpType.Add
+        )
         for step, length in enumerate(np.linspace(full, MIN_INTERLOCK_LENGTH_MM, _TRIES)):
             outline = tab_outline(length, width, root)
-            tab = p_f + outline[:, :1] * n_f + outline[:, 1:] * d_f
-            tab = _ccw(tab)
+            tab = _ccw(p_f + outline[:, :1] * n_f + outline[:, 1:] * d_f)
             grown = polygons_section(tab[None]).offset(process.slot_clearance_mm, manifold3d.JoinType.Round)
             if (grown ^ obstacles).area() > 1e-9:
                 continue
