@@ -465,3 +465,17 @@ def test_overlap_away_from_connectors_is_refused(cylinder, profile):
     moved = Layout.model_validate(data)
     with pytest.raises(PlateError, match=r"tiles overlap in the flat plate \(\d+\.\d mm\^3, none of them across a connector\)"):
         build_plate(moved, profile)
+
+
+def test_plate_without_connectors_has_only_tiles(cylinder, profile, tmp_path):
+    import trimesh
+
+    layout, _ = cylinder
+    data = layout.model_dump()
+    for link in data["linkages"]:
+        link["retained"] = False
+    plate = build_plate(Layout.model_validate(data), profile)
+    assert plate.metrics.connectors == 0 and plate.connectors.is_empty() and plate.metrics.valid
+    assert plate.metrics.interlocks + plate.metrics.interlocks_skipped == len(layout.linkages)
+    save_plate(plate, tmp_path / "plate.3mf")
+    assert set(trimesh.load(tmp_path / "plate.3mf").geometry) == {"tiles"}

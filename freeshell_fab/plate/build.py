@@ -239,7 +239,8 @@ def flat_gaps(geom: TileGeometry, link_faces: np.ndarray) -> np.ndarray:
 
 def save_plate(plate: Plate, path: str | os.PathLike) -> None:
     """Write the plate as ``.3mf`` (two objects named ``tiles`` and ``connectors``, so slicers can
-    give them different layer heights) or ``.stl`` (both in one mesh), atomically.
+    give them different layer heights; no ``connectors`` when there are none) or ``.stl`` (both
+    in one mesh), atomically.
 
     Raises PlateError for another extension. Example: ``save_plate(plate, "plate.3mf")``."""
     import trimesh
@@ -248,7 +249,8 @@ def save_plate(plate: Plate, path: str | os.PathLike) -> None:
     suffix = target.suffix.lower()
     if suffix not in (".3mf", ".stl"):
         raise PlateError(f"{target}: unknown plate format '{target.suffix}'; use .3mf or .stl")
-    meshes = {"tiles": _to_trimesh(plate.tiles), "connectors": _to_trimesh(plate.connectors)}
+    # a plate without connectors (every linkage cut) has no 'connectors' object: slicers refuse empty ones
+    meshes = {name: _to_trimesh(solid) for name, solid in (("tiles", plate.tiles), ("connectors", plate.connectors)) if not solid.is_empty()}
     with atomic_path(target) as tmp:
         if suffix == ".3mf":
             scene = trimesh.Scene()

@@ -24,7 +24,7 @@ Example
 >>> geom = tile_geometry(V, F, layout.tile_array(), link_faces, link_verts, thickness_mm=2.4)
 >>> geom.flat_vertices.shape, geom.bevel_slopes.shape      # mm, tan(phi/2) signed
 ((241, 6, 3), (241, 3))
->>> tiles = solids_manifold(geom.flat_vertices, geom.orientation)
+>>> geom.section_triangles(1.2)                              # the exact layer outline at z = 1.2 mm
 """
 
 from __future__ import annotations
@@ -242,18 +242,6 @@ def prism_faces(count: int, orientation: int) -> np.ndarray:
     if orientation < 0:
         template = template[:, ::-1]
     return (template[None, :, :] + 6 * np.arange(count)[:, None, None]).reshape(-1, 3)
-
-
-def prisms_manifold(corners: np.ndarray, orientation: int):
-    """One ``manifold3d.Manifold`` of many six-corner tiles (m,6,3) mm that do not overlap.
-
-    The tiles are written into one double-precision mesh (no boolean), so the caller guarantees
-    they are disjoint. Example: ``prisms_manifold(geom.flat_vertices, geom.orientation).volume()``."""
-    import manifold3d
-
-    corners = np.ascontiguousarray(corners.reshape(-1, 3), dtype=np.float64)
-    tris = np.ascontiguousarray(prism_faces(len(corners) // 6, orientation), dtype=np.uint64)
-    return manifold3d.Manifold(manifold3d.Mesh64(vert_properties=corners, tri_verts=tris))
 
 
 def prism_volumes(corners: np.ndarray, orientation: int) -> np.ndarray:
