@@ -289,7 +289,7 @@ def test_grid_that_does_not_fit_is_refused(cli, tmp_path):
     [
         (["gap-rate", "--groups", "G9"], "--groups 'G9': unknown group"),
         (["gap-rate", "--groups", "A=0.07/0.4"], "error: group A: tile_layer_height_mm 0.24 must be a multiple of connector_layer_height_mm 0.07"),
-        (["gap-rate", "--groups", "Q=0.06/0.4"], "the label font has no character 'Q'"),
+        (["gap-rate", "--groups", "G_1=0.06/0.4"], "the label font has no character '_'"),
         (["tile-speed", "--speeds", "40,900"], "900 mm/s is above printer 'x1' max_print_speed_mm_s 500"),
         (["shrink", "--temperatures", "75,120"], "120 C is not a water bath temperature"),
     ],
@@ -334,8 +334,12 @@ def test_cli_prints_instructions_and_json(cli, tmp_path):
 
 
 def test_label_font_refuses_unknown_characters():
-    with pytest.raises(PlateError, match="no character 'Q'"):
-        text_section("Q1")
+    with pytest.raises(PlateError, match="no character '#'"):
+        text_section("#1")
+    # every letter and digit is drawable, and each glyph is one or more separate printable parts
+    alphabet = "ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789"
+    assert all(text_section(c).area() > 0 for c in alphabet)
+    assert len(text_section("IJ").decompose()) == 2
     assert text_section("0.14").area() > 0
 
 

@@ -12,6 +12,14 @@ Example
 """
 
 from freeshell_fab.calibrate.assemble import CalibrationPrint, CalibrationUnit, merge_toolpaths, save_calibration
+from freeshell_fab.calibrate.record import (
+    RecordResult,
+    parse_measurement,
+    record_gap_rate,
+    record_shrink,
+    record_tile_speed,
+    user_profiles_dir,
+)
 from freeshell_fab.calibrate.units import (
     PAPER_GAP_GROUPS,
     PAPER_TILE_GROUPS,
@@ -29,6 +37,7 @@ from freeshell_fab.calibrate.units import (
 __all__ = [
     "PAPER_GAP_GROUPS",
     "PAPER_TILE_GROUPS",
+    "RecordResult",
     "CalibrationPrint",
     "CalibrationUnit",
     "GapGroup",
@@ -36,10 +45,15 @@ __all__ = [
     "gap_rate_print",
     "merge_toolpaths",
     "parse_gap_groups",
+    "parse_measurement",
     "parse_numbers",
     "parse_rates",
     "parse_tile_groups",
+    "record_gap_rate",
+    "record_shrink",
+    "record_tile_speed",
     "save_calibration",
     "shrink_print",
     "tile_speed_print",
+    "user_profiles_dir",
 ]

@@ -72,7 +72,11 @@ class CalibrationPrint:
 
 def usable_box(printer) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) xy corners (mm) of the bed area a grid may use: the bed less its margin; on a round
-    bed the square inscribed in the usable circle."""
+    bed the square inscribed in the usable circle.
+
+    >>> usable_box(resolve_profile("mk4-pla").printer)[1].tolist()
+    [247.0, 207.0]
+    """
     m = printer.bed_margin_mm
     if printer.bed_shape == "circular":
         half = (printer.bed_x_mm / 2.0 - m) / np.sqrt(2.0)
@@ -148,6 +152,10 @@ def piece_toolpaths(solid, tops, profile, kind: str, speed_mm_s: float, first_sp
     ``"tile"`` gives the product's tile paths (perimeters and solid infill at +/-45 degrees).
     Speeds in mm/s; the first layer at ``first_speed_mm_s`` when given. Returns a
     :class:`~freeshell_fab.slicer.Toolpaths`.
+
+    >>> sheet = manifold3d.Manifold.cube((20, 20, 0.48)).translate((100, 100, 0))
+    >>> len(piece_toolpaths(sheet, layer_tops(0.48, 0.06), profile, "connector", 100.0).layers)
+    8
     """
     from freeshell_fab.slicer import ToolLayer, Toolpaths
     from freeshell_fab.slicer.flow import line_spacing_mm

@@ -1,6 +1,6 @@
 """Raised labels for calibration prints: a small stroke font thickened into printable solids.
 
-Each glyph is a few polylines on a 2 x 4 grid (x right, y up, baseline at y = 0). A text's strokes
+The font draws the digits, ``. - : /``, space and the capital letters A-Z. Each glyph is a few polylines on a 2 x 4 grid (x right, y up, baseline at y = 0). A text's strokes
 become hair-thin rectangles, united and then offset outward with round joins by half the stroke
 width (manifold3d ``CrossSection.offset``, Clipper2), so every stroke prints as a round-ended bar
 at least two perimeters wide. ``label_tab`` puts lines of text on a thin base plate (a tab) whose
@@ -39,21 +39,35 @@ GLYPHS: dict[str, tuple[tuple[tuple[float, float], ...], ...]] = {
     ":": (((0.3, 0.8), (0.4, 0.8)), ((0.3, 3.0), (0.4, 3.0))),
     "/": (((0, 0), (2, 4)),),
     "A": (((0, 0), (0, 3), (1, 4), (2, 3), (2, 0)), ((0, 1.8), (2, 1.8))),
+    "B": (((0, 2), (0, 4), (1.5, 4), (2, 3.5), (2, 2.5), (1.5, 2), (0, 2), (0, 0), (1.5, 0), (2, 0.5), (2, 1.5), (1.5, 2)),),
     "C": (((2, 4), (0, 4), (0, 0), (2, 0)),),
+    "D": (((0, 0), (0, 4), (1.2, 4), (2, 3.2), (2, 0.8), (1.2, 0), (0, 0)),),
     "E": (((2, 4), (0, 4), (0, 0), (2, 0)), ((0, 2), (1.5, 2))),
     "F": (((2, 4), (0, 4), (0, 0)), ((0, 2), (1.5, 2))),
     "G": (((2, 3.2), (2, 4), (0, 4), (0, 0), (2, 0), (2, 1.8), (1.1, 1.8)),),
     "H": (((0, 0), (0, 4)), ((2, 0), (2, 4)), ((0, 2), (2, 2))),
+    "I": (((1, 0), (1, 4)), ((0.4, 4), (1.6, 4)), ((0.4, 0), (1.6, 0))),
+    "J": (((2, 4), (2, 0.6), (1.4, 0), (0.6, 0), (0, 0.6)),),
+    "K": (((0, 0), (0, 4)), ((2, 4), (0, 1.6)), ((0.8, 2.3), (2, 0))),
     "L": (((0, 4), (0, 0), (2, 0)),),
     "M": (((0, 0), (0, 4), (1, 2.2), (2, 4), (2, 0)),),
+    "N": (((0, 0), (0, 4), (2, 0), (2, 4)),),
+    "O": (((0, 0), (2, 0), (2, 4), (0, 4), (0, 0)),),
     "P": (((0, 0), (0, 4), (2, 4), (2, 2), (0, 2)),),
+    "Q": (((0, 0), (2, 0), (2, 4), (0, 4), (0, 0)), ((1.2, 1.0), (2.0, 0.0))),
+    "R": (((0, 0), (0, 4), (2, 4), (2, 2), (0, 2)), ((0.8, 2), (2, 0))),
     "S": (((2, 4), (0.6, 4), (0, 3.4), (0, 2.6), (0.6, 2), (1.4, 2), (2, 1.4), (2, 0.6), (1.4, 0), (0, 0)),),
     "T": (((0, 4), (2, 4)), ((1, 4), (1, 0))),
     "U": (((0, 4), (0, 0), (2, 0), (2, 4)),),
+    "V": (((0, 4), (1, 0), (2, 4)),),
+    "W": (((0, 4), (0.4, 0), (1, 2), (1.6, 0), (2, 4)),),
+    "X": (((0, 0), (2, 4)), ((0, 4), (2, 0))),
+    "Y": (((0, 4), (1, 2), (2, 4)), ((1, 2), (1, 0))),
+    "Z": (((0, 4), (2, 4), (0, 0), (2, 0)),),
     " ": (),
 }
 #: Glyph widths in grid units (2 unless narrower).
-_WIDTHS = {".": 0.6, ":": 0.7, " ": 1.0, "1": 1.9}
+_WIDTHS = {".": 0.6, ":": 0.7, " ": 1.0, "1": 1.9, "I": 2.0}
 _CLEAR_MM = 0.5  # free space between the strokes of neighbouring glyphs, so letters stay apart
 _HAIR_MM = 0.01  # half-width of the thin rectangles a stroke starts as
 
@@ -147,7 +161,11 @@ class LabelStyle:
 
 
 def lines_section(lines: list[str], style: LabelStyle = LabelStyle(), centre_mm=(0.0, 0.0)):
-    """The outline of several centred text lines, first line on top, centred on ``centre_mm``."""
+    """The outline of several centred text lines, first line on top, centred on ``centre_mm``.
+
+    >>> lines_section(["G1", "0.14"], LabelStyle(), (50.0, 50.0)).bounds()[1] < 50.0
+    True
+    """
     import manifold3d
 
     pitch = style.height_mm + style.line_gap_mm

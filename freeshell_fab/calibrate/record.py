@@ -61,7 +61,11 @@ class RecordResult(BaseModel):
 
 def user_profiles_dir(profiles_dir: str | os.PathLike | None = None) -> Path:
     """The directory user profiles are written to (created if missing): ``profiles_dir``, else
-    $FREESHELL_PROFILES, else ``~/.config/freeshell-fab/profiles``."""
+    $FREESHELL_PROFILES, else ``~/.config/freeshell-fab/profiles``.
+
+    >>> user_profiles_dir("me/profiles").name
+    'profiles'
+    """
     chosen = profiles_dir or os.environ.get("FREESHELL_PROFILES") or DEFAULT_PROFILES_DIR
     path = Path(chosen).expanduser()
     try:
@@ -202,7 +206,11 @@ def _stable_candidates(profile, rows, tolerance: float) -> tuple[list[tuple[floa
 
 def record_shrink(material: str, measurements, profiles_dir=None) -> RecordResult:
     """Write the shrink rates of ``measurements`` (``(text, (temp, before, after))``) into the user's
-    copy of ``material``; other temperatures keep their rates."""
+    copy of ``material``; other temperatures keep their rates.
+
+    >>> record_shrink("pla", [("75:20:17.2", (75.0, 20.0, 17.2))], "me").values["shrink_rate"]
+    {75.0: 0.14}
+    """
     rates, details = shrink_rates(measurements)
     path, saved = _update_material(material, rates, profiles_dir, "shrink sheets")
     return RecordResult(test="shrink", material=material, written=str(path),
@@ -211,7 +219,11 @@ def record_shrink(material: str, measurements, profiles_dir=None) -> RecordResul
 
 def record_gap_rate(material: str, temperature_c: float, measurements, profiles_dir=None, tolerance_mm: float = 0.0) -> RecordResult:
     """Write the largest fully closed gap rate of ``measurements`` (``(text, (rate, a'))``) as the
-    user's ``material`` shrink rate at ``temperature_c`` (degrees C)."""
+    user's ``material`` shrink rate at ``temperature_c`` (degrees C).
+
+    >>> record_gap_rate("pla", 75.0, [("0.12:0", (0.12, 0.0)), ("0.14:0.2", (0.14, 0.2))], "me").values["closed_gap_rate"]
+    0.12
+    """
     rate, details = closed_gap_rate(measurements, tolerance_mm)
     temp = _bath(temperature_c, f"--temperature {temperature_c:g}")
     path, saved = _update_material(material, {temp: rate}, profiles_dir, "gap-rate units")
@@ -227,6 +239,9 @@ def record_tile_speed(profile, material: str, measurements, edge_before_mm: floa
     ``tile_speed_mm_s`` and ``tile_layer_height_mm`` (and the connector band rounded to whole tile
     layers). ``measurements``: ``(text, (speed, layer, after))`` or ``(text, (speed, layer, before,
     after))``, before defaulting to ``edge_before_mm``.
+
+    >>> record_tile_speed(resolve_profile("x1-pla"), "pla", [("120:0.3:12", (120.0, 0.3, 12.0))], 12.0, "me").values["preset"]
+    'x1-pla'
     """
     import tomli_w
 

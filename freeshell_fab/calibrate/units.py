@@ -177,7 +177,9 @@ def parse_tile_groups(text: str = "G4,G5,G6,G7,G8") -> dict[str, float]:
             continue
         if "=" in item:
             name, _, layer = item.partition("=")
-            name = check_text(name.strip(), "--groups name")
+            name = name.strip()  # shown in the table only: the tiles' labels give H and F
+            if not name:
+                raise ProfileError(f"--groups {item!r}: a user set is NAME=LAYER, e.g. X=0.24 (mm)")
             height = _number(layer, f"--groups {item!r}")
         elif item.upper() in PAPER_TILE_GROUPS:
             name, height = item.upper(), PAPER_TILE_GROUPS[item.upper()]
@@ -208,7 +210,11 @@ def gap_for_rate(edge_mm: float, rate: float) -> float:
 
 def with_process(profile, what: str, **updates):
     """``profile`` with process fields replaced (validated: layers must stack, ranges hold);
-    a ProfileError names ``what`` (the group) on a bad combination."""
+    a ProfileError names ``what`` (the group) on a bad combination.
+
+    >>> with_process(profile, "group G3", connector_layer_height_mm=0.08).process.connector_layer_height_mm
+    0.08
+    """
     from freeshell_fab.profiles import ProcessProfile
 
     try:
@@ -310,6 +316,10 @@ def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None
     Output: a :class:`CalibrationPrint` whose units carry the rate, the gap a and the connector
     length b (mm). Raises PlateError when the grid does not fit the bed, ProfileError when a group's
     settings do not stack with the process's layers.
+
+    >>> cal = gap_rate_print(resolve_profile("x1-pla"), parse_rates("0.1,0.14"), parse_gap_groups("G1"))
+    >>> [u.settings["gap_mm"] for u in cal.units]
+    [0.7698, 1.1278]
     """
     import manifold3d
 
@@ -394,6 +404,9 @@ def shrink_print(profile, temperatures=PAPER_TEMPERATURES, sheet_mm: float = 20.
     shrink along the pull direction is what the sheet's x length loses. Each sheet hangs by a short
     bridge at the middle of its lower edge (which the x shrink does not move) from a rigid tab
     labelled with its temperature.
+
+    >>> [u.label for u in shrink_print(resolve_profile("mk4-pla"), [75, 80]).units]
+    [['75C'], ['80C']]
     """
     import manifold3d
 
@@ -470,6 +483,10 @@ def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float |
     to whole layers), every layer at its group's height and speed (the first at
     ``first_layer_speed_mm_s``, for adhesion), with the product's perimeters and infill. The label
     tab hangs from the apex, so the edge opposite it is free to measure.
+
+    >>> cal = tile_speed_print(profile, [80, 120], parse_tile_groups("G8"))
+    >>> [u.label for u in cal.units]
+    [['H.30', 'F80'], ['H.30', 'F120']]
     """
     import manifold3d
 
