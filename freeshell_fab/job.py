@@ -36,10 +36,10 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from contextlib import AbstractContextManager, contextmanager, nullcontext
+from contextlib import AbstractContextManager, nullcontext
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Literal
+from typing import TYPE_CHECKING, Any, Callable, Literal
 
 from pydantic import BaseModel, Field
 
@@ -136,6 +136,7 @@ class PrinterSession(BaseModel):
     status: Literal["completed", "failed"]
     summary: dict[str, Any] = Field(default_factory=dict)
     error: str | None = None
+    resume_command: str | None = Field(default=None, description="how to continue a stopped job")
     log_file: str | None = None
 
 
@@ -212,7 +213,8 @@ def run_job(
     Raises
     ------
     The failing stage's FreeshellError (MeshError, ProfileError, LayoutError, PlateError,
-    SliceError, PrinterError), after recording it in ``job.json``.
+    SliceError, PrinterError), after recording it in ``job.json``; the error carries the
+    stopped job's report as ``.job_report`` (``.printer.resume_command`` continues a print).
 
     Example
     -------
@@ -245,7 +247,7 @@ def run_job(
         job.check_shrink(layout, profile)
         plate = job.run("plate", lambda p: _plate_stage(job, layout, profile))
         job.check_fits_bed(plate, profile)
-        program = job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
+        job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
         gcode_name = report.files["gcode"]
         if not profile.printer.can_stream:
             job.add_check("can_stream", True, f"{profile.printer.name} takes no serial stream: "
@@ -260,11 +262,12 @@ def run_job(
                 _write_log(job, _offline_log(report.offline))
                 report.status = "dry-run"
             else:
-                job.run("send", lambda p: _send_stage(job, program, profile, port, baud, p))
+                job.run("send", lambda p: _send_stage(job, profile, port, baud, p))
                 report.status = "printed"
     except FreeshellError as error:
         report.status = "failed"
         report.error = JobError(stage=job.current, kind=type(error).__name__, message=str(error))
+        error.job_report = report  # the caller's view of the stopped job (e.g. the resume command)
         if job.folder_open:  # a mesh that cannot be used leaves no folder behind
             job.finish(started, with_html=report.stage("slice") is not None)
         raise
@@ -490,32 +493,37 @@ def _slice_stage(job: _Job, plate: Any, profile: "Profile", progress: ProgressCa
     return program, metrics
 
 
-def _send_stage(job: _Job, program: Any, profile: "Profile", port: str, baud: int | None,
+def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
                 progress: ProgressCallback) -> tuple[Any, dict]:
     from freeshell_fab.printer import stream_gcode
 
     baud = baud or profile.printer.baud_rate
+    gcode = job.path("gcode")
     session = PrinterSession(port=port, baud=baud, status="failed", log_file=JOB_FILES["printer_log"])
     job.report.printer = session
-    log: list[str] = [f"# freeshell-fab {__version__}: {job.report.files['gcode']} -> {port} at {baud} baud"]
+
+    def on_status(status: Any) -> None:
+        eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
+        progress(status.percent / 100.0, f"layer {status.layer}/{status.layers}{eta}")
+
     try:
-        with _collect(log) as on_line:
-            result = stream_gcode(program.text.splitlines(), port, baud=baud, progress=progress, log=on_line)
+        result = stream_gcode(gcode, port, baud=baud, progress=on_status, log_path=job.path("printer_log"))
     except PrinterError as error:
+        stopped = getattr(error, "report", None)
         session.error = str(error)
-        log.append(f"# stopped: {error}")
-        _write_log(job, "\n".join(log) + "\n")
+        if stopped is not None:
+            session.summary = _model_dict(stopped)
+            if stopped.resume_hint:
+                session.resume_command = f"freeshell-fab send {gcode} --port {port} --baud {baud} {stopped.resume_hint}"
+        if job.path("printer_log").exists():
+            job.wrote("printer_log")
+        else:  # the port never opened, so the streamer has no session to log
+            _write_log(job, f"# {port} at {baud} baud: {error}\n")
         raise
+    job.wrote("printer_log")
     session.status = "completed"
     session.summary = _model_dict(result)
-    log.append("# completed: " + ", ".join(f"{k}={v}" for k, v in session.summary.items()))
-    _write_log(job, "\n".join(log) + "\n")
     return result, session.summary
-
-
-@contextmanager
-def _collect(log: list[str]) -> Iterator[Callable[[str], None]]:
-    yield log.append
 
 
 def _write_log(job: _Job, text: str) -> None:

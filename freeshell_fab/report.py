@@ -85,6 +85,18 @@ _LABELS = {
     "tile_layers": "Tile layers",
     "connector_layers": "Connector layers",
     "flavor": "G-code flavour",
+    "lines_total": "Lines to send",
+    "lines_sent": "Lines sent",
+    "lines_acked": "Lines acknowledged",
+    "resends": "Resends",
+    "timeouts": "Timeouts",
+    "errors": "Printer errors",
+    "completed": "Completed",
+    "stopped_at_line": "Stopped at file line",
+    "resume_hint": "Resume option",
+    "firmware": "Firmware",
+    "flow_control": "Flow control",
+    "resend_sends_ok": "ok after Resend (Marlin 1.1 style)",
 }
 
 _CSS = """
@@ -337,8 +349,16 @@ def _printer_section(report: "JobReport") -> str:
     body = []
     if report.printer is not None:
         s = report.printer
-        rows = [("Port", s.port), ("Baud", _fmt(s.baud)), ("Result", s.status)]
-        rows += [(_label(k), _fmt(v, k)) for k, v in s.summary.items() if _shown(v)]
+        rows = [("Port", s.port), ("Baud", str(s.baud or "-")), ("Result", s.status)]
+        # the streamer times the session on the printer's clock (simulated for mock://)
+        rows += [("Printing time (printer clock)" if k == "seconds" else _label(k), _fmt(v, k))
+                 for k, v in s.summary.items() if _shown(v) and k != "port"]
+        warnings = s.summary.get("warnings") or []
+        if warnings:
+            shown = "; ".join(str(w) for w in warnings[:5]) + ("; ..." if len(warnings) > 5 else "")
+            rows.append((f"Printer warnings ({len(warnings)})", shown))
+        if s.resume_command:
+            rows.append(("Resume with", s.resume_command))
         if s.log_file:
             rows.append(("Session log", s.log_file))
         body.append("<table>" + "".join(f"<tr><td>{escape(k)}</td><td>{escape(v)}</td></tr>" for k, v in rows)

@@ -244,7 +244,8 @@ def test_tiny_bed_is_refused_with_the_profile(small_mesh, tmp_path, cli):
 
 def test_plate_too_large_for_the_bed_stops_before_slicing(small_mesh, tmp_path, cli):
     out = tmp_path / "job"
-    result = cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--set", "printer.bed_x_mm=100", "--out", out)
+    # the generic Marlin's templates stay at X <= 2.4, so only the plate itself is too wide
+    result = cli("print", small_mesh, *SMALL, "--profile", "generic-marlin-pla", "--set", "printer.bed_x_mm=50", "--out", out)
     assert result.exit_code == 2
     assert "bed" in result.stderr and result.stderr.count("\n") == 1
     from freeshell_fab.layout import load_layout

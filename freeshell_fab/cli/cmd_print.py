@@ -96,12 +96,11 @@ def print_job(
         report = run_job(mesh, resolved, out_dir, port=port, baud=baud, dry_run=dry_run,
                          mesh_options=options, progress_factory=stage_progress)
     except PrinterError as error:
-        gcode = out_dir / "plate.gcode"
-        raise PrinterError(
-            f"{error} (the job folder {out_dir} is complete up to the G-code; resume with "
-            f"'freeshell-fab send {gcode} --port {port} --resume-from-line N', N the line above)"
-            if "resume" not in str(error) else str(error)
-        ) from None
+        session = error.job_report.printer if hasattr(error, "job_report") else None
+        if session is None or session.resume_command is None:
+            raise
+        raise PrinterError(f"{error}; the job folder {out_dir} has the rest: resume with "
+                           f"'{session.resume_command}'") from None
 
     if json_:
         typer.echo(report.model_dump_json(indent=1))
