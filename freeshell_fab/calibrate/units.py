@@ -40,6 +40,7 @@ from freeshell_fab.calibrate.assemble import (
 )
 from freeshell_fab.calibrate.labels import LabelStyle, check_text, label_tab
 from freeshell_fab.errors import PlateError, ProfileError
+from freeshell_fab.progress import ProgressCallback, no_progress
 
 #: The paper's gap rates: Fig. "Parameter selection" (a) sweeps r around the 0.14 that closes.
 PAPER_RATES = "0.08:0.20:0.02"
@@ -307,7 +308,8 @@ def _place_plate(plate, layout) -> PlacedPlate:
     )
 
 
-def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None = None) -> CalibrationPrint:
+def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None = None,
+                   progress: ProgressCallback | None = None) -> CalibrationPrint:
     """The gap-rate calibration print: one unit per rate in ``rates`` (r = a / b) and group, a row
     per group, on ``profile``'s bed. ``edge_mm`` is the tile edge (default
     ``process.edge_length_mm``, the product's). Each group prints with the profile's process but
@@ -315,7 +317,7 @@ def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None
 
     Output: a :class:`CalibrationPrint` whose units carry the rate, the gap a and the connector
     length b (mm). Raises PlateError when the grid does not fit the bed, ProfileError when a group's
-    settings do not stack with the process's layers.
+    settings do not stack with the process's layers. ``progress`` hears of each group as it is built.
 
     >>> cal = gap_rate_print(resolve_profile("x1-pla"), parse_rates("0.1,0.14"), parse_gap_groups("G1"))
     >>> [u.settings["gap_mm"] for u in cal.units]
@@ -344,7 +346,9 @@ def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None
 
     h = edge * math.sqrt(3.0) / 2.0
     toolpaths, tiles_all, connectors_all, units = [], [], [], []
-    for group in groups:
+    report = progress or no_progress
+    for index, group in enumerate(groups):
+        report(index / len(groups), f"group {group.name}")
         rows = [(spec, origin) for spec, origin in zip(specs, origins) if spec[0] is group]
         gprof = rows[0][0][1]
         process = gprof.process
@@ -397,13 +401,14 @@ def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None
 # ----------------------------------------------------------------------------- shrink sheets
 
 
-def shrink_print(profile, temperatures=PAPER_TEMPERATURES, sheet_mm: float = 20.0) -> CalibrationPrint:
+def shrink_print(profile, temperatures=PAPER_TEMPERATURES, sheet_mm: float = 20.0,
+                 progress: ProgressCallback | None = None) -> CalibrationPrint:
     """Table 2's shrink test sheets: one ``sheet_mm`` square sheet per bath temperature in
     ``temperatures`` (degrees C), ``process.connector_thickness_mm`` thick, printed as connectors are
     (``connector_layer_height_mm`` layers at ``connector_speed_mm_s``) with every bead along x, so the
     shrink along the pull direction is what the sheet's x length loses. Each sheet hangs by a short
     bridge at the middle of its lower edge (which the x shrink does not move) from a rigid tab
-    labelled with its temperature.
+    labelled with its temperature. ``progress`` hears of each sheet.
 
     >>> [u.label for u in shrink_print(resolve_profile("mk4-pla"), [75, 80]).units]
     [['75C'], ['80C']]
@@ -430,7 +435,9 @@ def shrink_print(profile, temperatures=PAPER_TEMPERATURES, sheet_mm: float = 20.
     origins = grid_origins([s[3] for s in specs], [0] * len(specs), profile.printer, "shrink sheets")
     sheet_tops = layer_tops(process.connector_thickness_mm, process.connector_layer_height_mm)
     toolpaths, sheets, tabs, units = [], [], [], []
-    for (temp, lines, (tab_w, tab_h), size), origin in zip(specs, origins):
+    report = progress or no_progress
+    for index, ((temp, lines, (tab_w, tab_h), size), origin) in enumerate(zip(specs, origins)):
+        report(index / len(specs), f"sheet {lines[0]}")
         cx = origin[0] + size[0] / 2.0
         sheet_y = origin[1] + tab_h + BRIDGE_MM[1]
         sheet = manifold3d.Manifold.cube((sheet_mm, sheet_mm, float(sheet_tops[-1]))).translate(
@@ -476,13 +483,14 @@ def shrink_print(profile, temperatures=PAPER_TEMPERATURES, sheet_mm: float = 20.
 # ----------------------------------------------------------------------------- tile-speed tiles
 
 
-def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float | None = None) -> CalibrationPrint:
+def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float | None = None,
+                     progress: ProgressCallback | None = None) -> CalibrationPrint:
     """The tile-speed calibration print: one equilateral tile (edge ``edge_mm``, default
     ``process.edge_length_mm``) per tile speed in ``speeds`` (mm/s) and tile layer height in
     ``groups`` (name -> mm), a row per group. A tile is ``process.tile_thickness_mm`` thick (rounded
     to whole layers), every layer at its group's height and speed (the first at
     ``first_layer_speed_mm_s``, for adhesion), with the product's perimeters and infill. The label
-    tab hangs from the apex, so the edge opposite it is free to measure.
+    tab hangs from the apex, so the edge opposite it is free to measure. ``progress`` hears of each tile.
 
     >>> cal = tile_speed_print(profile, [80, 120], parse_tile_groups("G8"))
     >>> [u.label for u in cal.units]
@@ -511,7 +519,9 @@ def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float |
             specs.append((name, layer, float(speed), lines, (tab_w, tab_h), size))
     origins = grid_origins([s[5] for s in specs], [s[0] for s in specs], printer, "tile-speed tiles")
     toolpaths, solids, units = [], [], []
-    for (name, layer, speed, lines, (tab_w, tab_h), size), origin in zip(specs, origins):
+    report = progress or no_progress
+    for index, ((name, layer, speed, lines, (tab_w, tab_h), size), origin) in enumerate(zip(specs, origins)):
+        report(index / len(specs), " ".join(lines))
         tops = layer_tops(max(round(process.tile_thickness_mm / layer), RELIEF_LAYERS + 1) * layer, layer)
         thickness = float(tops[-1])
         top_edge = origin + (size[0] / 2.0, size[1])

@@ -139,7 +139,7 @@ def gap_rate_command(
     _check_output(output, resolved)
     rate_values, group_list = parse_rates(rates), parse_gap_groups(groups)
     with stage_progress("Calibration") as report:
-        calibration = gap_rate_print(resolved, rate_values, group_list, tile_edge)
+        calibration = gap_rate_print(resolved, rate_values, group_list, tile_edge, progress=report)
         report(1.0, f"{len(calibration.units)} units")
     _finish(calibration, output, json_)
 
@@ -160,11 +160,15 @@ def shrink_command(
     """Table 2's shrink test sheets: connector layers (0.06 mm at 100 mm/s) with every bead along
     x, one sheet per bath temperature, each on a labelled tab."""
     from freeshell_fab.calibrate import parse_numbers, shrink_print
+    from freeshell_fab.cli.progress import stage_progress
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     _check_output(output, resolved)
     temps = parse_numbers(temperatures, "--temperatures", limit=12)
-    _finish(shrink_print(resolved, temps, sheet), output, json_)
+    with stage_progress("Calibration") as report:
+        calibration = shrink_print(resolved, temps, sheet, progress=report)
+        report(1.0, f"{len(calibration.units)} sheets")
+    _finish(calibration, output, json_)
 
 
 @calibrate_app.command("tile-speed")
@@ -184,11 +188,15 @@ def tile_speed_command(
     """Tile-speed tiles: one tile per speed and layer height (the paper's G4-G8), labelled H (layer
     mm) and F (speed mm/s), to find the fastest setting whose tiles do not shrink."""
     from freeshell_fab.calibrate import parse_numbers, parse_tile_groups, tile_speed_print
+    from freeshell_fab.cli.progress import stage_progress
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     _check_output(output, resolved)
     speed_values, group_map = parse_numbers(speeds, "--speeds"), parse_tile_groups(groups)
-    _finish(tile_speed_print(resolved, speed_values, group_map, tile_edge), output, json_)
+    with stage_progress("Calibration") as report:
+        calibration = tile_speed_print(resolved, speed_values, group_map, tile_edge, progress=report)
+        report(1.0, f"{len(calibration.units)} tiles")
+    _finish(calibration, output, json_)
 
 
 @calibrate_app.command("record")
