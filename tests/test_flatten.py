@@ -122,7 +122,7 @@ def test_canonical_triangles_are_congruent_and_dihedral_of_a_plane_is_zero(cap):
     assert np.all(graph.dihedral_deg > 0) and np.all(graph.dihedral_deg < 45)
 
 
-@pytest.mark.parametrize("name", ["rigid", "gap", "fair", "apex", "separation", "fan", "collide", "all"])
+@pytest.mark.parametrize("name", ["rigid", "gap", "fair", "cross", "separation", "fan", "collide", "all"])
 def test_energy_gradients_match_finite_differences(cap, name):
     V, F, graph = cap
     x = _perturbed_tiles(V, F, graph)
@@ -132,7 +132,7 @@ def test_energy_gradients_match_finite_differences(cap, name):
         "rigid": lambda y: rigid_energy(y, graph, magnification=1.1),
         "gap": lambda y: gap_energy(y, graph, gap, half),
         "fair": lambda y: fair_energy(y, graph, gap),
-        "apex": PairTerms.apex(graph, gap, np.flatnonzero(half)),
+        "cross": PairTerms.cross(graph, gap, np.flatnonzero(half)),
         "separation": PairTerms.separation(graph, np.full(graph.n_links, 3.0), np.arange(graph.n_links)),
         "fan": PairTerms.fan(graph, 3.0),
         "collide": CentroidSeparation.between(graph, np.array([[0, 5], [1, 7], [2, 9]]), 40.0),

@@ -76,8 +76,8 @@ def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
 
 
 def contraction_terms(graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, iteration: int, rigid: bool = True) -> PairTerms:
-    """Eq. 1 at outer iteration N: 100 E_rigid + w (E_gap + E_fair + E_apex + E_cross) on
-    retained linkages, plus w (E_sep + one-sided E_apex, E_cross) on cut ones and w E_sep on the vertex fans
+    """Eq. 1 at outer iteration N: 100 E_rigid + w (E_gap + E_fair + E_cross) on retained
+    linkages, plus w (E_sep + one-sided E_cross) on cut ones and w E_sep on the vertex fans
     (w = :func:`dynamic_weight`). With ``rigid`` poses E_rigid is identically 0 and left out."""
     w = dynamic_weight(iteration)
     kept, cut = np.flatnonzero(retained), np.flatnonzero(~retained)
@@ -85,10 +85,8 @@ def contraction_terms(graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray
         (PairTerms.empty(3 * graph.n_tiles) if rigid else PairTerms.rigid(graph, 1.0, W_RIGID))
         + PairTerms.gap(graph, gap_mm, kept, weight=w)
         + PairTerms.fair(graph, gap_mm, kept, weight=w)
-        + PairTerms.apex(graph, gap_mm, kept, weight=w)
         + PairTerms.cross(graph, gap_mm, kept, weight=w)
         + PairTerms.separation(graph, gap_mm, cut, weight=w)
-        + PairTerms.apex(graph, gap_mm, cut, weight=w, one_sided=True)
         + PairTerms.cross(graph, gap_mm, cut, weight=w, one_sided=True)
         + PairTerms.fan(graph, float(np.mean(gap_mm)) if gap_mm.size else 0.0, weight=w)
     )

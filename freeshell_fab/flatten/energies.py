@@ -15,11 +15,10 @@ Pure distances cannot tell a tile lying beside its neighbour from one lying ON i
 the wrong side has the same length), and the paper has no term for tiles that only share a
 vertex. Two additions make the layout overlap-free:
 
-- E_apex: the corners opposite the shared edge of a linkage, towards their distance when the
-  pair is unfolded flat with the gap between them (sign-sensitive: overlapping shortens it by
-  about 2 d); one-sided for cut linkages;
-- E_cross: each apex to the two shared-edge corners of the other tile, likewise (a corner
-  poking into the neighbour shortens one of them);
+- E_cross: each tile's corner opposite the shared edge (its apex) to the two shared-edge corners
+  of the neighbour, towards their distance in the pair unfolded flat with the gap between the
+  tiles. These distances are sign-sensitive: a tile lying on its neighbour, or rotated into it,
+  shortens one of them. One-sided for cut linkages;
 - E_sep (one-sided, only shorter distances cost): copies of a cut linkage's vertices at least
   its gap apart, and every other pair of corners copying one vertex at least the mean gap.
 
@@ -125,17 +124,6 @@ class PairTerms:
         target = np.repeat(np.sqrt(graph.edge_mm[links] ** 2 + gap**2), 2)
         w = np.full(c.shape[0], weight / graph.mean_edge_mm**2)
         return PairTerms(c[:, 0], c[:, 1], target, w, np.zeros(c.shape[0], dtype=bool), 3 * graph.n_tiles)
-
-    @staticmethod
-    def apex(graph: TileGraph, gap_mm: np.ndarray, links: np.ndarray, weight: float = 1.0, one_sided: bool = False) -> "PairTerms":
-        """E_apex: opposite corners of the selected linkages towards their unfolded distance,
-        sqrt((3 along)^2 + (3 across + gap)^2) (a corner sits 3x as far from the edge as the
-        centroid)."""
-        c = graph.apexes[links]
-        gap = np.broadcast_to(gap_mm, (graph.n_links,))[links]
-        target = np.sqrt((3.0 * graph.along_mm[links]) ** 2 + (3.0 * graph.across_mm[links] + gap) ** 2)
-        w = np.full(c.shape[0], weight / graph.mean_edge_mm**2)
-        return PairTerms(c[:, 0], c[:, 1], target, w, np.full(c.shape[0], one_sided), 3 * graph.n_tiles)
 
     @staticmethod
     def cross(graph: TileGraph, gap_mm: np.ndarray, links: np.ndarray, weight: float = 1.0, one_sided: bool = False) -> "PairTerms":

@@ -1,0 +1,85 @@
+"""Benchmark of the discrete flattening (issue 3).
+
+Part 1: the paper's four models at the paper's face counts; solver seconds (the layout's own
+``seconds``: flattening wall time without start-up and file I/O) against the paper's Table 1.
+Part 2: cost growth on the hemisphere remeshed to about 250, 1k, 4k and 16k faces, as ratios
+to the 250-face run measured in the same run.
+
+Run: .venv/bin/python bench/flatten.py [--quick]   (--quick stops the growth at 4k faces)
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+PAPER_SECONDS = {"hemisphere": 64.05, "hyperboloid": 17.02, "car": 36.24, "mask": 49.36}
+GROWTH_FACES = [250, 1000, 4000, 16000]
+
+
+def _load_average() -> str:
+    try:
+        return " / ".join(f"{v:.1f}" for v in os.getloadavg()) + f" on {os.cpu_count()} cores"
+    except OSError:
+        return "unknown"
+
+
+def _hemisphere(faces: int):
+    """The hemisphere example remeshed to about ``faces`` faces."""
+    from freeshell_fab.examples import make_example
+    from freeshell_fab.mesh import remesh
+
+    V, F = make_example("hemisphere")
+    return remesh(V, F, faces=faces)
+
+
+def _row(name: str, faces: int, layout, extra: str = "") -> None:
+    m = layout.metrics
+    print(f"{name:<12}{faces:>7}{m['seconds']:>10.3f}{extra}  cut {m['cut']:>5}  overlaps {m['overlapping_pairs']:>3}  "
+          f"beyond rate {m['shrink_violations']:>3}  shrink max {m['required_shrink_max']:.4f}  connected {m['connected']}",
+          flush=True)
+
+
+def main(quick: bool = False) -> None:
+    from freeshell_fab.examples import PAPER_FACES, make_example
+    from freeshell_fab.flatten import flatten
+    from freeshell_fab.mesh import remesh
+    from freeshell_fab.profiles import resolve_profile
+
+    profile = resolve_profile("x1-pla")
+    rate = profile.shrink_rate()
+    print(f"freeshell-fab flatten benchmark: x1-pla shrink rate {rate:.3f}, load average {_load_average()}")
+    # warm-up: imports, numpy/scipy first-call costs are start-up, not flattening
+    V, F = make_example("hyperboloid")
+    flatten(*remesh(V, F, faces=60), shrink_rate=rate)
+
+    print("\n1. paper models at the paper's face counts (Table 1)")
+    print(f"{'model':<12}{'faces':>7}{'seconds':>10}{'paper s':>9}{'speed-up':>10}")
+    speedups = []
+    for name, target_faces in PAPER_FACES.items():
+        V, F = remesh(*make_example(name), faces=target_faces)
+        layout = flatten(V, F, shrink_rate=rate, tile_thickness_mm=profile.process.tile_thickness_mm)
+        speedup = PAPER_SECONDS[name] / layout.metrics["seconds"]
+        speedups.append(speedup)
+        _row(name, len(F), layout, f"{PAPER_SECONDS[name]:>9.2f}{speedup:>9.0f}x")
+    print(f"smallest speed-up over the paper: {min(speedups):.0f}x (goal >= 200x)")
+
+    print("\n2. cost growth (hemisphere remeshed), ratio to the first row")
+    print(f"{'model':<12}{'faces':>7}{'seconds':>10}{'x time':>9}{'x faces':>9}")
+    base = None
+    for target_faces in GROWTH_FACES[: 3 if quick else 4]:
+        V, F = _hemisphere(target_faces)
+        start = time.perf_counter()
+        layout = flatten(V, F, shrink_rate=rate, tile_thickness_mm=profile.process.tile_thickness_mm)
+        wall = time.perf_counter() - start
+        base = base or (layout.metrics["seconds"], len(F))
+        _row("hemisphere", len(F), layout, f"{layout.metrics['seconds'] / base[0]:>9.1f}{len(F) / base[1]:>9.1f}")
+        if target_faces == 16000:
+            print(f"16k faces: {layout.metrics['seconds']:.1f} s (goal < 30 s; call wall time {wall:.1f} s)")
+
+
+if __name__ == "__main__":
+    main(quick="--quick" in sys.argv)
