@@ -292,6 +292,9 @@ def test_grid_that_does_not_fit_is_refused(cli, tmp_path):
         (["gap-rate", "--groups", "G_1=0.06/0.4"], "the label font has no character '_'"),
         (["tile-speed", "--speeds", "40,900"], "900 mm/s is above printer 'x1' max_print_speed_mm_s 500"),
         (["shrink", "--temperatures", "75,120"], "120 C is not a water bath temperature"),
+        (["shrink", "--sheet", "2"], "--sheet 2 mm: a test sheet is 5-100 mm"),
+        (["gap-rate", "--tile-edge", "-4"], "--tile-edge -4 mm: tiles are 3-60 mm"),
+        (["tile-speed", "--groups", "G9"], "--groups 'G9': unknown group; use G4-G8"),
     ],
 )
 def test_bad_settings_refused(cli, tmp_path, args, message):

@@ -240,6 +240,14 @@ def _triangle(edge_mm: float) -> np.ndarray:
     return np.array([[-edge_mm / 2.0, 0.0], [0.0, -h], [edge_mm / 2.0, 0.0]])
 
 
+def _tile_edge(profile, edge_mm: float | None) -> float:
+    """The tile edge (mm): ``edge_mm``, else the process's remeshing edge; within 3-60 mm like it."""
+    edge = float(profile.process.edge_length_mm if edge_mm is None else edge_mm)
+    if not 3.0 <= edge <= 60.0:
+        raise PlateError(f"--tile-edge {edge:g} mm: tiles are 3-60 mm (process.edge_length_mm's range)")
+    return edge
+
+
 def _style(profile) -> LabelStyle:
     """Label strokes two line widths wide, so each prints as a closed perimeter loop."""
     return LabelStyle(stroke_mm=max(0.8, 2 * profile.process.line_width_mm - 0.1))
@@ -328,7 +336,7 @@ def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None
     from freeshell_fab.plate import build_plate
     from freeshell_fab.slicer import slice_plate
 
-    edge = float(edge_mm or profile.process.edge_length_mm)
+    edge = _tile_edge(profile, edge_mm)
     rates = np.asarray(rates, dtype=float)
     style = _style(profile)
     specs = []
@@ -499,7 +507,7 @@ def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float |
     import manifold3d
 
     process, printer = profile.process, profile.printer
-    edge = float(edge_mm or process.edge_length_mm)
+    edge = _tile_edge(profile, edge_mm)
     speeds = np.asarray(speeds, dtype=float)
     fast = speeds[speeds > printer.max_print_speed_mm_s]
     if len(fast):
