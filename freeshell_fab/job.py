@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shlex
 import time
 from contextlib import AbstractContextManager, nullcontext
 from datetime import datetime, timezone
@@ -241,11 +242,11 @@ def run_job(
     )
     job = _Job(report, out, factory)
     try:
-        prepared = job.run("mesh", lambda p: _mesh_stage(job, mesh_path, options))
+        prepared = job.run("mesh", lambda p: _mesh_stage(job, mesh_path, options, p))
         layout = job.run("flatten", lambda p: _flatten_stage(job, prepared, profile, p))
         report.heating = heating_instructions(layout, profile)
         job.check_shrink(layout, profile)
-        plate = job.run("plate", lambda p: _plate_stage(job, layout, profile))
+        plate = job.run("plate", lambda p: _plate_stage(job, layout, profile, p))
         job.check_fits_bed(plate, profile)
         job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
         gcode_name = report.files["gcode"]
@@ -442,13 +443,14 @@ class _Job:
         write_text_atomic(self.path("job"), self.report.model_dump_json(indent=1))
 
 
-def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions") -> tuple[Any, dict]:
+def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions", progress: ProgressCallback) -> tuple[Any, dict]:
     from freeshell_fab.mesh import prepare_mesh, save_mesh
 
     prepared = prepare_mesh(mesh_path, options)
     job.open_folder()
     save_mesh(job.path("target"), prepared.vertices, prepared.faces)
     job.wrote("target")
+    progress(1.0, f"{prepared.stats.faces} faces")
     return prepared, prepared.stats.model_dump()
 
 
@@ -466,12 +468,13 @@ def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: Progr
     return layout, {**layout.params, **layout.metrics}
 
 
-def _plate_stage(job: _Job, layout: "Layout", profile: "Profile") -> tuple[Any, dict]:
+def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
     from freeshell_fab.plate import build_plate, save_plate
 
     plate = build_plate(layout, profile)
     save_plate(plate, job.path("plate"))
     job.wrote("plate")
+    progress(1.0, f"{plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors")
     return plate, plate.metrics.model_dump()
 
 
@@ -514,7 +517,8 @@ def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
         if stopped is not None:
             session.summary = _model_dict(stopped)
             if stopped.resume_hint:
-                session.resume_command = f"freeshell-fab send {gcode} --port {port} --baud {baud} {stopped.resume_hint}"
+                session.resume_command = shlex.join(
+                    ["freeshell-fab", "send", str(gcode), "--port", port, "--baud", str(baud), *stopped.resume_hint.split()])
         if job.path("printer_log").exists():
             job.wrote("printer_log")
         else:  # the port never opened, so the streamer has no session to log

@@ -200,7 +200,7 @@ def _summary(report: "JobReport", title: str) -> str:
     if slicing:
         seconds = _find(slicing.metrics, ("estimated_seconds", "print_seconds", "seconds_estimated"))
         if seconds is not None:
-            cards.append((_duration(seconds), "estimated print time"))
+            cards.append((duration_text(seconds), "estimated print time"))
         grams = _find(slicing.metrics, ("filament_g", "filament_grams", "grams"))
         if grams is not None:
             cards.append((f"{grams:.1f} g", "filament"))
@@ -215,7 +215,7 @@ def _summary(report: "JobReport", title: str) -> str:
         f"<p>Profile <b>{escape(p.name)}</b>: printer {escape(p.printer)} ({escape(p.printer_flavor)}), "
         f"material {escape(p.material)} ({escape(p.material_vendor)}), shrink rate "
         f"{p.material_shrink_rate:.3f} at {p.bath_temperature_c:g} C. Started {escape(report.started_utc)}, "
-        f"took {_duration(report.seconds)}; mesh <code>{escape(report.mesh)}</code>.</p>"
+        f"took {duration_text(report.seconds)}; mesh <code>{escape(report.mesh)}</code>.</p>"
         f"{error}"
         '<div class="cards">'
         + "".join(f"<div class=\"card\"><b>{escape(v)}</b><span>{escape(k)}</span></div>" for v, k in cards)
@@ -424,7 +424,7 @@ def _fmt(value: Any, key: str = "") -> str:
         return f"{value:,}"
     if isinstance(value, float):
         if key == "seconds" or key.endswith("_seconds") or key.endswith("_s") and "mm_s" not in key:
-            return _duration(value) if value >= 60 else f"{value:.2f} s"
+            return duration_text(value) if value >= 60 else f"{value:.2f} s"
         for suffix, unit in (("_mm3", "mm3"), ("_mm2", "mm2"), ("_mm_s", "mm/s"), ("_mm", "mm"),
                              ("_g", "g"), ("_c", "C"), ("_deg", "deg"), ("_percent", "%")):
             if key.endswith(suffix):
@@ -445,7 +445,8 @@ def _num(value: float) -> str:
     return f"{value:.1e}"
 
 
-def _duration(seconds: float) -> str:
+def duration_text(seconds: float) -> str:
+    """A duration in seconds as people read it: ``42.0 s``, ``17 min``, ``2 h 05 min``."""
     seconds = float(seconds)
     if seconds < 60:
         return f"{seconds:.1f} s"

@@ -99,8 +99,7 @@ def print_job(
         session = error.job_report.printer if hasattr(error, "job_report") else None
         if session is None or session.resume_command is None:
             raise
-        raise PrinterError(f"{error}; the job folder {out_dir} has the rest: resume with "
-                           f"'{session.resume_command}'") from None
+        raise PrinterError(f"{error}: {session.resume_command}") from None
 
     if json_:
         typer.echo(report.model_dump_json(indent=1))
@@ -109,6 +108,8 @@ def print_job(
 
 def _summary(report, console) -> None:
     """A few lines: what happened, where the folder and the report are, what to do next."""
+    from freeshell_fab.report import duration_text
+
     out = Path(report.out_dir)
     slicing = report.stage("slice")
     stats = slicing.metrics if slicing else {}
@@ -125,7 +126,7 @@ def _summary(report, console) -> None:
     if flatten:
         facts.append(f"{flatten.metrics.get('faces')} tiles, {flatten.metrics.get('cut')} cut edges")
     if print_s is not None:
-        facts.append(f"estimated print {print_s / 3600:.1f} h")
+        facts.append(f"estimated print time {duration_text(print_s)}")
     if grams is not None:
         facts.append(f"{grams:.0f} g of {report.profile.material}")
     if facts:
