@@ -446,11 +446,10 @@ class _Job:
 def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions", progress: ProgressCallback) -> tuple[Any, dict]:
     from freeshell_fab.mesh import prepare_mesh, save_mesh
 
-    prepared = prepare_mesh(mesh_path, options)
+    prepared = prepare_mesh(mesh_path, options, progress=progress)
     job.open_folder()
     save_mesh(job.path("target"), prepared.vertices, prepared.faces)
     job.wrote("target")
-    progress(1.0, f"{prepared.stats.faces} faces")
     return prepared, prepared.stats.model_dump()
 
 
