@@ -30,3 +30,12 @@ def cli():
         return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
 
     return run
+
+
+@pytest.fixture(autouse=True)
+def _no_user_profiles(monkeypatch, tmp_path_factory):
+    """Tests see only the shipped profiles unless they pass a profiles directory themselves."""
+    from freeshell_fab.profiles import loader
+
+    monkeypatch.delenv("FREESHELL_PROFILES", raising=False)
+    monkeypatch.setattr(loader, "DEFAULT_USER_DIR", tmp_path_factory.mktemp("home") / "no-user-profiles")

@@ -141,3 +141,14 @@ def test_unknown_material_and_missing_measurements(cli, tmp_path):
     assert unknown.exit_code == 2 and "unknown material 'plaa': did you mean pla" in unknown.stderr
     none = cli("calibrate", "record", "--material", "pla", "--test", "shrink", "--profiles-dir", tmp_path)
     assert none.exit_code == 2
+
+
+def test_recorded_material_in_default_user_dir_is_used_without_flags(monkeypatch, tmp_path):
+    """`calibrate record` with no --profiles-dir writes the default user folder; the next resolve reads it."""
+    from freeshell_fab.profiles import loader, resolve_profile
+    from freeshell_fab.calibrate import record_shrink
+
+    monkeypatch.setattr(loader, "DEFAULT_USER_DIR", tmp_path / "user-profiles")
+    result = record_shrink("pla", [("75:20:16", (75.0, 20.0, 16.0))])
+    assert (tmp_path / "user-profiles" / "materials" / "pla.toml").is_file(), result.written
+    assert resolve_profile("x1-pla").shrink_rate() == pytest.approx(0.2)

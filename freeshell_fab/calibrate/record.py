@@ -36,8 +36,8 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from freeshell_fab.errors import ProfileError
+from freeshell_fab.profiles import loader
 
-DEFAULT_PROFILES_DIR = Path("~/.config/freeshell-fab/profiles")
 #: The syntax of one ``-m`` measurement per test.
 MEASUREMENT_SYNTAX = {
     "shrink": "TEMP:BEFORE:AFTER (bath C, sheet length before and after heating, mm)",
@@ -66,7 +66,7 @@ def user_profiles_dir(profiles_dir: str | os.PathLike | None = None) -> Path:
     >>> user_profiles_dir("me/profiles").name
     'profiles'
     """
-    chosen = profiles_dir or os.environ.get("FREESHELL_PROFILES") or DEFAULT_PROFILES_DIR
+    chosen = profiles_dir or os.environ.get("FREESHELL_PROFILES") or loader.DEFAULT_USER_DIR
     path = Path(chosen).expanduser()
     try:
         path.mkdir(parents=True, exist_ok=True)

@@ -67,12 +67,19 @@ _PRESET_KEYS = {"description", *SECTIONS}
 # ----------------------------------------------------------------------------- locating files
 
 
+#: Where ``calibrate record`` writes measured profiles when no directory is given; read when it exists,
+#: so a recorded filament is used by the next ``flatten`` without extra flags.
+DEFAULT_USER_DIR = Path("~/.config/freeshell-fab/profiles")
+
+
 def _user_dir(profiles_dir: str | os.PathLike | None) -> Path | None:
-    """The user profile directory: the argument, else $FREESHELL_PROFILES, else none."""
+    """The user profile directory: the argument, else $FREESHELL_PROFILES, else
+    ``~/.config/freeshell-fab/profiles`` if it exists, else none."""
     if profiles_dir is None:
         profiles_dir = os.environ.get("FREESHELL_PROFILES") or None
     if profiles_dir is None:
-        return None
+        default = DEFAULT_USER_DIR.expanduser()
+        return default if default.is_dir() else None
     path = Path(profiles_dir).expanduser()
     if not path.is_dir():
         raise ProfileError(f"{path}: profiles directory not found (from --profiles-dir or FREESHELL_PROFILES)")
