@@ -154,7 +154,7 @@ def ruled_grid(rail_a: np.ndarray, rail_b: np.ndarray, steps: int) -> tuple[np.n
 
 
 def hemisphere(radius_mm: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
-    """Sphere of ``radius_mm`` cut at the equator, pole up (area 2 pi r^2, ~100 cm^2 at 40 mm).
+    """A hemisphere, radius 40 mm, pole up: area 2 pi r^2, ~100 cm^2.
 
     A disk is mapped with equal polar distances (rho -> polar angle rho pi/2), so edges stay ~4 mm.
     """
@@ -265,7 +265,7 @@ def neck_brace() -> tuple[np.ndarray, np.ndarray]:
 
 
 def saddle(radius_mm: float = 60.0, curvature_radius_mm: float = 70.0) -> tuple[np.ndarray, np.ndarray]:
-    """The hyperbolic paraboloid z = (x^2 - y^2) / (2 R) over a disk of ``radius_mm``."""
+    """A saddle z = (x^2 - y^2) / (2 R) over a disk of radius 60 mm (R = 70 mm)."""
     P, F = planar_domain([_ellipse(0, 0, radius_mm, radius_mm, _DENSE_MM)], _DENSE_MM)
     x, y = P[:, 0], P[:, 1]
     return np.stack([x, y, (x * x - y * y) / (2 * curvature_radius_mm)], axis=1), F
