@@ -1,0 +1,56 @@
+"""Issue 3's acceptance list on the paper's models and the real meshes, with x1-pla at 75 C.
+
+Every retained linkage needs a shrink in [0, rate]; no two tiles overlap; the retained tile graph
+is connected; tiles are congruent to their targets to 1e-6 mm; the cut count is reported, and the
+developable wrist-brace needs none.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("freeshell_fab.examples", reason="the examples are the mesh stage's (a colleague's)")
+
+from freeshell_fab.examples import PAPER_FACES, make_example  # noqa: E402
+from freeshell_fab.flatten import flatten, flatten_mesh  # noqa: E402
+from freeshell_fab.mesh import MeshOptions, prepare_mesh, remesh  # noqa: E402
+from freeshell_fab.profiles import resolve_profile  # noqa: E402
+from test_flatten_layout import _check_acceptance  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return resolve_profile("x1-pla")
+
+
+def _report(name, layout):
+    m = layout.metrics
+    print(f"{name}: {m['faces']} faces, {m['cut']} cut of {m['linkages']}, shrink {m['required_shrink_min']:.3f}.."
+          f"{m['required_shrink_max']:.3f}, {m['seconds']:.2f} s")
+
+
+@pytest.mark.parametrize("name", list(PAPER_FACES))
+def test_paper_models_meet_the_acceptance(profile, name):
+    assert profile.shrink_rate() == pytest.approx(0.14)
+    V, F = remesh(*make_example(name), faces=PAPER_FACES[name])
+    layout = flatten(V, F, shrink_rate=profile.shrink_rate(), tile_thickness_mm=profile.process.tile_thickness_mm)
+    _report(name, layout)
+    _check_acceptance(layout, profile.shrink_rate())
+
+
+def test_developable_wrist_brace_needs_no_cut(profile):
+    V, F = make_example("wrist-brace")
+    layout = flatten(V, F, shrink_rate=profile.shrink_rate(), tile_thickness_mm=profile.process.tile_thickness_mm)
+    _report("wrist-brace", layout)
+    _check_acceptance(layout, profile.shrink_rate())
+    assert layout.metrics["cut"] == 0
+
+
+@pytest.mark.parametrize("file, options", [
+    ("face.obj", MeshOptions(size_mm=200, faces=250)),
+    ("halftunnel.off", MeshOptions(size_mm=150)),
+])
+def test_real_meshes_meet_the_acceptance(profile, shared_meshes, file, options):
+    layout = flatten_mesh(prepare_mesh(shared_meshes / file, options), profile)
+    _report(file, layout)
+    _check_acceptance(layout, profile.shrink_rate())
