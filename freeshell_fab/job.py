@@ -251,15 +251,15 @@ def run_job(
         job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
         gcode_name = report.files["gcode"]
         if not profile.printer.can_stream:
-            job.add_check("can_stream", True, f"{profile.printer.name} takes no serial stream: "
-                          f"print {gcode_name} offline")
-            report.offline = offline_instructions(profile, gcode_name, port, reason="can_stream")
+            job.add_check("can_stream", False, f"{profile.printer.name} takes no serial stream: "
+                          f"{gcode_name} is written for offline printing instead")
+            report.offline = offline_instructions(profile, job.path("gcode"), port, reason="can_stream")
             _write_log(job, _offline_log(report.offline))
             report.status = "offline"
         else:
             job.add_check("can_stream", True, f"{profile.printer.name} streams over {port}")
             if dry_run:
-                report.offline = offline_instructions(profile, gcode_name, port, reason="dry_run")
+                report.offline = offline_instructions(profile, job.path("gcode"), port, reason="dry_run")
                 _write_log(job, _offline_log(report.offline))
                 report.status = "dry-run"
             else:
@@ -293,10 +293,10 @@ def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstruc
            for (f, g), (i, j) in zip(faces[~kept], verts[~kept])]
     temp = profile.process.bath_temperature_c
     steps = [
-        f"Heat water to {temp:g} C and keep it there (a sous-vide stick or a thermometer on the stove).",
-        "Lay the plate in the water flat, with the side that faced the bed down, fully submerged.",
-        "Leave it for at least 1 minute, until the tiles have stopped moving and every connector "
-        "has pulled its tiles edge to edge.",
+        f"Heat water to {temp:g} C and keep it there (a sous-vide stick, or a pot with a thermometer).",
+        "Put the plate in, fully submerged, and leave it for at least 1 minute, until the tiles "
+        "have stopped moving and every connector has pulled its two tiles edge to edge "
+        "(the paper heats for more than 1 minute at 75 C; its showcase shells went into 85 C water).",
     ]
     if cut:
         steps.append(f"While it is still soft, snap the {len(cut)} cut edges listed below together "
@@ -304,27 +304,30 @@ def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstruc
                      "until it cools.")
     else:
         steps.append("Take the shell out and let it cool; there are no cut edges to join.")
-    steps.append(f"If a gap stays open, a hotter bath shrinks more (the material's rate grows "
-                 f"with temperature); do not exceed the measured range of {profile.material.name}.")
+    hottest = max(profile.material.shrink_rate)
+    steps.append(f"If a gap stays open, reheat it in a hotter bath: {profile.material.name} shrinks more "
+                 f"when hotter (its rate is measured up to {hottest:g} C).")
     return HeatingInstructions(bath_temperature_c=temp, minimum_minutes=1.0, steps=steps, cut_linkages=cut)
 
 
-def offline_instructions(profile: "Profile", gcode_name: str, port: str, reason: str) -> OfflinePrint:
+def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str) -> OfflinePrint:
     """How to print the G-code file when the job did not stream it.
 
-    ``reason`` is ``can_stream`` (the printer takes files only, e.g. a Bambu X1) or ``dry_run``.
+    ``gcode`` is the G-code file's path; ``reason`` is ``can_stream`` (the printer takes files
+    only, e.g. a Bambu X1) or ``dry_run``.
 
     Example
     -------
-    >>> offline_instructions(resolve_profile("x1-pla"), "plate.gcode.3mf", "mock://", "can_stream").instructions[0]
+    >>> offline_instructions(resolve_profile("x1-pla"), Path("job/plate.gcode.3mf"), "mock://", "can_stream").instructions[0]
     'Copy plate.gcode.3mf to the printer's microSD card (FAT32), e.g. with a card reader.'
     """
+    gcode_name = gcode.name
     if reason == "dry_run":
         return OfflinePrint(
             file=gcode_name,
             reason="a dry run (--dry-run) sends nothing",
             instructions=[
-                f"Send it when ready: freeshell-fab send {gcode_name} --port {port}",
+                "Send it when ready: " + shlex.join(["freeshell-fab", "send", str(gcode), "--port", port]),
                 f"or copy {gcode_name} to the printer's SD card and print it from the printer's menu.",
             ],
         )

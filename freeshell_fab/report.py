@@ -375,8 +375,20 @@ def _printer_section(report: "JobReport") -> str:
     return f'<section id="printer"><h2>Printer session</h2>{"".join(body)}</section>'
 
 
+_FILE_ROLES = {
+    "target": "the scaled, remeshed target shell (mm)",
+    "layout": "the flattened layout (freeshell-layout/1)",
+    "layout_svg": "the layout picture",
+    "plate": "the flat plate: objects tiles and connectors, for any slicer",
+    "gcode": "the G-code to print",
+    "printer_log": "the printer session, every line sent and received",
+    "report": "this page",
+    "job": "everything on this page, as JSON",
+}
+
+
 def _files_section(report: "JobReport") -> str:
-    items = "".join(f"<li><code>{escape(name)}</code> <span class=\"muted\">{escape(role)}</span></li>"
+    items = "".join(f"<li><code>{escape(name)}</code> <span class=\"muted\">{escape(_FILE_ROLES.get(role, role))}</span></li>"
                     for role, name in report.files.items())
     return (f'<section id="files"><h2>Files in {escape(report.out_dir)}</h2>'
             f"<ul>{items}</ul></section>")

@@ -35,6 +35,15 @@ def gcode_commands(text: str) -> list[str]:
     return [c for c in commands if c]
 
 
+def error_line(result) -> str:
+    """The one ``error: ...`` line, which must end stderr (progress bars may come before it)."""
+    lines = result.stderr.strip().splitlines()
+    errors = [line for line in lines if line.startswith("error: ")]
+    assert len(errors) == 1 and lines[-1] == errors[0], result.stderr
+    assert "Traceback" not in result.output
+    return errors[0]
+
+
 def leftovers(folder: Path) -> list[str]:
     """Temporary files of the atomic writers (a half-written file would be one of these)."""
     return sorted(p.name for p in folder.iterdir() if p.name.endswith(".part") or p.name.startswith("."))
@@ -57,25 +66,51 @@ def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[
     return meshes
 
 
-@pytest.fixture(scope="module", params=FULL_JOBS)
-def job(request, paper_meshes, tmp_path_factory):
-    """One whole job on the mock printer: (name, CLI result, job folder, mock device)."""
+def run_full_job(name: str, mesh: Path, options: list, out: Path, no_profiles: Path) -> dict:
+    """One whole job on its own named mock printer, in a worker process; returns the CLI result
+    and the numbered commands the printer executed (None if the port was never opened)."""
     from hardware_mocks.marlin import device_for, forget
 
-    name = request.param
-    mesh, options = paper_meshes[name]
-    out = tmp_path_factory.mktemp(f"job-{name}")
     port = f"mock://?name=print-{name}"
+    result = run_cli("print", mesh, *options, "--profile", "mk4-pla", "--profiles-dir", no_profiles,
+                     "--port", port, "--out", out)
+    try:
+        executed = [text for n, text in device_for(port).journal if n is not None and n >= 1]
+    except KeyError:
+        executed = None
     forget(f"print-{name}")
-    result = run_cli("print", mesh, *options, "--profile", "mk4-pla", "--port", port, "--out", out)
-    device = device_for(port)
-    yield name, result, out, device
-    forget(f"print-{name}")
+    return {"exit_code": result.exit_code, "output": result.output, "stderr": result.stderr, "executed": executed}
+
+
+@pytest.fixture(scope="module")
+def full_jobs(paper_meshes, tmp_path_factory) -> dict:
+    """The five whole jobs, started together on two worker processes (streaming to the simulated
+    printer is CPU-bound; the machine has two cores). Maps name -> (future, job folder)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=multiprocessing.get_context("spawn"))
+    no_profiles = tmp_path_factory.mktemp("no-user-profiles")  # the workers see only shipped profiles
+    jobs = {}
+    for name in ("face", "mask", "car", "hyperboloid", "hemisphere"):  # largest first: even finish
+        mesh, options = paper_meshes[name]
+        out = tmp_path_factory.mktemp(f"job-{name}")
+        jobs[name] = (pool.submit(run_full_job, name, mesh, [str(o) for o in options], out, no_profiles), out)
+    yield jobs
+    pool.shutdown(cancel_futures=True)
+
+
+@pytest.fixture(params=FULL_JOBS)
+def job(request, full_jobs):
+    """One finished whole job: (name, result dict, job folder)."""
+    future, out = full_jobs[request.param]
+    return request.param, future.result(), out
 
 
 def test_whole_job_succeeds_and_writes_every_file(job):
-    name, result, out, _ = job
-    assert result.exit_code == 0, result.output
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
     for role in JOB_OUTPUTS:
         assert (out / JOB_FILES[role]).is_file(), f"{name}: {JOB_FILES[role]} missing"
     assert not (out / JOB_FILES["gcode_3mf"]).exists()
@@ -85,20 +120,19 @@ def test_whole_job_succeeds_and_writes_every_file(job):
     assert [s.name for s in report.stages] == ["mesh", "flatten", "plate", "slice", "send"]
     assert all(c.passed for c in report.checks) and {c.name for c in report.checks} == {"shrink", "fits_bed", "can_stream"}
     # the summary names the folder and the report
-    assert str(out) in result.output and "report.html" in result.output
+    assert str(out) in result["output"] and "report.html" in result["output"]
 
 
 def test_printer_journal_is_the_gcode_once_in_order(job):
-    name, result, out, device = job
-    assert result.exit_code == 0, result.output
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
     expected = gcode_commands((out / "plate.gcode").read_text())
-    executed = [text for n, text in device.journal if n is not None and n >= 1]
-    assert executed == expected, f"{name}: journal differs from plate.gcode"
+    assert result["executed"] == expected, f"{name}: journal differs from plate.gcode"
 
 
 def test_job_meets_the_physical_limits(job):
-    name, result, out, _ = job
-    assert result.exit_code == 0, result.output
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
     from freeshell_fab.layout import load_layout
     from freeshell_fab.profiles import resolve_profile
 
@@ -119,15 +153,16 @@ def test_job_meets_the_physical_limits(job):
 
 
 def test_report_is_one_self_contained_page_with_every_section(job):
-    name, result, out, _ = job
-    assert result.exit_code == 0, result.output
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
     html = (out / "report.html").read_text()
     for section in SECTIONS:
         assert f'id="{section}"' in html, f"{name}: report lacks section {section}"
-    assert html.count("<svg") == 2  # the layout picture and the map of cut edges, inlined
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    # the layout picture, and the map of the cut edges when there are any, inlined
+    assert html.count("<svg") == (2 if report.heating.cut_linkages else 1)
     for external in ("<link", "<script", "src=", "url(http", "@import"):
         assert external not in html
-    report = JobReport.model_validate_json((out / "job.json").read_text())
     heating = html[html.index('id="heating"'):html.index('id="printer"')]
     assert f"{report.profile.bath_temperature_c:g} C water" in heating and "1 min" in heating
     from freeshell_fab.layout import load_layout
@@ -175,7 +210,7 @@ def test_dry_run_sends_nothing_and_replaces_stale_files(small_mesh, tmp_path, mo
     assert "send" not in [s.name for s in report.stages]
     assert "nothing" in (out / "printer.log").read_text()
     assert (out / "plate.gcode").stat().st_size > 0 and (out / "report.html").is_file()
-    assert "freeshell-fab send plate.gcode" in result.output
+    assert "freeshell-fab send cap-job/plate.gcode --port /dev/no-such-printer" in result.output
 
 
 def test_x1_writes_the_bambu_archive_and_says_how_to_print_it(small_mesh, tmp_path):
@@ -199,8 +234,7 @@ def test_missing_mesh_stops_before_anything_is_written(tmp_path, cli):
     out = tmp_path / "job"
     result = cli("print", tmp_path / "nope.obj", "--out", out)
     assert result.exit_code == 2
-    assert result.stderr.startswith("error: ") and "nope.obj" in result.stderr
-    assert "Traceback" not in result.output
+    assert "nope.obj" in error_line(result)
     assert not out.exists()
 
 
@@ -211,13 +245,14 @@ def test_closed_mesh_is_refused(tmp_path, cli):
     trimesh.creation.icosphere(subdivisions=2, radius=40).export(closed)
     result = cli("print", closed, "--out", tmp_path / "job")
     assert result.exit_code == 2
-    assert "ball.obj" in result.stderr and ("closed" in result.stderr or "boundary" in result.stderr)
+    message = error_line(result)
+    assert "ball.obj" in message and ("closed" in message or "boundary" in message)
 
 
 def test_bad_profile_value_names_the_field(small_mesh, tmp_path, cli):
     result = cli("print", small_mesh, "--set", "process.tile_layer_height_mm=0", "--out", tmp_path / "job")
     assert result.exit_code == 2
-    assert "tile_layer_height_mm" in result.stderr and result.stderr.count("\n") == 1
+    assert "tile_layer_height_mm" in error_line(result)
     assert not (tmp_path / "job").exists()
 
 
@@ -225,7 +260,8 @@ def test_too_weak_material_stops_before_the_plate(small_mesh, tmp_path, cli):
     out = tmp_path / "job"
     result = cli("print", small_mesh, *SMALL, "--profile", "x1-polyterra", "--out", out)
     assert result.exit_code == 2
-    assert "polyterra" in result.stderr and "0.04" in result.stderr
+    message = error_line(result)
+    assert "polyterra" in message and "0.04" in message
     assert (out / "target.obj").is_file()
     for later in ("plate.3mf", "plate.gcode", "plate.gcode.3mf", "printer.log", "report.html"):
         assert not (out / later).exists()
@@ -238,7 +274,7 @@ def test_tiny_bed_is_refused_with_the_profile(small_mesh, tmp_path, cli):
     # the MK4's purge line runs to X76: a 50 mm bed is refused before any stage runs
     result = cli("print", small_mesh, "--profile", "mk4-pla", "--set", "printer.bed_x_mm=50", "--out", tmp_path / "job")
     assert result.exit_code == 2
-    assert "X70 is outside the printer" in result.stderr and result.stderr.count("\n") == 1
+    assert "X70 is outside the printer" in error_line(result)
     assert not (tmp_path / "job").exists()
 
 
@@ -247,7 +283,7 @@ def test_plate_too_large_for_the_bed_stops_before_slicing(small_mesh, tmp_path, 
     # the generic Marlin's templates stay at X <= 2.4, so only the plate itself is too wide
     result = cli("print", small_mesh, *SMALL, "--profile", "generic-marlin-pla", "--set", "printer.bed_x_mm=50", "--out", out)
     assert result.exit_code == 2
-    assert "bed" in result.stderr and result.stderr.count("\n") == 1
+    assert "bed" in error_line(result)
     from freeshell_fab.layout import load_layout
 
     assert load_layout(out / "layout.json").metrics["faces"] > 0  # a finished stage's file stays, whole
@@ -261,8 +297,8 @@ def test_printer_that_disconnects_stops_with_the_resume_hint(small_mesh, tmp_pat
     port = "mock://?fault_at=300:disconnect"
     result = cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--port", port, "--out", out)
     assert result.exit_code == 1
-    assert result.stderr.startswith("error: ") and "--resume-from-line" in result.stderr
-    assert "Traceback" not in result.output
+    message = error_line(result)
+    assert "--resume-from-line" in message and "freeshell-fab send" in message
     # the G-code file is whole: it ends with the printer's end G-code
     from freeshell_fab.profiles import resolve_profile
 
@@ -280,5 +316,5 @@ def test_mesh_inside_the_job_folder_is_not_overwritten(small_mesh, tmp_path, cli
     mesh = out / "target.obj"
     mesh.write_bytes(small_mesh.read_bytes())
     result = cli("print", mesh, "--out", out)
-    assert result.exit_code == 2 and "overwrite" in result.stderr
+    assert result.exit_code == 2 and "overwrite" in error_line(result)
     assert mesh.read_bytes() == small_mesh.read_bytes()

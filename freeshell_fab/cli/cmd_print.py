@@ -121,7 +121,7 @@ def _summary(report, console) -> None:
         "dry-run": "[bold]Dry run[/]: nothing was sent.",
         "offline": f"[bold]Ready for offline printing[/]: {report.profile.printer} takes no serial stream.",
     }[report.status]
-    console.print(headline)
+    console.print(headline, soft_wrap=True)
     facts = []
     if flatten:
         facts.append(f"{flatten.metrics.get('faces')} tiles, {flatten.metrics.get('cut')} cut edges")
@@ -130,12 +130,12 @@ def _summary(report, console) -> None:
     if grams is not None:
         facts.append(f"{grams:.0f} g of {report.profile.material}")
     if facts:
-        console.print("  " + ", ".join(facts))
+        console.print("  " + ", ".join(facts), highlight=False, markup=False, soft_wrap=True)
     if report.offline is not None:
         for step in report.offline.instructions:
-            console.print(f"  - {step}", highlight=False)
-    console.print(f"  job folder: {out}", highlight=False)
-    console.print(f"  report:     {out / report.files['report']}", highlight=False)
+            console.print(f"  - {step}", highlight=False, markup=False, soft_wrap=True)
+    console.print(f"  job folder: {out}", highlight=False, markup=False, soft_wrap=True)
+    console.print(f"  report:     {out / report.files['report']}", highlight=False, markup=False, soft_wrap=True)
     if report.heating:
         console.print(f"  then heat it in {report.heating.bath_temperature_c:g} C water for at least "
-                      f"{report.heating.minimum_minutes:g} min (steps in the report)", highlight=False)
+                      f"{report.heating.minimum_minutes:g} min (steps in the report)", highlight=False, markup=False, soft_wrap=True)
