@@ -164,7 +164,11 @@ def merge_vertices(V: np.ndarray, F: np.ndarray, tolerance_mm: float = 1e-8) -> 
     scale = max(float(np.ptp(V[used], axis=0).max()), 1e-300)
     keys = np.round(V / (scale * tolerance_mm)).astype(np.int64)
     first, inverse, _ = _unique_rows(keys)
-    F = inverse[F]
+    # Number the merged vertices in file order, so messages and callers see familiar indices.
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    first = np.sort(first)
+    F = rank[inverse][F]
     kept = np.unique(F)
     remap = np.full(len(first), -1, dtype=np.int64)
     remap[kept] = np.arange(len(kept))
@@ -652,10 +656,11 @@ def prepare_mesh(path: str | os.PathLike, options: MeshOptions | None = None,
     options = options or MeshOptions()
     report = progress or no_progress
     name = str(path)
-    report(0.0, "loading")
     V, F = load_mesh(path)
     check_mesh(V, F, name)
     V = scale_mesh(V, options.size_mm, options.scale)
+    # The first report comes after every validation (remesh checks its target first), so a bad
+    # input fails before any progress is drawn.
     if options.remesh:
         V, F = remesh(V, F, options.edge_mm, options.faces, name=name,
                       progress=lambda fraction, message: report(0.1 + 0.9 * fraction, message))

@@ -14,6 +14,7 @@ $ freeshell-fab example --list
 from __future__ import annotations
 
 import json
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -84,7 +85,16 @@ def mesh_command(
 
     options = mesh_options(size, scale, edge, faces, no_remesh)
     _check_output(output)
-    with stage_progress("Mesh") as report:
+    with ExitStack() as stack:
+        bar = []
+
+        def report(fraction: float, message: str = "") -> None:
+            # Start the bar at the first report, which comes after the file was validated, so
+            # a bad mesh is one error line on stderr and nothing else.
+            if not bar:
+                bar.append(stack.enter_context(stage_progress("Mesh")))
+            bar[0](fraction, message)
+
         prepared = prepare_mesh(mesh, options, progress=report)
     if output is not None:
         save_mesh(output, prepared.vertices, prepared.faces)
