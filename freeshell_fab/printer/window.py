@@ -1,0 +1,97 @@
+"""Flow control: how many numbered lines may be in flight.
+
+:class:`PingPong` sends a line only when the previous one was acknowledged — what every host must
+do unless the firmware reports its free buffer. :class:`AdvancedWindow` keeps several lines in
+flight when Marlin's ADVANCED_OK replies ``ok N<last line> P<planner free> B<queue free>``: each
+such ``ok`` is a snapshot of the printer, so the window is recomputed from it and a lost ``ok``
+only delays the next snapshot instead of leaking a slot.
+
+Both keep ``pending``: the numbered lines sent and not yet known to be acknowledged, oldest first.
+
+Example
+-------
+>>> flow = PingPong()
+>>> flow.can_send(sent_upto=0), flow.sent(1), flow.can_send(sent_upto=1)
+(True, None, False)
+>>> flow.ok(OK)
+1
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+from freeshell_fab.printer.replies import OK, Reply
+
+__all__ = ["PingPong", "AdvancedWindow", "OK"]
+
+
+class PingPong:
+    """One numbered line in flight at a time."""
+
+    def __init__(self) -> None:
+        self.pending: deque[int] = deque()
+
+    @property
+    def in_flight(self) -> int:
+        return len(self.pending)
+
+    def can_send(self, sent_upto: int) -> bool:
+        """May the next line go out now? ``sent_upto`` is the highest line number sent."""
+        return not self.pending
+
+    def sent(self, n: int) -> None:
+        """Line ``n`` went out."""
+        self.pending.append(n)
+
+    def ok(self, reply: Reply) -> int | None:
+        """An ``ok`` arrived: the line it acknowledges (the oldest pending), or None if none was."""
+        return self.pending.popleft() if self.pending else None
+
+    def discard_from(self, n: int) -> None:
+        """The printer asked for line ``n`` again: lines ``>= n`` will be sent anew, no ok will come."""
+        while self.pending and self.pending[-1] >= n:
+            self.pending.pop()
+
+    def clear_before(self, n: int) -> list[int]:
+        """The printer confirmed it received every line ``< n``: stop waiting for their oks."""
+        done = []
+        while self.pending and self.pending[0] < n:
+            done.append(self.pending.popleft())
+        return done
+
+
+class AdvancedWindow(PingPong):
+    """Several lines in flight, paced by ADVANCED_OK snapshots.
+
+    Outstanding work is ``(lines sent after the snapshot's N) + (commands queued in the printer)``
+    where the queued count is ``capacity - B`` and ``capacity`` the largest ``B`` seen (Marlin
+    reports ``BUFSIZE - 1`` when idle). A line may go out while that is below ``limit``
+    (default: the capacity, so the printer's queue can never overflow)."""
+
+    def __init__(self, limit: int | None = None) -> None:
+        super().__init__()
+        self.limit = limit
+        self.capacity = 0
+        self.device_line: int | None = None
+        self.queued = 0
+
+    def can_send(self, sent_upto: int) -> bool:
+        if self.device_line is None or self.capacity == 0:
+            return not self.pending
+        outstanding = max(sent_upto - self.device_line, 0) + self.queued
+        return outstanding < (self.limit or self.capacity)
+
+    def ok(self, reply: Reply) -> int | None:
+        if reply.buffer_free is None:
+            return super().ok(reply)
+        self.capacity = max(self.capacity, reply.buffer_free)
+        self.device_line = reply.line
+        self.queued = self.capacity - reply.buffer_free
+        done = self.clear_before(reply.line - self.queued + 1)
+        return done[-1] if done else None
+
+    def discard_from(self, n: int) -> None:
+        super().discard_from(n)
+        if self.device_line is not None and self.device_line >= n:
+            self.device_line = n - 1
