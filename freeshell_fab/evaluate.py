@@ -4,8 +4,8 @@ The paper's accuracy figure (Table 1: 0.49-1.59 mm mean, 1.98-6.58 mm max) is th
 every point of a scan of the heated shell to the target mesh. This module reproduces it:
 
 1. :func:`load_scan` reads a point cloud or a mesh (PLY, OBJ, STL, OFF via trimesh; XYZ text with
-   numpy); :func:`load_target` reads the target mesh (any triangle mesh, or a ``layout.json``,
-   whose target is the exact mesh that was flattened).
+   numpy); :func:`load_target` reads the target (a ``layout.json``, whose target is the exact mesh
+   that was flattened, or a mesh file, optionally prepared like the flattening stage does).
 2. :func:`register` rigidly aligns the scan to the target: centroids and principal axes give the
    start (the axes' sign ambiguities, and the axis order where two principal moments are nearly
    equal, are all tried), then trimmed point-to-plane ICP with closest points from libigl's
@@ -30,6 +30,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import BaseModel
@@ -38,12 +39,17 @@ from freeshell_fab.errors import MeshError
 from freeshell_fab.fileio import write_bytes_atomic
 from freeshell_fab.progress import ProgressCallback, no_progress
 
+if TYPE_CHECKING:
+    from freeshell_fab.mesh import MeshOptions
+
 #: Text point-cloud extensions read with numpy (x y z per line, extra columns ignored).
 TEXT_EXTENSIONS = (".xyz", ".txt", ".pts", ".asc", ".csv")
 #: Mesh / point-cloud extensions read with trimesh.
 MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off")
 #: The paper's colour clamp (mm): errors at or above it are drawn red.
 DEFAULT_CLAMP_MM = 5.0
+#: Weight of the point-to-point rows beside the point-to-plane ones in an ICP step.
+POINT_WEIGHT = 0.3
 
 
 @dataclass(frozen=True)
@@ -171,41 +177,39 @@ def load_scan(path: str | os.PathLike) -> Scan:
     return Scan(points=_check_points(points, path), faces=faces)
 
 
-def load_target(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Read the target as (V (n, 3) float64 mm, F (m, 3) int64): a triangle mesh file, or a
-    ``layout.json`` (its ``target``, the exact mesh that was flattened). Raises MeshError or
-    LayoutError naming the file.
+def load_target(path: str | os.PathLike, options: "MeshOptions | None" = None) -> tuple[np.ndarray, np.ndarray]:
+    """Read the target as (V (n, 3) float64 mm, F (m, 3) int64).
+
+    A ``layout.json`` gives its ``target``: the exact mesh that was flattened and printed. A mesh
+    file is read as it is, or, with ``options``, prepared like the flattening stage prepares it
+    (scaled and remeshed: give the options you gave ``flatten`` to get the same target). Raises
+    MeshError or LayoutError naming the file.
 
     Example
     -------
     >>> V, F = load_target("layout.json")
+    >>> V, F = load_target("face.obj", MeshOptions(size_mm=200, faces=250))
     """
-    path = Path(path)
-    if path.suffix.lower() == ".json":
+    if Path(path).suffix.lower() == ".json":
         from freeshell_fab.layout import load_layout
 
         layout = load_layout(path)
         return layout.vertex_array(), layout.face_array()
-    if not path.is_file():
-        raise MeshError(f"{path}: no such file")
-    if path.suffix.lower() not in MESH_EXTENSIONS:
-        raise MeshError(f"{path}: unsupported target format {path.suffix or '(none)'!r}; use a mesh ({', '.join(MESH_EXTENSIONS)}) or layout.json")
-    import trimesh
+    from freeshell_fab.mesh import load_mesh, prepare_mesh
 
-    try:
-        mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as error:
-        raise MeshError(f"{path}: cannot read ({type(error).__name__})") from None
-    V = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
-    F = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    if len(F) == 0:
-        raise MeshError(f"{path}: the target has no triangles (a target must be a mesh, not a point cloud)")
-    if not np.isfinite(V).all():
-        raise MeshError(f"{path}: the target has non-finite vertex coordinates")
-    return V, F
+    if options is None:
+        return load_mesh(path)
+    prepared = prepare_mesh(path, options)
+    return prepared.vertices, prepared.faces
 
 
 # ------------------------------------------------------------------------------ registration
+
+
+def _skew_rows(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices (k, 3, 3) of vectors (k, 3): _skew_rows(a) @ b = a x b."""
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1), np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
@@ -234,8 +238,8 @@ def surface_moments(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def _candidate_rotations(scan_axes: np.ndarray, target_axes: np.ndarray, eigenvalues: np.ndarray) -> list[np.ndarray]:
     """Rotations taking the scan's principal axes onto the target's: the four proper sign choices,
-    and, for each pair of nearly equal principal moments (ratio > 0.8), turns of 45, 90 and 135
-    degrees in that plane (where the axes themselves are ill-defined)."""
+    and, for each pair of nearly equal principal moments (ratio > 0.8), turns in 30 degree steps
+    in that plane (where the axes themselves are ill-defined: a cap, a disc)."""
     # eigh may return left-handed axes; make both right-handed so every candidate is a rotation
     scan_axes = scan_axes * np.array([1, 1, np.sign(np.linalg.det(scan_axes))])
     target_axes = target_axes * np.array([1, 1, np.sign(np.linalg.det(target_axes))])
@@ -245,7 +249,7 @@ def _candidate_rotations(scan_axes: np.ndarray, target_axes: np.ndarray, eigenva
     lam = np.maximum(eigenvalues, 1e-300)
     for a, b, c in ((0, 1, 2), (1, 2, 0)):
         if lam[a] / lam[b] > 0.8:
-            for angle in np.radians([45.0, 90.0, 135.0]):
+            for angle in np.radians(np.arange(30.0, 180.0, 30.0)):
                 turns.append(_rodrigues(target_axes[:, c] * angle))
     return [T @ R for T in turns for R in base]
 
@@ -259,13 +263,13 @@ def _icp(
     fit_scale: bool,
     iterations: int,
     point_to_plane: bool = True,
-    keep: float = 0.9,
+    keep: float = 0.98,
     tolerance_mm: float = 1e-7,
 ) -> Registration:
     """Trimmed ICP from ``start``; the ``keep`` fraction of closest points is used each step.
 
     Point-to-plane steps linearise the rotation (w x (y - ybar)), translation and optional scale
-    about the current points' centroid and solve the least-squares system with lstsq, so flat or
+    about the current points' centroid and solve the normal equations with lstsq, so flat or
     symmetric targets (rank-deficient systems) take the minimum-norm step. Point-to-point steps
     (libigl's Procrustes) are used while a scale is still far off: point-to-plane alone would let
     the scale collapse towards 0, where every residual vanishes. Stops when no point moves more
@@ -283,9 +287,18 @@ def _icp(
         if point_to_plane:
             ybar = Yu.mean(axis=0)
             arm = Yu - ybar
-            residual = np.einsum("ij,ij->i", Yu - Cu, Nu)
-            columns = [np.cross(arm, Nu), Nu] + ([np.einsum("ij,ij->i", arm, Nu)[:, None]] if fit_scale else [])
-            step = np.linalg.lstsq(np.hstack(columns), -residual, rcond=None)[0]
+            gap = Yu - Cu
+            residual = np.einsum("ij,ij->i", gap, Nu)
+            # point-to-plane rows, plus weak point-to-point rows: on near-symmetric shells (a
+            # sphere cap) only points beyond the target's boundary say how to turn, and their
+            # residual lies in the tangent plane
+            plane = [np.cross(arm, Nu), Nu] + ([np.einsum("ij,ij->i", arm, Nu)[:, None]] if fit_scale else [])
+            k = len(Yu)
+            rot = -_skew_rows(arm)  # d(w x arm)/dw, (k, 3, 3)
+            point = [rot, np.broadcast_to(np.eye(3), (k, 3, 3))] + ([arm[:, :, None]] if fit_scale else [])
+            A = np.vstack([np.hstack(plane), POINT_WEIGHT * np.concatenate(point, axis=2).reshape(3 * k, -1)])
+            rhs = -np.concatenate([residual, POINT_WEIGHT * gap.ravel()])
+            step = np.linalg.lstsq(A.T @ A, A.T @ rhs, rcond=1e-12)[0]  # normal equations: 6 or 7 unknowns
             ds = 1.0 + (step[6] if fit_scale else 0.0)
             dR = _rodrigues(step[:3])
             shift = ds * dR @ (-ybar) + ybar + step[3:6]
@@ -314,7 +327,8 @@ def register(
 
     Initialisation: the scan's centroid and principal axes are matched to the target surface's
     (area-weighted, exact); every proper sign choice of the axes (and axis turns where two moments
-    are nearly equal) is refined by a short ICP on 1500 points and the best is kept. Then trimmed
+    are nearly equal) is refined by a short ICP on 800 points and the one with the smallest mean
+    distance is kept. Then trimmed
     point-to-plane ICP on up to ``max_points`` points (chosen with ``seed``) converges it. Returns
     the :class:`Registration` taking scan coordinates to target coordinates.
 
@@ -335,14 +349,16 @@ def register(
     t_val, t_axes = np.linalg.eigh(t_cov)
     s_val, s_axes = np.linalg.eigh(s_cov)
     s0 = float(np.sqrt(t_val.sum() / max(s_val.sum(), 1e-300))) if scale else 1.0
-    coarse = P if len(P) <= 1500 else P[rng.choice(len(P), 1500, replace=False)]
+    coarse = P if len(P) <= 800 else P[rng.choice(len(P), 800, replace=False)]
     candidates = _candidate_rotations(s_axes, t_axes, t_val)
     best: Registration | None = None
     for k, R0 in enumerate(candidates):
         start = Registration(rotation=R0, translation=t_mean - s0 * R0 @ s_mean, scale=s0)
-        trial = _icp(coarse, V, F, normals, start, scale, iterations=15, point_to_plane=not scale)
-        if best is None or trial.rms_mm < best.rms_mm:
-            best = trial
+        trial = _icp(coarse, V, F, normals, start, scale, iterations=12, point_to_plane=not scale)
+        # judge by the mean distance of all points: it sees misfits at the boundary too
+        score = float(point_distances(trial.apply(coarse), V, F).mean())
+        if best is None or score < best_score:
+            best, best_score = trial, score
         report(0.5 * (k + 1) / len(candidates), f"start {k + 1}/{len(candidates)}")
     if scale:  # settle the scale point-to-point first, then refine point-to-plane
         best = _icp(P, V, F, normals, best, True, iterations=iterations, point_to_plane=False)
