@@ -182,8 +182,9 @@ def test_report_is_one_self_contained_page_with_every_section(job):
 
 @pytest.fixture(scope="module")
 def small_mesh(tmp_path_factory) -> Path:
+    """A saddle at 60 faces: a quick job that still has cut edges (negative curvature)."""
     path = tmp_path_factory.mktemp("small") / "cap.obj"
-    result = run_cli("example", "hemisphere", "-o", path)
+    result = run_cli("example", "saddle", "-o", path)
     assert result.exit_code == 0, result.output
     return path
 
