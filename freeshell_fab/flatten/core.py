@@ -26,7 +26,7 @@ from scipy.optimize import minimize
 
 from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, cut_selected, cut_threshold
-from freeshell_fab.flatten.energies import CentroidSeparation, Energy, PairTerms
+from freeshell_fab.flatten.energies import CentroidDistance, Energy, PairTerms
 from freeshell_fab.flatten.initial import initial_map
 from freeshell_fab.flatten.metrics import gaps, layout_metrics, overlapping_pairs, required_shrink
 from freeshell_fab.flatten.refine import refine_gaps
@@ -108,6 +108,28 @@ def _unheld_overlaps(X: np.ndarray, graph: TileGraph, retained: np.ndarray) -> n
     return pairs[~np.isin(pairs[:, 0] * m + pairs[:, 1], held[:, 0] * m + held[:, 1])]
 
 
+def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, collisions: np.ndarray,
+           shrink_rate: float, iteration: int, solver_iterations: int, margin: float = 0.005, rounds: int = 3) -> np.ndarray:
+    """Final solves on rigid tile poses (congruence stays exact): the contraction terms at full
+    weight plus E_window, which holds every retained connector's required shrink inside
+    [margin, rate - margin], plus E_collide on every pair seen overlapping. Runs while some
+    retained linkage is outside [0, rate] or some tiles overlap, at most ``rounds`` times.
+    Input/output tiles (m, 3, 2) mm."""
+    solve = lbfgs_solver(solver_iterations, rigid=True)
+    links = np.flatnonzero(retained)
+    base = (contraction_terms(graph, gap_mm, retained, iteration, rigid=True),
+            CentroidDistance.window(graph, links, margin, shrink_rate - margin, 10.0 * W_RIGID))
+    for _ in range(rounds):
+        shrink = required_shrink(X, graph)[retained]
+        found = _unheld_overlaps(X, graph, retained)
+        if not (np.any((shrink < 0) | (shrink > shrink_rate)) or len(found) or len(overlapping_pairs(X))):
+            break
+        collisions = np.unique(np.concatenate([collisions, found]), axis=0)
+        terms = base + ((CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID),) if len(collisions) else ())
+        X = solve(Energy(terms), X, graph.canonical)
+    return X
+
+
 def flatten(
     V: np.ndarray,
     F: np.ndarray,
@@ -183,7 +205,7 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
         report(0.3 + 0.6 * iterations / max_iterations, f"iteration {iterations + 1}, {int((~retained).sum())} cut")
         terms = contraction_terms(graph, gap_mm, retained, iterations, rigid)
         if len(collisions):
-            terms = Energy((terms, CentroidSeparation.between(graph, collisions, d, dynamic_weight(iterations))))
+            terms = Energy((terms, CentroidDistance.between(graph, collisions, d, dynamic_weight(iterations))))
         X = solve(terms, X, graph.canonical)
         ratio = np.maximum(gaps(X, graph) / limit_mm, _compression(X, graph, shrink_rate))
         a_max = float(ratio[retained].max()) if retained.any() else 0.0
@@ -197,6 +219,7 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     report(0.92, "refinement")
     X = snap_tiles(X, graph.canonical)
     X = refine_gaps(X, graph, retained, float(gap_mm[retained].mean()) if retained.any() else d)
+    X = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations)
     shrink = required_shrink(X, graph)
     excess = np.where(shrink > shrink_rate, shrink - shrink_rate, np.where(shrink < 0, -shrink, 0.0))
     retained = cut_selected(graph.n_tiles, graph.link_faces, retained, excess)

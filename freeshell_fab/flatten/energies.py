@@ -179,28 +179,38 @@ def fair_energy(x: np.ndarray, graph: TileGraph, gap_mm: np.ndarray | float, ret
 
 
 @dataclass(frozen=True)
-class CentroidSeparation:
-    """E_collide: tile pairs (K, 2) found overlapping keep their centroids at least
-    ``target`` (K,) mm apart (one-sided). The target is the sum of the two tiles' centroid-to-edge
-    distances plus the gap: closer than that sum the tiles' inner discs, and so the tiles,
-    overlap. ``weight`` (K,) already divided by E^2."""
+class CentroidDistance:
+    """Tile pairs (K, 2) whose centroid distance should lie in [lower, upper] (K,) mm; only a
+    distance outside the window costs. ``weight`` (K,) already divided by E^2.
+
+    Two uses: E_collide (:meth:`between`, tiles found overlapping keep their centroids at least
+    the sum of their centroid-to-edge distances plus the gap apart: closer than that, their
+    inner discs and so the tiles overlap) and E_window (:meth:`window`, a connector's required
+    shrink 1 - chord / distance held inside [0, rate])."""
 
     pairs: np.ndarray
-    target: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
     weight: np.ndarray
-    n_corners: int
 
     @staticmethod
-    def between(graph: TileGraph, pairs: np.ndarray, gap_mm: float, weight: float = 1.0) -> "CentroidSeparation":
-        """Separation terms for the tile pairs, from each tile's centroid-to-edge distance."""
+    def between(graph: TileGraph, pairs: np.ndarray, gap_mm: float, weight: float = 1.0) -> "CentroidDistance":
+        """E_collide for the tile pairs, from each tile's centroid-to-edge distance."""
         c = graph.canonical.mean(axis=1, keepdims=True)
         e = graph.canonical[:, [1, 2, 0]] - graph.canonical
         rel = c - graph.canonical
         reach = np.abs(e[..., 0] * rel[..., 1] - e[..., 1] * rel[..., 0]) / np.linalg.norm(e, axis=2)
         inner = reach.min(axis=1)
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-        target = inner[pairs[:, 0]] + inner[pairs[:, 1]] + gap_mm
-        return CentroidSeparation(pairs, target, np.full(len(pairs), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
+        lower = inner[pairs[:, 0]] + inner[pairs[:, 1]] + gap_mm
+        return CentroidDistance(pairs, lower, np.full(len(pairs), np.inf), np.full(len(pairs), weight / graph.mean_edge_mm**2))
+
+    @staticmethod
+    def window(graph: TileGraph, links: np.ndarray, low_shrink: float, high_shrink: float, weight: float = 1.0) -> "CentroidDistance":
+        """E_window for the selected linkages: required shrink in [low_shrink, high_shrink]."""
+        chord = graph.chord_mm[links]
+        return CentroidDistance(graph.link_faces[links], chord / (1.0 - low_shrink), chord / (1.0 - high_shrink),
+                                np.full(len(links), weight / graph.mean_edge_mm**2))
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and gradient at corners x (6 m,) mm."""
@@ -208,7 +218,7 @@ class CentroidSeparation:
         c = X.mean(axis=1)
         d = c[self.pairs[:, 0]] - c[self.pairs[:, 1]]
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        r = np.minimum(length - self.target, 0.0)
+        r = np.minimum(length - self.lower, 0.0) + np.maximum(length - self.upper, 0.0)
         gd = d * (2.0 * self.weight * r / np.maximum(length, 1e-12))[:, None] / 3.0  # each corner moves c by 1/3
         m = X.shape[0]
         idx = np.concatenate([self.pairs[:, 0], self.pairs[:, 1]])
