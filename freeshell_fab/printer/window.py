@@ -65,9 +65,11 @@ class AdvancedWindow(PingPong):
     """Several lines in flight, paced by ADVANCED_OK snapshots.
 
     Outstanding work is ``(lines sent after the snapshot's N) + (commands queued in the printer)``
-    where the queued count is ``capacity - B`` and ``capacity`` the largest ``B`` seen (Marlin
-    reports ``BUFSIZE - 1`` when idle). A line may go out while that is below ``limit``
-    (default: the capacity, so the printer's queue can never overflow)."""
+    where the queued count is ``capacity - B`` and ``capacity`` the largest ``B`` seen. Marlin
+    counts the command it is acknowledging as still queued, so it reports ``BUFSIZE - 1`` when
+    idle and frees that slot right after the ``ok``: ``capacity + 1`` lines fit in its queue.
+    A line may go out while the outstanding work is below ``limit`` (default ``capacity + 1``:
+    the printer's queue can never overflow)."""
 
     def __init__(self, limit: int | None = None) -> None:
         super().__init__()
@@ -80,7 +82,7 @@ class AdvancedWindow(PingPong):
         if self.device_line is None or self.capacity == 0:
             return not self.pending
         outstanding = max(sent_upto - self.device_line, 0) + self.queued
-        return outstanding < (self.limit or self.capacity)
+        return outstanding < (self.limit or self.capacity + 1)
 
     def ok(self, reply: Reply) -> int | None:
         if reply.buffer_free is None:
