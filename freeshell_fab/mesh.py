@@ -562,6 +562,25 @@ def _decimate(V: np.ndarray, F: np.ndarray, faces: int, loops: int) -> tuple[np.
     return Vd, Fd
 
 
+def _project_interior(U: np.ndarray, G: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Move the interior vertices of ``(U, G)`` to their closest points on the surface ``(V, F)``.
+
+    remesh_botsch projects onto the mesh it was given; after decimation and two passes that is
+    not the input any more, so the final vertices are put back on the input surface (libigl)."""
+    import igl
+
+    interior = np.ones(len(U), dtype=bool)
+    interior[np.unique(boundary_edges(G))] = False
+    projected = U.copy()
+    _, _, closest = igl.point_mesh_squared_distance(U[interior], V, F)
+    projected[interior] = closest
+    before = np.cross(U[G[:, 1]] - U[G[:, 0]], U[G[:, 2]] - U[G[:, 0]])
+    after = np.cross(projected[G[:, 1]] - projected[G[:, 0]], projected[G[:, 2]] - projected[G[:, 0]])
+    if ((before * after).sum(axis=1) <= 0).any():
+        return U  # a projection that flips a triangle (a thin fold of the input): keep the remesher's
+    return projected
+
+
 def _remesh_once(V, F, h, segments, report) -> tuple[np.ndarray, np.ndarray]:
     """Interior to h, boundary resampled to h on the input polyline, interior again to h."""
     V1, F1 = _botsch(V, F, h)
@@ -617,16 +636,25 @@ def remesh(
                         f"(about {estimate:.0f} faces, at least {_MIN_FACES}); use a smaller --edge or --size up")
     loops = len(boundary_loops(F))
     segments = boundary_segments(V, F)
+    V_in, F_in = V, F
     budget = max(_DECIMATE_MIN_FACES, int(_DECIMATE_RATIO * estimate))
     if len(F) > 2 * budget:
         report(0.05, f"decimating {len(F)} faces")
         V, F = _decimate(V, F, budget, loops)
     report(0.2, "remeshing")
     U, G = _remesh_once(V, F, h, segments, report)
-    if faces is not None and abs(len(G) - faces) > 0.05 * faces:
-        # Open meshes and boundary rows make the equilateral estimate off by a few %: correct once.
-        report(0.7, "correcting the face count")
-        U, G = _remesh_once(V, F, h * math.sqrt(len(G) / faces), segments, report)
+    if faces is not None:
+        # Open meshes and boundary rows make the equilateral estimate off by a few %: correct the
+        # edge by sqrt(N / target) up to twice, keeping the closest count.
+        for _ in range(2):
+            if abs(len(G) - faces) <= 0.03 * faces:
+                break
+            report(0.7, "correcting the face count")
+            h *= math.sqrt(len(G) / faces)
+            U2, G2 = _remesh_once(V, F, h, segments, report)
+            if abs(len(G2) - faces) < abs(len(G) - faces):
+                U, G = U2, G2
+    U = _project_interior(U, G, V_in, F_in)
     try:
         check_mesh(U, G, f"{name} after remeshing to {h:.3g} mm edges")
     except MeshError as error:
