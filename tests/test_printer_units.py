@@ -1,0 +1,156 @@
+"""Unit tests of the streamer's pieces: framing, reply parsing, resend decisions, flow control,
+modal state. No printer involved."""
+
+from __future__ import annotations
+
+import pytest
+
+from freeshell_fab.errors import PrinterError, SliceError
+from freeshell_fab.printer.framing import checksum, frame, load_job, strip_command
+from freeshell_fab.printer.replies import parse_reply, parse_temperatures
+from freeshell_fab.printer.resend import ResendTracker
+from freeshell_fab.printer.state import modal_state, resume_prelude
+from freeshell_fab.printer.window import AdvancedWindow, PingPong
+
+
+@pytest.mark.parametrize("payload, expected", [(b"N0 M110 N0", 125), (b"N1 M105", 38), (b"N-1 M110 N-1", 125)])
+def test_checksum_matches_the_notes_examples(payload, expected):
+    assert checksum(payload) == expected
+
+
+def test_frame_is_numbered_checksummed_and_newline_terminated():
+    assert frame(0, "M110 N0") == b"N0 M110 N0*125\n"
+    assert frame(1, "M105") == b"N1 M105*38\n"
+    assert frame(-1, "M110 N-1") == b"N-1 M110 N-1*125\n"
+    data = frame(12345, "G1 X10.5 Y-3 E0.25 F1800")
+    body, _, cs = data.rstrip(b"\n").rpartition(b"*")
+    assert int(cs) == checksum(body) and body.startswith(b"N12345 G1 X10.5")
+
+
+def test_strip_command_removes_comments_blanks_and_existing_frames():
+    assert strip_command("G1 X1 ; move") == "G1 X1"
+    assert strip_command("   ; only a comment") == ""
+    assert strip_command("  \t ") == ""
+    assert strip_command("N7 G28*99") == "G28"
+    assert strip_command("M117 Hello") == "M117 Hello"
+
+
+def test_load_job_keeps_file_lines_layers_and_z(tmp_path):
+    path = tmp_path / "a.gcode"
+    path.write_text("; header\nG28 ; home\n\n;LAYER_CHANGE\n;Z:0.2\nG1 X1 E1\n;LAYER:1\n;Z:0.4\nG1 X2 E2\n")
+    job = load_job(path)
+    assert job.commands == ["G28", "G1 X1 E1", "G1 X2 E2"]
+    assert job.file_lines.tolist() == [2, 6, 9]
+    assert job.layers.tolist() == [0, 1, 2]
+    assert job.z_mm[1] == pytest.approx(0.2) and job.z_mm[2] == pytest.approx(0.4)
+    assert job.index_of_file_line(3) == 1 and job.index_of_file_line(9) == 2
+
+
+def test_load_job_errors_name_the_file_and_line(tmp_path):
+    with pytest.raises(SliceError, match="nope.gcode: cannot read"):
+        load_job(tmp_path / "nope.gcode")
+    long = tmp_path / "long.gcode"
+    long.write_text("G28\nM117 " + "x" * 100 + "\n")
+    with pytest.raises(SliceError, match=r"long.gcode:2: command is longer than Marlin's 96-byte"):
+        load_job(long)
+    accents = tmp_path / "accents.gcode"
+    accents.write_text("G28\nM117 Café\n", encoding="utf-8")
+    with pytest.raises(SliceError, match=r"accents.gcode:2: non-ASCII"):
+        load_job(accents)
+
+
+@pytest.mark.parametrize("text, line", [("Resend: 12", 12), ("Resend:12", 12), ("resend: N12", 12), ("rs 12", 12),
+                                        ("rs N12", 12), ("Resend: N:12", 12)])
+def test_every_resend_form_is_understood(text, line):
+    reply = parse_reply(text)
+    assert reply.kind == "resend" and reply.resend == line
+
+
+def test_reply_classes():
+    ok = parse_reply("ok N12 P15 B3")
+    assert (ok.kind, ok.line, ok.planner_free, ok.buffer_free) == ("ok", 12, 15, 3)
+    assert parse_reply("ok T:200.0 /210.0 B:60.0 /60.0 @:127 B@:0").temperatures == {"T": (200.0, 210.0), "B": (60.0, 60.0)}
+    assert parse_reply("Error:checksum mismatch, Last Line: 11").error_class == "resend"
+    assert parse_reply("Error:checksum mismatch, Last Line: 11").last_line == 11
+    assert parse_reply("Error:Line Number is not Last Line Number+1, Last Line: 4").error_class == "resend"
+    assert parse_reply("Error:No Checksum with line number, Last Line: 4").error_class == "resend"
+    assert parse_reply("Error:Printer halted. kill() called!").error_class == "fatal"
+    assert parse_reply("Error:Thermal Runaway, system stopped! Heater_ID: 0").error_class == "fatal"
+    assert parse_reply("Error:Move out of range: X300.00").error_class == "warning"
+    assert parse_reply('echo:Unknown command: "G999"').error_class == "warning"
+    assert parse_reply("echo: cold extrusion prevented").error_class == "warning"
+    assert parse_reply("echo:busy: processing").kind == "busy"
+    assert parse_reply("wait").kind == "wait"
+    assert parse_reply("start").kind == "start"
+    assert parse_reply(" T:25.00 /0.00 B:24.00 /0.00 @:0 B@:0").kind == "temperature"
+    assert parse_reply("X:1.00 Y:2.00 Z:3.00 E:4.00 Count X:80").position == {"X": 1.0, "Y": 2.0, "Z": 3.0, "E": 4.0}
+    assert parse_reply("\xff\x13garbage").kind == "other"
+    assert parse_temperatures("T:20 B:30") == {"T": (20.0, None), "B": (30.0, None)}
+
+
+def test_resend_tracker_ignores_stale_requests_and_rewinds_on_real_ones():
+    tracker = ResendTracker(history=100)
+    assert tracker.request(7, sent_upto=10, after_line_number_error=False)  # 7 was corrupted
+    # Lines 8, 9, 10 were on the wire behind it: up to three stale copies of the same request.
+    assert not tracker.request(7, sent_upto=7, after_line_number_error=True)
+    assert not tracker.request(7, sent_upto=8, after_line_number_error=True)
+    # The resent 7 itself fails its checksum: that is a new, real request.
+    assert tracker.request(7, sent_upto=9, after_line_number_error=False)
+    assert tracker.request(9, sent_upto=12, after_line_number_error=False)
+    assert not tracker.request(8, sent_upto=12, after_line_number_error=False)  # older than the last: stale
+
+
+def test_resend_tracker_aborts_hopeless_requests():
+    with pytest.raises(PrinterError, match="never sent"):
+        ResendTracker().request(20, sent_upto=10, after_line_number_error=False)
+    with pytest.raises(PrinterError, match="older than the 100 lines kept"):
+        ResendTracker(history=100).request(5, sent_upto=500, after_line_number_error=False)
+    tracker = ResendTracker(max_repeats=3)
+    with pytest.raises(PrinterError, match="resend loop: the printer asked for line N4 4 times"):
+        for _ in range(10):
+            tracker.request(4, sent_upto=4, after_line_number_error=False)
+
+
+def test_ping_pong_allows_one_line_in_flight():
+    flow = PingPong()
+    assert flow.can_send(0)
+    flow.sent(1)
+    assert not flow.can_send(1)
+    assert flow.ok(parse_reply("ok")) == 1 and flow.can_send(1)
+    assert flow.ok(parse_reply("ok")) is None  # a stray ok acknowledges nothing
+    flow.sent(2)
+    flow.sent(3)
+    flow.discard_from(3)
+    assert list(flow.pending) == [2]
+    assert flow.clear_before(3) == [2] and flow.in_flight == 0
+
+
+def test_advanced_window_follows_the_printer_snapshots():
+    flow = AdvancedWindow()
+    assert flow.can_send(0)
+    flow.sent(1)
+    assert not flow.can_send(1)  # no snapshot yet: one line at a time
+    flow.ok(parse_reply("ok N1 P15 B3"))  # idle: capacity 3 (+1 for the acked command's slot)
+    for n in range(2, 6):
+        assert flow.can_send(n - 1)
+        flow.sent(n)
+    assert not flow.can_send(5)  # 4 lines beyond N1 = Marlin's BUFSIZE
+    flow.ok(parse_reply("ok N3 P15 B1"))  # the printer got 3; 2 of its commands still queued
+    assert not flow.can_send(5)  # 2 in transit + 2 queued
+    flow.ok(parse_reply("ok N5 P15 B3"))
+    assert flow.can_send(5) and list(flow.pending) == []
+    lost_ok = AdvancedWindow()
+    lost_ok.sent(1)
+    lost_ok.sent(2)
+    lost_ok.ok(parse_reply("ok N2 P16 B3"))  # the ok of line 1 was lost: this snapshot covers both
+    assert lost_ok.in_flight == 0
+
+
+def test_modal_state_and_resume_prelude():
+    state = modal_state(["M140 S60", "M104 S215", "G90", "M82", "G92 E0", "G1 X1 E2.5 F1800", "G1 X2 E3.0", "M106 S128"])
+    assert (state.bed_c, state.hotend_c, state.relative, state.relative_e) == (60.0, 215.0, False, False)
+    assert state.e_mm == pytest.approx(3.0) and state.feedrate_mm_min == 1800.0 and state.fan == 128.0
+    assert resume_prelude(state) == ["M140 S60", "M104 S215", "M190 S60", "M109 S215", "G90", "M82",
+                                     "G92 E3.00000", "M106 S128", "G1 F1800"]
+    relative = modal_state(["M83", "G1 E1", "G1 E1"])
+    assert relative.relative_e and "G92" not in " ".join(resume_prelude(relative))
