@@ -60,14 +60,18 @@ def align(
     tolerance: float = 0.05,
     max_rounds: int = 10,
     rigid: bool = True,
+    cut: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run the alignment loop on tiles X (m, 3, 2) mm; returns (welded X, retained mask).
 
     ``solve(terms, X, shape)`` is a solver from :func:`~freeshell_fab.flatten.core.lbfgs_solver`;
     with ``rigid`` poses the tiles are exactly the magnified triangles and E_rigid is left out.
     Each round: solve 100 E_rigid(m) + 10 E_gap(target 0) over the retained linkages, measure
-    the gaps, auto-cut (eq. 6), weld, and re-place each tile as its proper magnified triangle;
-    stop when no retained gap exceeds (1 + tol) d, or after ``max_rounds``.
+    the gaps, auto-cut (eq. 6) if ``cut``, weld, and re-place each tile as its proper magnified
+    triangle; stop when no retained gap exceeds (1 + tol) d, or after ``max_rounds``.
+    The paper cuts here too; measured on the half hyperboloid (162 faces) that leaves 77
+    overlapping tile pairs against 18 when only the contraction cuts, and the same cuts and no
+    overlaps either way on the hemisphere, car and mask, so ``cut`` is off by default.
     """
     mag = magnification(target_gap_mm, graph.mean_edge_mm)
     retained = retained.copy()
@@ -79,7 +83,8 @@ def align(
         X = solve(terms, X, graph.canonical * mag)
         a = gaps(X, graph)
         a_max = float(a[retained].max()) if retained.any() else 0.0
-        retained = auto_cut(graph.n_tiles, graph.link_faces, retained, a, cut_threshold(target_gap_mm, a, retained, cutting_rate, tolerance))
+        if cut:
+            retained = auto_cut(graph.n_tiles, graph.link_faces, retained, a, cut_threshold(target_gap_mm, a, retained, cutting_rate, tolerance))
         # welding copies that did not meet can fold a tile over; a length-only energy cannot undo
         # a mirror image, so every welded tile is re-placed as its proper magnified triangle
         X = snap_tiles(weld(X, corner_classes(graph, retained)), graph.canonical * mag)
