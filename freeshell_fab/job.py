@@ -27,8 +27,8 @@ Example
 -------
 >>> from freeshell_fab.profiles import resolve_profile
 >>> report = run_job("mask.obj", resolve_profile("mk4-pla"), "mask-job", port="mock://")
->>> report.status, report.printer.lines_acknowledged
-('printed', 61234)
+>>> report.status, report.printer.summary["lines_acked"]
+('printed', 234521)
 """
 
 from __future__ import annotations

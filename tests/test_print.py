@@ -307,7 +307,10 @@ def test_printer_that_disconnects_stops_with_the_resume_hint(small_mesh, tmp_pat
     assert gcode_commands((out / "plate.gcode").read_text())[-len(end):] == end
     report = JobReport.model_validate_json((out / "job.json").read_text())
     assert report.status == "failed" and report.error.stage == "send" and report.printer.status == "failed"
-    assert (out / "printer.log").is_file() and (out / "report.html").is_file()
+    assert report.printer.resume_command in message
+    assert "N300" in (out / "printer.log").read_text()  # the session log reaches the failing line
+    html = (out / "report.html").read_text()
+    assert 'class="error"' in html and "--resume-from-line" in html[html.index('id="printer"'):]
     assert leftovers(out) == []
 
 
