@@ -172,7 +172,7 @@ def hemisphere(radius_mm: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
 
 def hyperboloid(area_mm2: float = 10_000.0) -> tuple[np.ndarray, np.ndarray]:
     """Half a one-sheet hyperboloid r(z) = a sqrt(1 + z^2 / c^2): negative Gaussian curvature."""
-    a, c, half_height = 30.0, 25.0, 32.0
+    a, c, half_height = 39.0, 33.0, 42.0
     P, F = planar_domain([_rectangle(math.pi * a, 2 * half_height, _DENSE_MM)], _DENSE_MM)
     theta = P[:, 0] / a + math.pi / 2  # the half facing +y
     z = P[:, 1]

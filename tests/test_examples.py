@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from freeshell_fab import examples
+from freeshell_fab.errors import MeshError
 from freeshell_fab.mesh import (
     boundary_edges,
     boundary_loops,
@@ -165,5 +166,5 @@ def test_example_errors_are_one_line_exit_2(cli, tmp_path, args, message):
 
 
 def test_unknown_example_in_python_lists_the_names():
-    with pytest.raises(examples.MeshError, match="known: hemisphere"):
+    with pytest.raises(MeshError, match="known: hemisphere"):
         examples.make_example("teapot")
