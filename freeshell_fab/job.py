@@ -514,13 +514,14 @@ def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
     try:
         result = stream_gcode(gcode, port, baud=baud, progress=on_status, log_path=job.path("printer_log"))
     except PrinterError as error:
-        stopped = getattr(error, "report", None)
+        stopped = getattr(error, "report", None)  # absent when the port never opened
         session.error = str(error)
+        resume = []
         if stopped is not None:
             session.summary = _model_dict(stopped)
-            if stopped.resume_hint:
-                session.resume_command = shlex.join(
-                    ["freeshell-fab", "send", str(gcode), "--port", port, "--baud", str(baud), *stopped.resume_hint.split()])
+            resume = stopped.resume_hint.split() if stopped.resume_hint else []
+        session.resume_command = shlex.join(
+            ["freeshell-fab", "send", str(gcode), "--port", port, "--baud", str(baud), *resume])
         if job.path("printer_log").exists():
             job.wrote("printer_log")
         else:  # the port never opened, so the streamer has no session to log

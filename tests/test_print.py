@@ -322,3 +322,14 @@ def test_mesh_inside_the_job_folder_is_not_overwritten(small_mesh, tmp_path, cli
     result = cli("print", mesh, "--out", out)
     assert result.exit_code == 2 and "overwrite" in error_line(result)
     assert mesh.read_bytes() == small_mesh.read_bytes()
+
+
+def test_printer_port_that_cannot_open_says_how_to_send_later(small_mesh, tmp_path, cli):
+    out = tmp_path / "job"
+    result = cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--port", tmp_path / "no-tty", "--out", out)
+    assert result.exit_code == 1
+    message = error_line(result)
+    assert "no-tty" in message and f"freeshell-fab send {out / 'plate.gcode'}" in message
+    assert "--resume-from-line" not in message  # nothing was sent: the whole file is still to print
+    assert "no-tty" in (out / "printer.log").read_text()
+    assert JobReport.model_validate_json((out / "job.json").read_text()).error.stage == "send"

@@ -99,7 +99,9 @@ def print_job(
         session = error.job_report.printer if hasattr(error, "job_report") else None
         if session is None or session.resume_command is None:
             raise
-        raise PrinterError(f"{error}: {session.resume_command}") from None
+        if "--resume-from-line" in session.resume_command:
+            raise PrinterError(f"{error}: {session.resume_command}") from None
+        raise PrinterError(f"{error}; the G-code is ready, send it with: {session.resume_command}") from None
 
     if json_:
         typer.echo(report.model_dump_json(indent=1))
