@@ -333,3 +333,23 @@ def test_printer_port_that_cannot_open_says_how_to_send_later(small_mesh, tmp_pa
     assert "--resume-from-line" not in message  # nothing was sent: the whole file is still to print
     assert "no-tty" in (out / "printer.log").read_text()
     assert JobReport.model_validate_json((out / "job.json").read_text()).error.stage == "send"
+
+
+def test_a_stage_failing_mid_write_leaves_no_half_file(small_mesh, tmp_path, cli, monkeypatch):
+    import freeshell_fab.slicer
+    from freeshell_fab.errors import SliceError
+    from freeshell_fab.fileio import atomic_output
+
+    def save_half(program, path, profile):
+        with atomic_output(path) as handle:
+            handle.write(program.text[: len(program.text) // 2])
+            raise SliceError(f"{path}: disk full (simulated)")
+
+    monkeypatch.setattr(freeshell_fab.slicer, "save_gcode", save_half)
+    out = tmp_path / "job"
+    result = cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--out", out)
+    assert result.exit_code == 2 and "disk full" in error_line(result)
+    assert not (out / "plate.gcode").exists() and leftovers(out) == []
+    assert {"target.obj", "layout.json", "layout.svg", "plate.3mf", "job.json"} == {p.name for p in out.iterdir()}
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.error.stage == "slice" and "gcode" not in report.files
