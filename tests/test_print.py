@@ -353,3 +353,34 @@ def test_a_stage_failing_mid_write_leaves_no_half_file(small_mesh, tmp_path, cli
     assert {"target.obj", "layout.json", "layout.svg", "plate.3mf", "job.json"} == {p.name for p in out.iterdir()}
     report = JobReport.model_validate_json((out / "job.json").read_text())
     assert report.error.stage == "slice" and "gcode" not in report.files
+
+
+def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(tmp_path, cli):
+    import shlex
+
+    from hardware_mocks.marlin import device_for, forget
+
+    mesh = tmp_path / "panel.obj"
+    assert cli("example", "car", "-o", mesh).exit_code == 0
+    out = tmp_path / "job"
+    forget("cut")
+    forget("resumed")
+    port = "mock://?name=cut&fault_at=40000:disconnect"
+    result = cli("print", mesh, "--size", "60", "--faces", "30", "--profile", "mk4-pla", "--port", port, "--out", out)
+    assert result.exit_code == 1
+    command = JobReport.model_validate_json((out / "job.json").read_text()).printer.resume_command
+    assert command in error_line(result)
+    argv = shlex.split(command)
+    assert argv[:6] == ["freeshell-fab", "send", str(out / "plate.gcode"), "--port", port, "--baud"]
+    argv[argv.index(port)] = "mock://?name=resumed"  # the same printer, reconnected without the fault
+    assert cli(*argv[1:]).exit_code == 0
+
+    lines = (out / "plate.gcode").read_text().splitlines()
+    resume_line = int(argv[argv.index("--resume-from-line") + 1])
+    before = [t for n, t in device_for("mock://?name=cut").journal if n is not None and n >= 1]
+    rest = gcode_commands("\n".join(lines[resume_line - 1:]))
+    after = [t for n, t in device_for("mock://?name=resumed").journal if n is not None and n >= 1]
+    assert after[-len(rest):] == rest  # the resumed session ends with the rest of the file ...
+    assert before + rest == gcode_commands("\n".join(lines))  # ... and together nothing is lost or repeated
+    forget("cut")
+    forget("resumed")
