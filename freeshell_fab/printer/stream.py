@@ -427,6 +427,12 @@ class _Session:
         while True:
             if control is not None and control.pending:
                 self._controls()
+            if (self.poll_s is not None and not self.flow.in_flight and not self.poll_outstanding
+                    and self.clock() >= self.next_poll):
+                # Polled only with nothing in flight, so its "ok T:" comes before any line's ok.
+                self._write(b"M105\n")
+                self.poll_outstanding = True
+                self.next_poll = self.clock() + self.poll_s
             if self.next <= self.last and self.flow.can_send(self.next - 1):
                 self._send_next()
                 continue
@@ -435,11 +441,6 @@ class _Session:
                     break
                 self._probe()  # final check: did the printer really get the last line?
                 continue
-            if self.poll_s is not None and not self.poll_outstanding and self.clock() >= self.next_poll:
-                if not self.flow.in_flight:
-                    self._write(b"M105\n")
-                    self.poll_outstanding = True
-                    self.next_poll = self.clock() + self.poll_s
             self._step()
             if self.acked >= self._next_report and self.progress is not None:
                 self._report_progress()

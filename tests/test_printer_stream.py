@@ -1,0 +1,302 @@
+"""The streamer against the simulated Marlin: every line executed exactly once and in order under
+injected faults, recovery and its limits, pause/resume/cancel/stop, resume after a failure, the
+log, and the ``send`` command. Everything runs on the mock's simulated clock."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from freeshell_fab.errors import PrinterError
+from freeshell_fab.printer import StreamControl, load_job, stream_gcode
+from hardware_mocks.faults import RECOVERABLE
+from hardware_mocks.marlin import device_for, forget
+
+_counter = iter(range(1_000_000))
+
+
+def make_job(n: int, seed: int = 0) -> list[str]:
+    """A print-like job: heat, home, then ``n`` short extruding moves in layers."""
+    rng = random.Random(seed)
+    lines = ["; test job", "M140 S60", "M104 S200", "G28", "M190 S60", "M109 S200", "G90", "M82", "G92 E0"]
+    e = 0.0
+    for i in range(n):
+        if i % 1000 == 0:
+            lines += [";LAYER_CHANGE", f";Z:{0.2 * (i // 1000 + 1):.1f}", f"G1 Z{0.2 * (i // 1000 + 1):.1f} F600"]
+        e += 0.02
+        lines.append(f"G1 X{100 + rng.uniform(-1, 1):.3f} Y{100 + rng.uniform(-1, 1):.3f} E{e:.4f} F3000")
+    return lines
+
+
+def port_for(query: str = "") -> str:
+    return f"mock://?name=t{next(_counter)}&{query}"
+
+
+def executed(port: str) -> list[str]:
+    """The numbered file commands the printer ran, in order (file commands are N1..N<len>; the
+    handshake's ``M110 N<first - 1>`` only sets the printer's counter)."""
+    return [text for n, text in device_for(port).journal if n is not None and n >= 1 and not text.startswith("M110")]
+
+
+@pytest.fixture(scope="module")
+def job_100k():
+    lines = make_job(100_000)
+    return lines, load_job(lines).commands
+
+
+@pytest.mark.parametrize("query", [
+    "style=1.1", "style=2.0", "style=1.1&advanced_ok=1", "style=2.0&advanced_ok=1",
+], ids=["pingpong-1.1", "pingpong-2.0", "windowed-1.1", "windowed-2.0"])
+def test_100k_lines_with_2_percent_faults_of_every_kind_run_exactly_once_in_order(job_100k, query):
+    lines, commands = job_100k
+    port = port_for(f"{query}&faults=0.02&seed={len(query)}")
+    report = stream_gcode(lines, port)
+    assert executed(port) == commands
+    counts = device_for(port).faults.counts
+    assert all(counts[kind] > 200 for kind in RECOVERABLE), counts
+    assert report.completed and report.lines_acked == report.lines_total == len(commands)
+    assert report.resends > 0
+    if "advanced_ok" not in query:
+        assert report.timeouts > 0  # a lost ok or line in ping-pong is only noticed by its timeout
+    assert report.flow_control.startswith("windowed" if "advanced_ok" in query else "ping-pong")
+    assert report.resend_sends_ok is ("1.1" in query)
+    forget(port.split("name=")[1].split("&")[0])
+
+
+@pytest.mark.parametrize("windowed", [False, True], ids=["pingpong", "windowed"])
+@pytest.mark.parametrize("kind", RECOVERABLE)
+def test_each_fault_kind_by_itself(kind, windowed):
+    lines = make_job(1500, seed=3)
+    port = port_for(f"faults=0.05&kinds={kind}&seed=11&advanced_ok={int(windowed)}")
+    report = stream_gcode(lines, port)
+    assert executed(port) == load_job(lines).commands
+    assert device_for(port).faults.counts[kind] > 30
+    assert report.completed
+
+
+def test_stale_duplicate_requests_with_duplicate_drop_and_wait_messages():
+    lines = make_job(3000, seed=4)
+    port = port_for("faults=0.03&kinds=corrupt,drop_line,drop_ok&drop_duplicate=1&style=2.0&wait=1&advanced_ok=1&seed=2")
+    report = stream_gcode(lines, port)
+    assert executed(port) == load_job(lines).commands and report.completed
+
+
+@pytest.mark.parametrize("kind", ["disconnect", "reset"])
+@pytest.mark.parametrize("windowed", [False, True], ids=["pingpong", "windowed"])
+def test_disconnect_or_reset_mid_job_then_resume_completes_with_nothing_repeated(kind, windowed, tmp_path):
+    lines = make_job(4000, seed=5)
+    path = tmp_path / "job.gcode"
+    path.write_text("\n".join(lines) + "\n")
+    job = load_job(path)
+    port = port_for(f"fault_at=2500:{kind}&advanced_ok={int(windowed)}")
+    with pytest.raises(PrinterError) as caught:
+        stream_gcode(path, port)
+    message = str(caught.value)
+    report = caught.value.report
+    assert ("connection" in message) if kind == "disconnect" else ("reset itself" in message)
+    assert "\n" not in message and f"of {path}" in message
+    resume = report.stopped_at_line
+    assert message.endswith(f"continue with --resume-from-line {resume}")
+    assert resume <= job.file_lines[2500 - 1]  # nothing from the fault on was acknowledged
+    done = executed(port)
+    assert done == job.commands[: len(done)]  # a clean prefix, in order
+    assert int(job.file_lines[len(done)]) == resume  # resumes exactly after the last executed line
+    second = stream_gcode(path, port, resume_from_line=resume)
+    assert second.completed and second.lines_total == len(job) - len(done)
+    assert executed(port) == job.commands  # across both sessions: every command exactly once
+    assert any(t == "M109 S200" for n, t in device_for(port).journal[-second.lines_total - 40:] if n is None)
+
+
+def test_printer_that_goes_silent_stops_the_job_with_a_resume_line():
+    lines = make_job(500)
+    port = port_for("fault_at=300:silent&silent=1000")
+    with pytest.raises(PrinterError, match=r"stopped answering \(5 timeouts of 10 s\) at line \d+ .*--resume-from-line \d+$"):
+        stream_gcode(lines, port)
+
+
+def test_no_answer_at_the_handshake():
+    with pytest.raises(PrinterError, match=r"no answer from the printer \(no 'start', no ok to M110"):
+        stream_gcode(["G28"], port_for("start=0&fault_at=0:silent&silent=1000"))
+
+
+def test_long_commands_without_busy_messages_do_not_time_out():
+    port = port_for("busy=0")
+    lines = ["G28", "G29", "G4 S30", "M109 S210", "G1 X200 Y200 F300", "M400", "G1 X10 F6000"]
+    report = stream_gcode(lines, port)
+    assert report.timeouts == 0 and executed(port) == lines
+    assert report.seconds > 8 + 40 + 30 + 60  # homing, probing, dwell, heating on the simulated clock
+
+
+def test_fatal_printer_error_stops_the_job():
+    lines = ["G28", "G1 X10", "M112", "G1 X20"]
+    port = port_for()
+    with pytest.raises(PrinterError, match=r"reported 'Error:Printer halted. kill\(\) called!' at line 3 .*resume-from-line 3"):
+        stream_gcode(lines, port)
+
+
+def test_warnings_do_not_stop_the_job():
+    port = port_for("bed=200x200x200")
+    report = stream_gcode(["G1 X250 F6000", "G1 X10 E5", "G999"], port)
+    assert report.completed and report.errors == 3
+    assert report.warnings == ["Error:Move out of range: X250.00", "echo: cold extrusion prevented",
+                               'echo:Unknown command: "G999"']
+
+
+def test_temperatures_by_autoreport_or_m105_polling():
+    lines = make_job(2000)
+    auto = port_for()
+    report = stream_gcode(lines, auto)
+    assert report.temperatures["T"] == (200.0, 200.0)
+    assert ("M155 S2" in [t for n, t in device_for(auto).journal if n is None])
+    polled = port_for("caps=AUTOREPORT_TEMP:0")
+    report = stream_gcode(lines, polled)
+    polls = [t for n, t in device_for(polled).journal if n is None and t == "M105"]
+    assert report.temperatures["B"] == (60.0, 60.0) and len(polls) > 10
+    assert executed(polled) == load_job(lines).commands
+
+
+def test_progress_reports_lines_layers_eta_and_temperatures():
+    lines = make_job(5000)
+    seen = []
+    stream_gcode(lines, port_for("advanced_ok=1"), progress=seen.append)
+    done = [s.lines_done for s in seen]
+    assert done == sorted(done) and seen[-1].percent == 100.0 and seen[-1].state == "done"
+    assert seen[-1].layer == seen[-1].layers == 5
+    assert any(s.eta_s is not None and s.eta_s > 0 for s in seen)
+    assert seen[-1].temperatures["T"] == (200.0, 200.0)
+
+
+def test_pause_saves_the_position_and_resume_restores_it():
+    lines = make_job(2000)
+    control = StreamControl()
+    port = port_for()
+    paused = []
+
+    def on_status(status):
+        if status.state == "printing" and status.lines_done > 1000 and not paused:
+            control.pause()
+        if status.state == "paused":
+            paused.append(status)
+            if len(paused) == 20:
+                control.resume()
+
+    report = stream_gcode(lines, port, progress=on_status, control=control)
+    assert report.completed and executed(port) == load_job(lines).commands
+    journal = device_for(port).journal
+    control_cmds = [t for n, t in journal if n is None]
+    i = control_cmds.index("M400")
+    assert control_cmds[i:i + 5] == ["M400", "M114", "G91", "G1 Z5 F600", "G90"]
+    restore = control_cmds[i + 5:i + 8]
+    assert restore[0] == "G90" and restore[1].startswith("G1 X") and restore[2].startswith("G1 Z")
+    # The restore moves go back to where the last line before the pause left the head (M114
+    # reports 0.01 mm), and the parked lift of 5 mm is undone.
+    last_numbered = max(k for k, (n, _) in enumerate(journal) if n is not None and k < journal.index((None, "M400")))
+    x, y = (float(w[1:]) for w in journal[last_numbered][1].split()[1:3])
+    rx, ry = (float(w[1:]) for w in restore[1].split()[1:3])
+    assert rx == pytest.approx(x, abs=0.006) and ry == pytest.approx(y, abs=0.006)
+    assert float(restore[2].split()[1][1:]) == pytest.approx(0.2)
+
+
+def test_cancel_runs_the_safe_end_sequence_and_names_the_resume_line():
+    lines = make_job(3000)
+    control = StreamControl()
+    port = port_for()
+
+    def on_status(status):
+        if status.lines_done > 1500:
+            control.cancel()
+
+    with pytest.raises(PrinterError, match=r"job cancelled at line \d+ .*--resume-from-line \d+$") as caught:
+        stream_gcode(lines, port, progress=on_status, control=control)
+    done = executed(port)
+    assert done == load_job(lines).commands[: len(done)] and 1500 < len(done) < 3000
+    tail = [t for n, t in device_for(port).journal[-7:]]
+    assert tail == ["M104 S0", "M140 S0", "M107", "G91", "G1 Z5 F600", "G90", "M84"]
+    assert caught.value.report.stopped_at_line == int(load_job(lines).file_lines[len(done)])
+
+
+def test_ctrl_c_cancels_and_a_second_one_stops():
+    lines = make_job(3000)
+    port = port_for()
+
+    def interrupt(status):
+        if status.lines_done > 100:
+            raise KeyboardInterrupt
+
+    with pytest.raises(PrinterError, match=r"job interrupted \(Ctrl-C\)"):
+        stream_gcode(lines, port, progress=interrupt)
+    assert [t for n, t in device_for(port).journal][-1] == "M84"
+
+
+def test_emergency_stop_sends_m112():
+    control = StreamControl()
+    port = port_for()
+
+    def on_status(status):
+        if status.lines_done > 50:
+            control.emergency_stop()
+
+    with pytest.raises(PrinterError, match="emergency stop: M112 sent, the printer is halted"):
+        stream_gcode(make_job(500), port, progress=on_status, control=control)
+    assert device_for(port).halted
+
+
+def test_resume_from_line_restores_heaters_and_modes_first(tmp_path):
+    lines = make_job(1000)
+    job = load_job(lines)
+    port = port_for()
+    start_line = int(job.file_lines[600])
+    report = stream_gcode(lines, port, resume_from_line=start_line)
+    journal = device_for(port).journal
+    handshake = next(k for k, (n, t) in enumerate(journal) if t == "M110 N600")
+    first_line = journal.index((601, job.commands[600]))
+    prelude = [t for n, t in journal[handshake:first_line] if n is None and t not in ("M105", "M115", "M155 S2")]
+    assert prelude[:4] == ["M140 S60", "M104 S200", "M190 S60", "M109 S200"] and "G90" in prelude and "M82" in prelude
+    assert prelude[-1] == "G1 F3000" and any(p.startswith("G92 E") for p in prelude)
+    numbered = [(n, t) for n, t in journal if n is not None and n >= 1 and not t.startswith("M110")]
+    assert numbered == list(enumerate(job.commands, 1))[600:]
+    assert report.lines_total == len(job) - 600
+    with pytest.raises(PrinterError, match="no command at or after that line"):
+        stream_gcode(lines, port_for(), resume_from_line=len(lines) + 5)
+
+
+def test_session_log_is_written_even_when_the_job_fails(tmp_path):
+    log = tmp_path / "session.log"
+    stream_gcode(["G28", "G1 X5"], port_for(), log_path=log)
+    text = log.read_text()
+    assert "> N1 G28*" in text and "< ok" in text and "< start" in text
+    failing = tmp_path / "failing.log"
+    with pytest.raises(PrinterError):
+        stream_gcode(make_job(200), port_for("fault_at=100:reset"), log_path=failing)
+    assert "< start" in failing.read_text().split("> N100 ")[1]
+    assert not list(tmp_path.glob(".*.part"))
+
+
+def test_send_command(cli, tmp_path):
+    path = tmp_path / "job.gcode"
+    path.write_text("\n".join(make_job(300)) + "\n")
+    port = port_for("advanced_ok=1")
+    result = cli("send", path, "--port", port, "--log", tmp_path / "s.log", "--json")
+    assert result.exit_code == 0, result.output
+    assert '"completed": true' in result.stdout and (tmp_path / "s.log").is_file()
+    assert executed(port) == load_job(path).commands
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (["missing.gcode"], 2, "error: {tmp}/missing.gcode: no such G-code file"),
+    (["job.gcode", "--port", "mock://?nonsense=1"], 1, "error: cannot open printer port mock://?nonsense=1: mock option nonsense='1': unknown option"),
+    (["job.gcode", "--port", "/dev/no-such-printer"], 1, "error: cannot open printer port /dev/no-such-printer:"),
+    (["job.gcode", "--baud", "12345"], 1, "error: --baud 12345: not a serial baud rate (use 115200 or 250000)"),
+    (["job.gcode", "--resume-from-line", "999"], 1, "error: --resume-from-line 999: {tmp}/job.gcode has no command at or after that line"),
+    (["empty.gcode"], 2, "error: {tmp}/empty.gcode: no G-code commands in the file"),
+    (["job.gcode", "--port", "mock://?fault_at=5:reset"], 1, "error: the printer reset itself (it printed 'start') and lost its queue and position at line 5 of {tmp}/job.gcode (N5); continue with --resume-from-line 5"),
+])
+def test_send_errors_are_one_line(cli, tmp_path, args, code, message):
+    (tmp_path / "job.gcode").write_text("G28\nG1 X1\nG1 X2\nG1 X3\nG1 X4\nG1 X5\n")
+    (tmp_path / "empty.gcode").write_text("; nothing\n\n")
+    result = cli("send", *[str(tmp_path / a) if a.endswith(".gcode") else a for a in args])
+    assert result.exit_code == code
+    lines = result.stderr.strip().splitlines()
+    assert lines[-1].startswith(message.format(tmp=tmp_path)), result.stderr
+    assert "Traceback" not in result.output
