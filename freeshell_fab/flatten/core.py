@@ -108,26 +108,42 @@ def _unheld_overlaps(X: np.ndarray, graph: TileGraph, retained: np.ndarray) -> n
     return pairs[~np.isin(pairs[:, 0] * m + pairs[:, 1], held[:, 0] * m + held[:, 1])]
 
 
+def cut_beyond_rate(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_rate: float) -> np.ndarray:
+    """Cut the retained linkages whose required shrink is outside [0, rate], worst first, as far
+    as the tile graph stays connected. Output: the new retained mask (L,)."""
+    shrink = required_shrink(X, graph)
+    excess = np.where(shrink > shrink_rate, shrink - shrink_rate, np.where(shrink < 0, -shrink, 0.0))
+    return cut_selected(graph.n_tiles, graph.link_faces, retained, excess)
+
+
 def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, collisions: np.ndarray,
-           shrink_rate: float, iteration: int, solver_iterations: int, margin: float = 0.005, rounds: int = 3) -> np.ndarray:
-    """Final solves on rigid tile poses (congruence stays exact): the contraction terms at full
-    weight plus E_window, which holds every retained connector's required shrink inside
-    [margin, rate - margin], plus E_collide on every pair seen overlapping. Runs while some
-    retained linkage is outside [0, rate] or some tiles overlap, at most ``rounds`` times.
-    Input/output tiles (m, 3, 2) mm."""
+           shrink_rate: float, iteration: int, solver_iterations: int, margin: float = 0.005,
+           rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Final rounds on rigid tile poses (congruence stays exact). Each round cuts the linkages
+    beyond the rate (:func:`cut_beyond_rate`), then, if some retained linkage is still outside
+    [0, rate] or some tiles overlap, solves the contraction terms at full weight plus E_window
+    (every retained connector's required shrink held inside [margin, rate - margin]), E_collide
+    on every non-neighbour pair seen overlapping and a 10x one-sided E_cross on every neighbour
+    pair seen overlapping. Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
     solve = lbfgs_solver(solver_iterations, rigid=True)
-    links = np.flatnonzero(retained)
-    base = (contraction_terms(graph, gap_mm, retained, iteration, rigid=True),
-            CentroidDistance.window(graph, links, margin, shrink_rate - margin, 10.0 * W_RIGID))
+    pressed = np.zeros(graph.n_links, dtype=bool)
+    keys = np.sort(graph.link_faces, axis=1) @ [graph.n_tiles, 1]
     for _ in range(rounds):
+        retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
-        found = _unheld_overlaps(X, graph, retained)
-        if not (np.any((shrink < 0) | (shrink > shrink_rate)) or len(found) or len(overlapping_pairs(X))):
+        overlaps = np.sort(overlapping_pairs(X), axis=1)
+        if not (np.any((shrink < 0) | (shrink > shrink_rate)) or len(overlaps)):
             break
-        collisions = np.unique(np.concatenate([collisions, found]), axis=0)
-        terms = base + ((CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID),) if len(collisions) else ())
+        # neighbours lying on each other: their cross distances, one-sided and 10x stronger
+        pressed |= np.isin(keys, overlaps @ [graph.n_tiles, 1])
+        collisions = np.unique(np.concatenate([collisions, _unheld_overlaps(X, graph, retained)]), axis=0)
+        terms = (contraction_terms(graph, gap_mm, retained, iteration, rigid=True),
+                 CentroidDistance.window(graph, np.flatnonzero(retained), margin, shrink_rate - margin, 100.0 * W_RIGID),
+                 PairTerms.cross(graph, gap_mm, np.flatnonzero(pressed), 10.0 * W_RIGID, one_sided=True))
+        if len(collisions):
+            terms += (CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID),)
         X = solve(Energy(terms), X, graph.canonical)
-    return X
+    return X, cut_beyond_rate(X, graph, retained, shrink_rate)
 
 
 def flatten(
@@ -219,10 +235,7 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     report(0.92, "refinement")
     X = snap_tiles(X, graph.canonical)
     X = refine_gaps(X, graph, retained, float(gap_mm[retained].mean()) if retained.any() else d)
-    X = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations)
-    shrink = required_shrink(X, graph)
-    excess = np.where(shrink > shrink_rate, shrink - shrink_rate, np.where(shrink < 0, -shrink, 0.0))
-    retained = cut_selected(graph.n_tiles, graph.link_faces, retained, excess)
+    X, retained = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations)
     metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
     metrics["outer_iterations"] = iterations + 1
     metrics["seconds"] = time.perf_counter() - start
