@@ -352,7 +352,7 @@ def _printer_section(report: "JobReport") -> str:
         rows = [("Port", s.port), ("Baud", str(s.baud or "-")), ("Result", s.status)]
         # the streamer times the session on the printer's clock (simulated for mock://)
         rows += [("Printing time (printer clock)" if k == "seconds" else _label(k), _fmt(v, k))
-                 for k, v in s.summary.items() if _shown(v) and k != "port"]
+                 for k, v in s.summary.items() if _shown(v) and v is not None and k != "port"]
         warnings = s.summary.get("warnings") or []
         if warnings:
             shown = "; ".join(str(w) for w in warnings[:5]) + ("; ..." if len(warnings) > 5 else "")
