@@ -30,7 +30,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 from pydantic import BaseModel
@@ -256,8 +256,7 @@ def _candidate_rotations(scan_axes: np.ndarray, target_axes: np.ndarray, eigenva
 
 def _icp(
     P: np.ndarray,
-    V: np.ndarray,
-    F: np.ndarray,
+    closest: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
     normals: np.ndarray,
     start: Registration,
     fit_scale: bool,
@@ -272,8 +271,9 @@ def _icp(
     about the current points' centroid and solve the normal equations with lstsq, so flat or
     symmetric targets (rank-deficient systems) take the minimum-norm step. Point-to-point steps
     (libigl's Procrustes) are used while a scale is still far off: point-to-plane alone would let
-    the scale collapse towards 0, where every residual vanishes. Stops when no point moves more
-    than ``tolerance_mm``."""
+    the scale collapse towards 0, where every residual vanishes. ``closest(Y)`` gives libigl's
+    (squared distances, faces, closest points). Stops when no point moves more than
+    ``tolerance_mm``."""
     import igl
 
     R, t, s = start.rotation.copy(), start.translation.copy(), float(start.scale)
@@ -281,7 +281,7 @@ def _icp(
     done = 0
     for done in range(1, iterations + 1):
         Y = s * P @ R.T + t
-        d2, face, C = igl.point_mesh_squared_distance(Y, V, F)
+        d2, face, C = closest(Y)
         use = d2 <= np.quantile(d2, keep)
         Yu, Cu, Nu = Y[use], C[use], normals[face[use]]
         if point_to_plane:
@@ -327,7 +327,7 @@ def register(
 
     Initialisation: the scan's centroid and principal axes are matched to the target surface's
     (area-weighted, exact); every proper sign choice of the axes (and axis turns where two moments
-    are nearly equal) is refined by a short ICP on 800 points and the one with the smallest mean
+    are nearly equal) is refined by a short ICP on 500 points and the one with the smallest mean
     distance is kept. Then trimmed
     point-to-plane ICP on up to ``max_points`` points (chosen with ``seed``) converges it. Returns
     the :class:`Registration` taking scan coordinates to target coordinates.
@@ -340,6 +340,13 @@ def register(
     import igl
 
     report = progress or no_progress
+    # one AABB tree for all of ICP's queries (point_mesh_squared_distance would rebuild it each time)
+    tree = igl.AABB()
+    tree.init(V, F)
+
+    def closest(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return tree.squared_distance(V, F, np.ascontiguousarray(Y))
+
     rng = np.random.default_rng(seed)
     P = points if len(points) <= max_points else points[rng.choice(len(points), max_points, replace=False)]
     normals = igl.per_face_normals(V, F, np.array([0.0, 0.0, 1.0]))
@@ -349,20 +356,20 @@ def register(
     t_val, t_axes = np.linalg.eigh(t_cov)
     s_val, s_axes = np.linalg.eigh(s_cov)
     s0 = float(np.sqrt(t_val.sum() / max(s_val.sum(), 1e-300))) if scale else 1.0
-    coarse = P if len(P) <= 800 else P[rng.choice(len(P), 800, replace=False)]
+    coarse = P if len(P) <= 500 else P[rng.choice(len(P), 500, replace=False)]
     candidates = _candidate_rotations(s_axes, t_axes, t_val)
     best: Registration | None = None
     for k, R0 in enumerate(candidates):
         start = Registration(rotation=R0, translation=t_mean - s0 * R0 @ s_mean, scale=s0)
-        trial = _icp(coarse, V, F, normals, start, scale, iterations=12, point_to_plane=not scale)
+        trial = _icp(coarse, closest, normals, start, scale, iterations=12, point_to_plane=not scale)
         # judge by the mean distance of all points: it sees misfits at the boundary too
-        score = float(point_distances(trial.apply(coarse), V, F).mean())
+        score = float(np.sqrt(closest(trial.apply(coarse))[0]).mean())
         if best is None or score < best_score:
             best, best_score = trial, score
         report(0.5 * (k + 1) / len(candidates), f"start {k + 1}/{len(candidates)}")
     if scale:  # settle the scale point-to-point first, then refine point-to-plane
-        best = _icp(P, V, F, normals, best, True, iterations=iterations, point_to_plane=False)
-    final = _icp(P, V, F, normals, best, scale, iterations=iterations)
+        best = _icp(P, closest, normals, best, True, iterations=iterations, point_to_plane=False)
+    final = _icp(P, closest, normals, best, scale, iterations=iterations)
     report(1.0, f"ICP rms {final.rms_mm:.3f} mm")
     return final
 
