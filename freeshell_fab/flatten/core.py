@@ -118,7 +118,7 @@ def cut_beyond_rate(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrin
 
 def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, collisions: np.ndarray,
            shrink_rate: float, iteration: int, solver_iterations: int, margin: float = 0.005,
-           rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
+           rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Final rounds on rigid tile poses (congruence stays exact). Each round cuts the linkages
     beyond the rate (:func:`cut_beyond_rate`), then, if some retained linkage is still outside
     [0, rate] or some tiles overlap, solves the contraction terms at full weight plus E_window
