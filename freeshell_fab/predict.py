@@ -184,7 +184,8 @@ def _flat_frames(layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     target centroid c (m, 3), flat centroid (m, 3) (z = 0, the mid-plane), with
     flat = Q (p - c) + flat centroid. Raises LayoutError for mirrored tiles."""
     V, F, X = layout.vertex_array(), layout.face_array(), layout.tile_array()
-    signed = 0.5 * np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
+    a, b = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]
+    signed = 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
     flipped = signed < 0
     if flipped.any() and not flipped.all():
         raise LayoutError(f"layout: tile {int(np.argmax(flipped != flipped[0]))} is mirrored relative to tile 0 (tiles must share one orientation)")

@@ -1,0 +1,214 @@
+"""Folding prediction: valid layouts predict their target, weak materials leave linkages open,
+the shrink rule, the folded STL and every user-facing error."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from freeshell_fab.errors import LayoutError, MeshError
+from freeshell_fab.layout import Layout, Linkage, TargetMesh, save_layout
+from freeshell_fab.predict import _build_terms, _Residuals, predict_layout, save_folded
+from freeshell_fab.profiles import resolve_profile
+
+
+@pytest.fixture(scope="module")
+def pla():
+    return resolve_profile("x1-pla")
+
+
+@pytest.fixture(scope="module")
+def polyterra():
+    return resolve_profile("x1-polyterra")
+
+
+# ----------------------------------------------------------------------------- test layouts
+
+
+def interior_edges(F: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """(f, g, i, j) for every edge (i, j) shared by faces f and g."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    owner = np.tile(np.arange(len(F)), 3)
+    key = np.sort(e, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, owner = key[order], owner[order]
+    same = np.flatnonzero(np.all(key[1:] == key[:-1], axis=1))
+    return [(int(owner[k]), int(owner[k + 1]), int(key[k, 0]), int(key[k, 1])) for k in same]
+
+
+def spread_layout(V: np.ndarray, F: np.ndarray, UV: np.ndarray, lam: float) -> Layout:
+    """Tiles at their unrolled positions UV, moved apart by scaling their centroids by lam about the
+    origin (the tiles keep their size): every connector then needs a shrink of 1 - 1 / lam."""
+    X = UV[F]
+    c = X.mean(axis=1, keepdims=True)
+    links = [Linkage(faces=(f, g), vertices=(i, j)) for f, g, i, j in interior_edges(F)]
+    return Layout(target=TargetMesh(vertices=V.tolist(), faces=F.tolist()), tiles=(X - c + lam * c).tolist(), linkages=links)
+
+
+def cylinder_strip(lam: float, radius: float = 60.0, columns: int = 6, rows: int = 3, edge: float = 12.0) -> Layout:
+    """A polyhedral cylinder strip (exactly developable: its columns are flat rectangles of
+    chord width), unrolled exactly and spread by lam."""
+    theta = np.arange(columns + 1) * edge / radius
+    chord = 2 * radius * np.sin(edge / radius / 2)
+    T, Y = np.meshgrid(np.arange(columns + 1), np.arange(rows + 1) * edge, indexing="ij")
+    V = np.stack([radius * np.sin(theta[T.ravel()]), Y.ravel(), radius * np.cos(theta[T.ravel()])], 1)
+    UV = np.stack([chord * T.ravel(), Y.ravel()], 1)
+    UV -= UV.mean(axis=0)
+    idx = np.arange((columns + 1) * (rows + 1)).reshape(columns + 1, rows + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    F = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    X = UV[F]
+    a, b = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]
+    clockwise = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] < 0
+    F[clockwise] = F[clockwise][:, ::-1]
+    return spread_layout(V, F, UV, lam)
+
+
+@pytest.fixture(scope="module")
+def cap_layout():
+    """A sphere cap (radius 40 mm, ~100 faces) flattened by the flattening stage for PLA."""
+    from freeshell_fab.flatten import flatten
+
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=40.0)
+    cap = trimesh.Trimesh(mesh.vertices, mesh.faces[mesh.triangles_center[:, 2] > 15.0])
+    cap.remove_unreferenced_vertices()
+    return flatten(np.asarray(cap.vertices), np.asarray(cap.faces, dtype=np.int64), shrink_rate=0.14, cutting_rate=0.1)
+
+
+# ------------------------------------------------------------------------------- the model
+
+
+def test_needed_shrink_is_the_spread(pla):
+    for lam in (1.1, 1.2):
+        layout = cylinder_strip(lam)
+        _, needed, _ = _build_terms(layout, 0.14, pla.process)
+        assert np.allclose(needed, 1 - 1 / lam, atol=2e-3)
+
+
+def test_jacobian_matches_finite_differences(pla):
+    layout = cylinder_strip(1.25)
+    layout.linkages[3].retained = False  # an interlock tie too
+    terms, _, _ = _build_terms(layout, 0.14, pla.process)
+    V, F = layout.vertex_array(), layout.face_array()
+    residuals = _Residuals(terms, V[F].mean(axis=1))
+    x = np.random.default_rng(0).normal(scale=0.3, size=6 * len(F))
+    J = residuals.jacobian(x).toarray()
+    h = 1e-6
+    numeric = np.stack([(residuals.residuals(x + h * e) - residuals.residuals(x - h * e)) / (2 * h) for e in np.eye(len(x))], 1)
+    assert np.abs(J - numeric).max() < 1e-5 * np.abs(numeric).max()
+
+
+def test_a_valid_layout_folds_into_its_target(pla):
+    prediction = predict_layout(cylinder_strip(1.1), pla)
+    metrics = prediction.metrics
+    assert metrics.converged and metrics.open == 0 and prediction.open_linkages == []
+    assert metrics.closed == metrics.retained == 45
+    assert metrics.max_mm < 0.1
+    assert prediction.errors_mm.shape == (36, 3)
+
+
+def test_a_flattened_cap_folds_into_its_target(pla, cap_layout):
+    prediction = predict_layout(cap_layout, pla)
+    assert prediction.metrics.open == 0
+    assert prediction.metrics.max_mm < 0.1
+    # the folded corners are the target's corners
+    V, F = cap_layout.vertex_array(), cap_layout.face_array()
+    assert np.abs(prediction.corners_mm - V[F]).max() < 0.1
+
+
+def test_a_weak_material_leaves_linkages_open(polyterra, pla):
+    layout = cylinder_strip(1.1)  # needs 0.091; PolyTerra shrinks 0.04 at 75 C
+    prediction = predict_layout(layout, polyterra)
+    assert prediction.metrics.shrink_rate == pytest.approx(0.04)
+    assert prediction.metrics.open == 45 and prediction.metrics.closed == 0
+    for item in prediction.open_linkages:
+        assert item.needed_shrink == pytest.approx(1 - 1 / 1.1, abs=2e-3)
+        assert item.gap_mm > 0.2  # (0.091 - 0.04) x a ~6 mm connector
+        assert item.simulated_gap_mm > 0.05
+    # the open gaps push the tiles off the target, far more than a closing layout's error
+    assert prediction.metrics.max_mm > 0.3
+
+
+def test_only_the_connectors_too_weak_stay_open(pla, cap_layout):
+    _, needed, _ = _build_terms(cap_layout, 0.14, pla.process)
+    rate = float(np.nanmedian(needed))
+    prediction = predict_layout(cap_layout, pla, shrink_rate=rate, max_iterations=30)
+    expected = sorted(int(l) for l in np.flatnonzero(needed > rate + 1e-12))
+    assert 0 < len(expected) < int(np.sum(~np.isnan(needed)))
+    assert [item.linkage for item in prediction.open_linkages] == expected
+
+
+def test_shear_beyond_the_slot_clearance_shows_in_the_prediction(pla):
+    # slide one column of tiles along the strip's straight edges: the connectors across them run
+    # slanted, and once the slant is larger than the slots allow, the closed tiles are pulled askew
+    def sheared(shift_mm: float) -> Layout:
+        layout = cylinder_strip(1.1)
+        X = layout.tile_array()
+        X[X[:, :, 0].mean(axis=1) > 0, :, 1] += shift_mm
+        return layout.model_copy(update={"tiles": X.tolist()})
+
+    small = predict_layout(sheared(0.3), pla).metrics
+    large = predict_layout(sheared(3.0), pla).metrics
+    assert small.max_mm < 0.1
+    assert large.max_mm > 0.3
+
+
+def test_a_mirrored_tile_is_refused(pla):
+    layout = cylinder_strip(1.1)
+    X = layout.tile_array()
+    X[5] = X[5] * np.array([-1.0, 1.0]) + 2 * X[5, :, 0].mean() * np.array([1.0, 0.0])
+    with pytest.raises(LayoutError, match="tile 5 is mirrored"):
+        predict_layout(layout.model_copy(update={"tiles": X.tolist()}), pla)
+
+
+def test_save_folded_writes_the_predicted_tiles(tmp_path, pla):
+    prediction = predict_layout(cylinder_strip(1.1), pla)
+    save_folded(prediction, tmp_path / "folded.stl")
+    mesh = trimesh.load(tmp_path / "folded.stl", process=False)
+    assert len(mesh.faces) == 36
+    assert np.allclose(np.sort(mesh.vertices, axis=0), np.sort(prediction.corners_mm.reshape(-1, 3), axis=0), atol=1e-4)
+    with pytest.raises(MeshError, match="folded.xyz"):
+        save_folded(prediction, tmp_path / "folded.xyz")
+
+
+# ------------------------------------------------------------------------------------ the CLI
+
+
+def one_line_error(result, *needles):
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def test_cli_predict_json_and_folded_stl(cli, tmp_path):
+    path = tmp_path / "layout.json"
+    save_layout(cylinder_strip(1.1), path)
+    out = tmp_path / "folded.stl"
+    result = cli("predict", path, "--profile", "x1-polyterra", "-o", out, "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["open"] == len(summary["open_linkages"]) == 45
+    assert summary["max_mm"] > summary["mean_mm"] > 0
+    assert {"linkage", "faces", "needed_shrink", "gap_mm"} <= set(summary["open_linkages"][0])
+    assert len(trimesh.load(out, process=False).faces) == 36
+    table = cli("predict", path)
+    assert table.exit_code == 0 and "closed" in table.stdout and "open linkages" not in table.stdout
+
+
+def test_cli_predict_errors(cli, tmp_path):
+    path = tmp_path / "layout.json"
+    save_layout(cylinder_strip(1.1), path)
+    one_line_error(cli("predict", tmp_path / "none.json"), "none.json", "no such file")
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "something-else"}')
+    one_line_error(cli("predict", bad), "bad.json", "format")
+    one_line_error(cli("predict", path, "-o", tmp_path / "folded.gcode"), "folded.gcode")
+    one_line_error(cli("predict", path, "--shrink", "1.5"), "--shrink")
+    one_line_error(cli("predict", path, "--profile", "no-such-preset"), "no-such-preset")
+    one_line_error(cli("predict", path, "--temperature", "95"), "95")
