@@ -215,7 +215,7 @@ class _Session:
                 return
             if reply.line is not None:
                 self.confirmed = max(self.confirmed, reply.line)
-            n = self.flow.ok(reply)
+            n = self.flow.ok(reply, after_resend)
             if n is not None and n > self.acked:
                 self.acked = n
             self.timeouts_in_row = 0

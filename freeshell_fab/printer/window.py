@@ -44,8 +44,9 @@ class PingPong:
         """Line ``n`` went out."""
         self.pending.append(n)
 
-    def ok(self, reply: Reply) -> int | None:
-        """An ``ok`` arrived: the line it acknowledges (the oldest pending), or None if none was."""
+    def ok(self, reply: Reply, after_resend: bool = False) -> int | None:
+        """An ``ok`` arrived (``after_resend``: right after a ``Resend:`` line): the line it
+        acknowledges (the oldest pending), or None if none was."""
         return self.pending.popleft() if self.pending else None
 
     def discard_from(self, n: int) -> None:
@@ -64,32 +65,34 @@ class PingPong:
 class AdvancedWindow(PingPong):
     """Several lines in flight, paced by ADVANCED_OK snapshots.
 
-    Outstanding work is ``(lines sent after the snapshot's N) + (commands queued in the printer)``
-    where the queued count is ``capacity - B`` and ``capacity`` the largest ``B`` seen. Marlin
-    counts the command it is acknowledging as still queued, so it reports ``BUFSIZE - 1`` when
-    idle and frees that slot right after the ``ok``: ``capacity + 1`` lines fit in its queue.
-    A line may go out while the outstanding work is below ``limit`` (default ``capacity + 1``:
-    the printer's queue can never overflow)."""
+    Marlin prints ``B = BUFSIZE - queue length``. After a command, the queue length still counts
+    that command, so ``B`` is at most ``BUFSIZE - 1``; after a resend request it can be
+    ``BUFSIZE``. Hence ``bufsize`` is learnt as the larger of (normal B + 1) and (resend B), and
+    the commands still waiting in the printer are ``bufsize - B - 1`` (``bufsize - B`` after a
+    resend). Outstanding work is those plus the lines sent after the snapshot's ``N``; a line
+    may go out while it is below ``limit`` (default ``bufsize - 1``: the queue never overflows,
+    whatever command is executing)."""
 
     def __init__(self, limit: int | None = None) -> None:
         super().__init__()
         self.limit = limit
-        self.capacity = 0
+        self.bufsize = 0
         self.device_line: int | None = None
         self.queued = 0
 
     def can_send(self, sent_upto: int) -> bool:
-        if self.device_line is None or self.capacity == 0:
+        if self.device_line is None or self.bufsize < 2:
             return not self.pending
         outstanding = max(sent_upto - self.device_line, 0) + self.queued
-        return outstanding < (self.limit or self.capacity + 1)
+        return outstanding < (self.limit or self.bufsize - 1)
 
-    def ok(self, reply: Reply) -> int | None:
+    def ok(self, reply: Reply, after_resend: bool = False) -> int | None:
         if reply.buffer_free is None:
             return super().ok(reply)
-        self.capacity = max(self.capacity, reply.buffer_free)
+        executing = 0 if after_resend else 1
+        self.bufsize = max(self.bufsize, reply.buffer_free + executing)
         self.device_line = reply.line
-        self.queued = self.capacity - reply.buffer_free
+        self.queued = max(self.bufsize - reply.buffer_free - executing, 0)
         done = self.clear_before(reply.line - self.queued + 1)
         return done[-1] if done else None
 
