@@ -58,7 +58,7 @@ def align(
     cutting_rate: float,
     solve: Solver,
     tolerance: float = 0.05,
-    max_rounds: int = 10,
+    max_rounds: int = 3,
     rigid: bool = True,
     cut: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:

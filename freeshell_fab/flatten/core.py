@@ -1,13 +1,15 @@
 """Discrete flattening (paper section 5, Algorithm 1): a curved mesh to rigid 2D tiles.
 
-Pipeline: initial map (harmonic + ARAP) -> split into tiles -> alignment (magnify, weld,
-auto-cut) -> contraction with dynamic weights and auto-cutting (L-BFGS-B) -> rigid snap ->
-local refinement (two-step scaling) -> cut the linkages whose connector would need more than the
-material's rate (never disconnecting the plate) -> metrics.
+Pipeline: initial map (harmonic + ARAP) -> split into tiles -> alignment (magnify by m, weld)
+-> contraction with the dynamic weights and auto-cutting (scipy L-BFGS-B) -> rigid snap ->
+local refinement (two-step scaling) -> polish on rigid tile poses (shrink window, collisions),
+cutting the linkages whose connector would need more than the material's rate (never
+disconnecting the plate) -> metrics.
 
 Gaps are designed from a design rate below the material's rate (``design_fraction`` x rate,
 0.8 by default): a linkage at its target gap then needs 0.8 r in chord form, which leaves room
-for the spread of gaps a non-developable surface forces on the layout.
+for the spread of gaps a non-developable surface forces on the layout. The tolerance eps_tor
+of eq. 6 is per linkage: the gap at which the linkage would need the full rate.
 
 Example
 -------
@@ -156,7 +158,6 @@ def flatten(
     *,
     tile_thickness_mm: float = 2.4,
     design_fraction: float = 0.8,
-    tolerance: float = 0.05,
     max_iterations: int = 8,
     solver_iterations: int = 120,
     rigid: bool = False,
@@ -167,10 +168,11 @@ def flatten(
     ``shrink_rate`` the material's connector shrink at the bath temperature (0..1);
     ``cutting_rate`` c of eq. 6; ``target_gap_mm`` a uniform gap (mm; default: per linkage from
     ``design_fraction x shrink_rate``); ``tile_thickness_mm`` t for the bevel bound
-    t tan(phi/2) + clearance; ``tolerance`` eps_tor; ``max_iterations`` outer iterations;
-    ``rigid`` optimise rigid tile poses instead of the paper's free corners with E_rigid
-    (default; then a rigid snap makes every tile exactly congruent, measured to leave as few
-    overlaps as the rigid poses on the test shapes, at less cost).
+    t tan(phi/2) + clearance; ``max_iterations`` outer iterations; ``solver_iterations``
+    L-BFGS-B iterations per solve; ``rigid`` optimise rigid tile poses in the alignment and
+    contraction too (default False: the paper's free corners held by E_rigid, then a rigid snap;
+    measured fewer overlaps on the test caps, e.g. 0 against 3 on a 150-face hemisphere). The
+    final polish always uses rigid poses, so tiles are congruent to ~1e-13 mm either way.
     Output: a :class:`Layout` with params and metrics (see :func:`layout_metrics`), its
     ``seconds`` the wall time of this call. Retained linkages needing a shrink outside
     [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
@@ -185,11 +187,11 @@ def flatten(
     # L-BFGS-B's small vector operations run 6x slower with threaded BLAS on this size of problem
     with threadpool_limits(limits=1, user_api="blas"):
         return _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
-                        design_fraction, tolerance, max_iterations, solver_iterations, rigid)
+                        design_fraction, max_iterations, solver_iterations, rigid)
 
 
 def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
-             design_fraction, tolerance, max_iterations, solver_iterations, rigid) -> Layout:
+             design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
     report = progress or no_progress
     start = time.perf_counter()
     V = np.asarray(V, dtype=float)
@@ -212,7 +214,8 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     centre = UV.mean(axis=0)
     X = split_tiles(centre + (UV - centre) * mag, F)
     retained = np.ones(graph.n_links, dtype=bool)
-    X, retained = align(X, graph, d, retained, cutting_rate, solve, float(limit_mm.mean()) / d - 1.0, rigid=rigid)
+    tolerance = float(limit_mm.mean()) / d - 1.0
+    X, retained = align(X, graph, d, retained, cutting_rate, solve, tolerance, rigid=rigid)
     X = contract_start(X, graph)
 
     iterations = 0

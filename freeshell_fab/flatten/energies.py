@@ -13,7 +13,7 @@ All three terms have one form: a sum over corner pairs (a, b) of ``w (|X_a - X_b
 
 Pure distances cannot tell a tile lying beside its neighbour from one lying ON it (a gap of d on
 the wrong side has the same length), and the paper has no term for tiles that only share a
-vertex. Two additions make the layout overlap-free:
+vertex. Two additions keep the layout overlap-free:
 
 - E_cross: each tile's corner opposite the shared edge (its apex) to the two shared-edge corners
   of the neighbour, towards their distance in the pair unfolded flat with the gap between the
@@ -21,6 +21,10 @@ vertex. Two additions make the layout overlap-free:
   shortens one of them. One-sided for cut linkages;
 - E_sep (one-sided, only shorter distances cost): copies of a cut linkage's vertices at least
   its gap apart, and every other pair of corners copying one vertex at least the mean gap.
+
+:class:`CentroidDistance` adds two terms on tile centroids: E_collide (tiles seen overlapping
+kept apart) and E_window (a connector's required shrink held inside [0, rate]), used by the
+final polish.
 
 The variable vector x is the flattened (m, 3, 2) array of tile corners, in mm; corner ``3 f + k``
 is vertex k of tile f. Every function returns (energy, gradient (6 m,)).
