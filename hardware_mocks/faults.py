@@ -36,12 +36,16 @@ class FaultPlan:
 
     ``rate`` is the probability (0..1) that a received numbered line gets one fault, chosen
     uniformly from ``kinds``; ``at`` maps a line number to a fault kind that fires the first time
-    that line is received (so a corrupted line is not corrupted again on its resend).
+    that line is received (so a corrupted line is not corrupted again on its resend), or to
+    several joined by ``+`` that fire on its successive receptions (``"corrupt+drop_line"``: the
+    resend of the corrupted line is lost too).
     """
 
     def __init__(self, rate: float = 0.0, kinds: tuple[str, ...] = RECOVERABLE, seed: int = 0,
                  at: dict[int, str] | None = None) -> None:
-        unknown = [k for k in (*kinds, *(at or {}).values()) if k not in KINDS]
+        # "+" joins kinds ("corrupt+drop_line"); a URL query decodes it to a space.
+        self.at = {line: kind.replace(" ", "+").split("+") for line, kind in (at or {}).items()}
+        unknown = [k for k in (*kinds, *(k for ks in self.at.values() for k in ks)) if k not in KINDS]
         if unknown:
             raise ValueError(f"unknown fault kind {unknown[0]!r} (known: {', '.join(KINDS)})")
         if not 0.0 <= rate <= 1.0:
@@ -50,13 +54,15 @@ class FaultPlan:
             raise ValueError("a fault rate needs at least one fault kind")
         self.rate = rate
         self.kinds = tuple(kinds)
-        self.at = dict(at or {})
         self.rng = random.Random(seed)
         self.counts = {k: 0 for k in KINDS}
 
     def fault_for(self, line_number: int) -> str | None:
         """The fault to apply to this reception of numbered line ``line_number``, or ``None``."""
-        kind = self.at.pop(line_number, None)
+        planned = self.at.get(line_number)
+        kind = planned.pop(0) if planned else None
+        if planned == []:
+            del self.at[line_number]
         if kind is None and self.rate and self.rng.random() < self.rate:
             kind = self.kinds[self.rng.randrange(len(self.kinds))]
         if kind is not None:

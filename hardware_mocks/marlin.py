@@ -23,7 +23,7 @@ Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ``bed=256x256x256``     soft-endstop volume in mm
 ``caps=AUTOREPORT_TEMP:0,EMERGENCY_PARSER:1``   M115 capability overrides
 ``faults=0.02&kinds=corrupt,drop_ok&seed=3``   rate faults (see :mod:`hardware_mocks.faults`)
-``fault_at=5000:reset,7000:corrupt``           faults by line number
+``fault_at=5000:reset,7000:corrupt+drop_line`` faults by line number (``+``: on its next receptions)
 ``silent=8``            how long a ``silent`` fault lasts, s
 ``name=printer1``       register the device so :func:`device_for` finds it after the port closed
 
@@ -45,7 +45,7 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from urllib.parse import parse_qsl, urlsplit
 
-from hardware_mocks.faults import KINDS, RECOVERABLE, FaultPlan
+from hardware_mocks.faults import RECOVERABLE, FaultPlan
 
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "

@@ -216,17 +216,32 @@ def test_cancel_runs_the_safe_end_sequence_and_names_the_resume_line():
     assert caught.value.report.stopped_at_line == int(load_job(lines).file_lines[len(done)])
 
 
-def test_ctrl_c_cancels_and_a_second_one_stops():
-    lines = make_job(3000)
-    port = port_for()
-
-    def interrupt(status):
-        if status.lines_done > 100:
+def interrupt_after(lines_done: int):
+    def on_status(status):
+        if status.lines_done > lines_done:
             raise KeyboardInterrupt
 
-    with pytest.raises(PrinterError, match=r"job interrupted \(Ctrl-C\)"):
-        stream_gcode(lines, port, progress=interrupt)
-    assert [t for n, t in device_for(port).journal][-1] == "M84"
+    return on_status
+
+
+def test_ctrl_c_cancels():
+    port = port_for()
+    with pytest.raises(PrinterError, match=r"job interrupted \(Ctrl-C\) at line \d+"):
+        stream_gcode(make_job(3000), port, progress=interrupt_after(100))
+    assert [t for n, t in device_for(port).journal][-1] == "M84" and not device_for(port).halted
+
+
+def test_a_second_ctrl_c_during_the_cancel_sends_m112(monkeypatch):
+    from freeshell_fab.printer import stream
+
+    def impatient(self, text):
+        raise KeyboardInterrupt  # the user presses Ctrl-C again while the end sequence runs
+
+    monkeypatch.setattr(stream._Session, "_command", impatient)
+    port = port_for()
+    with pytest.raises(PrinterError, match="emergency stop: M112 sent"):
+        stream_gcode(make_job(3000), port, progress=interrupt_after(100))
+    assert device_for(port).halted
 
 
 def test_emergency_stop_sends_m112():
@@ -300,3 +315,19 @@ def test_send_errors_are_one_line(cli, tmp_path, args, code, message):
     lines = result.stderr.strip().splitlines()
     assert lines[-1].startswith(message.format(tmp=tmp_path)), result.stderr
     assert "Traceback" not in result.output
+
+
+def test_timeout_during_a_resend_resends_the_right_line():
+    # Line 10 is corrupted, then its resend is lost on the wire: the ping-pong host times out,
+    # and its probe (not a blind resend of some line) finds out that 10 is still missing.
+    lines = make_job(40)
+    port = port_for("fault_at=10:corrupt+drop_line")
+    report = stream_gcode(lines, port)
+    assert executed(port) == load_job(lines).commands
+    assert report.resends == 2 and report.timeouts == 1
+
+
+def test_endless_resend_loop_aborts_with_the_line():
+    port = port_for("fault_at=12:" + "+".join(["corrupt"] * 40))
+    with pytest.raises(PrinterError, match=r"resend loop: the printer asked for line N12 26 times in a row at line \d+"):
+        stream_gcode(make_job(40), port)
