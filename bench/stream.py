@@ -29,6 +29,7 @@ def make_job(n: int) -> list[str]:
 
 
 def main() -> None:
+    """Measure both flow-control modes on the same job and print lines/s against the limit."""
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 20000
     latency = float(sys.argv[2]) if len(sys.argv) > 2 else 0.001
     job = load_job(make_job(n))

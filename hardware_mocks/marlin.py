@@ -13,7 +13,8 @@ as a real pseudo-terminal: ``python -m hardware_mocks.marlin --pty`` prints the 
 Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ---------------------------------------------------------
 ``advanced_ok=1``       ``ok N<last line> P<planner free> B<queue free>`` (ADVANCED_OK)
-``style=1.1|2.0``       Marlin 1.1 sends ``ok`` after ``Resend:``; 2.0.x builds send none
+``style=1.1|2.0``       Marlin 1.1 sends ``ok`` after ``Resend:`` and refuses a checksum without a
+                        line number; 2.0.x builds send no such ``ok`` and run that line as is
 ``drop_duplicate=1``    a repeat of the last accepted line is dropped silently
 ``bufsize=4``, ``planner=16``, ``rx=128``   queue slots, planner blocks, RX buffer bytes
 ``start=0``             no ``start`` banner on connect (a board without auto-reset)
@@ -178,11 +179,13 @@ class _Heater:
         return goal, (self.rate if goal > self.temp0 else self.cooling)
 
     def temp(self, t: float) -> float:
+        """Temperature in C at simulated time ``t`` (s)."""
         goal, rate = self._goal()
         step = rate * max(t - self.t0, 0.0)
         return goal if abs(goal - self.temp0) <= step else self.temp0 + math.copysign(step, goal - self.temp0)
 
     def set_target(self, t: float, target: float) -> None:
+        """New target in C from time ``t`` on (0: heater off, cools toward ambient)."""
         self.temp0, self.t0, self.target = self.temp(t), t, max(target, 0.0)
 
     def reached_at(self, t: float, both_ways: bool) -> float:
@@ -490,6 +493,7 @@ class MarlinDevice:
             self._emit("ok")
 
     def caps_on(self, cap: str) -> bool:
+        """Is capability ``cap`` (an M115 ``Cap:`` name) enabled in this firmware?"""
         return bool(self.config.caps.get(cap, 0))
 
     def _emergency(self, chunk: bytes) -> None:

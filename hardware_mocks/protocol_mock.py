@@ -60,6 +60,7 @@ class Serial(SerialBase):
 
     @property
     def in_waiting(self) -> int:
+        """Bytes of replies readable now."""
         return self._device().waiting()
 
     def read(self, size: int = 1) -> bytes:

@@ -34,6 +34,7 @@ def _format_temps(temps: dict) -> str:
 
 
 def register(app: typer.Typer) -> None:
+    """Add the ``send`` command to the app."""
     @app.command("send")
     def send(
         file: Annotated[Path, typer.Argument(metavar="FILE.gcode", help="The G-code file to print.")],
@@ -69,6 +70,7 @@ def register(app: typer.Typer) -> None:
         task = bar.add_task("send", total=100.0, lines="", layer="", eta="--:--", temps="")
 
         def show(status) -> None:
+            """Draw one StreamStatus."""
             if not bar.live.is_started:
                 bar.start()  # only once the printer answered: a failed open prints just the error
             layer = f"layer {status.layer}/{status.layers}" if status.layers else ""

@@ -85,6 +85,7 @@ class GcodeJob:
 
     @property
     def layer_count(self) -> int:
+        """Number of layers (the highest layer index)."""
         return int(self.layers.max()) if len(self.layers) else 0
 
     def index_of_file_line(self, file_line: int) -> int:

@@ -90,6 +90,7 @@ class StreamStatus:
 
     @property
     def percent(self) -> float:
+        """Lines done as a percentage of the job (0..100)."""
         return 100.0 * self.lines_done / self.lines_total if self.lines_total else 100.0
 
 
@@ -104,21 +105,26 @@ class StreamControl:
 
     @property
     def pending(self) -> bool:
+        """Is any request waiting for the streamer?"""
         return self.pause_requested or self.cancel_requested or self.stop_requested
 
     def pause(self) -> None:
+        """Finish the lines in flight, save the position (M400, M114) and park the head 5 mm up."""
         with self._lock:
             self.pause_requested, self.resume_requested = True, False
 
     def resume(self) -> None:
+        """Return to the saved position and modes, then go on with the job."""
         with self._lock:
             self.resume_requested = True
 
     def cancel(self) -> None:
+        """Stop sending, let the printer finish what it has, run the safe end sequence."""
         with self._lock:
             self.cancel_requested = True
 
     def emergency_stop(self) -> None:
+        """Send M112 at once: the printer halts and must be reset."""
         with self._lock:
             self.stop_requested = True
 
@@ -297,7 +303,6 @@ class _Session:
         self._write(data)
         self.flow.sent(n)
         self.next = n + 1
-        self.report.lines_sent += 1
         if n > self.sent_max:
             self.sent_max = n
             self.framed.pop(n - self.tracker.history, None)
@@ -419,6 +424,7 @@ class _Session:
         return self._collect_until_ok() or []
 
     def run(self) -> None:
+        """The whole job: handshake, stream every line, confirm the end."""
         self.handshake()
         self.state = "printing"
         self.t_start = self.clock()
@@ -608,6 +614,7 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
         report.seconds = link.clock() - session.t_start
         report.temperatures = session.temps
         report.lines_acked = session.acked - first + 1
+        report.lines_sent = session.sent_max - first + 1
         if failure is None:
             report.completed = True
     if failure is not None:

@@ -34,6 +34,7 @@ class PingPong:
 
     @property
     def in_flight(self) -> int:
+        """Numbered lines sent and not yet known to be acknowledged."""
         return len(self.pending)
 
     def can_send(self, sent_upto: int) -> bool:
@@ -81,12 +82,14 @@ class AdvancedWindow(PingPong):
         self.queued = 0
 
     def can_send(self, sent_upto: int) -> bool:
+        """May the next line go out? One at a time until the first snapshot arrived."""
         if self.device_line is None or self.bufsize < 2:
             return not self.pending
         outstanding = max(sent_upto - self.device_line, 0) + self.queued
         return outstanding < (self.limit or self.bufsize - 1)
 
     def ok(self, reply: Reply, after_resend: bool = False) -> int | None:
+        """Take the snapshot of an ADVANCED_OK reply; returns the newest line it acknowledges."""
         if reply.buffer_free is None:
             return super().ok(reply)
         executing = 0 if after_resend else 1
@@ -97,6 +100,7 @@ class AdvancedWindow(PingPong):
         return done[-1] if done else None
 
     def discard_from(self, n: int) -> None:
+        """Lines ``>= n`` will be sent anew: they are not in the printer, whatever N said."""
         super().discard_from(n)
         if self.device_line is not None and self.device_line >= n:
             self.device_line = n - 1
