@@ -9,17 +9,18 @@ Model (all lengths mm)
 * A retained linkage's connector is a strip of width w and thickness h (the process profile's
   ``connector_width_mm``, ``connector_thickness_mm``) from the centroid of tile f to the centroid of
   tile g, at mid-thickness, modelled by four fibres at the corners of its cross-section (+-w/2
-  across, +-h/2 up). Flat, each fibre is straight; heated, its length shrinks by the material's
-  rate at the bath temperature. Inside a tile a fibre runs in its slot from the anchor to where it
-  leaves the bevelled side face (a rigid, body-fixed path), so only the span across the gap can
-  change: each fibre is a spring between two body-fixed exit points with rest span
-  ``flat span - rate * flat length``.
+  across, +-h/2 up). Flat, each fibre is straight and b = |c_f - c_g| long; heated, its rest
+  length becomes b (1 - rate), with rate the material's shrink rate at the bath temperature.
+  Inside a tile a fibre runs straight from its anchor to where it leaves the bevelled side face;
+  the slot lets it pivot sideways by ``slot_clearance_mm``, so the exit point on the shared edge
+  is where both slots allow and the path is shortest (where the windows of the two tiles do not
+  overlap, a shear beyond two clearances, the exits stay apart). The tiles are rigid, so each
+  fibre is a spring between two body-fixed exit points with rest span
+  ``b (1 - rate) - (its lengths inside the two tiles)``:
   - rest span > 0 (the connector cannot shrink enough): a two-sided spring that holds that gap;
   - rest span <= 0 (strong enough): it pulls the exit points together, modelled as a zero-length
     spring (once contacts stop the tiles, the quasi-static shape does not depend on how hard it
-    pulls). The strip can shift sideways in its slots by ``slot_clearance_mm`` on each side, so
-    a flat layout's shear (exit points of the two tiles apart along the edge) only matters beyond
-    two clearances.
+    pulls).
 * Neighbouring side faces do not interpenetrate: six points of each side face (its ends and middle,
   at the top and bottom surface) are kept on the outer side of the neighbour's bevel plane by a
   stiff one-sided penalty (``CONTACT_STIFFNESS``). Tiles that share only a vertex do not collide.
@@ -36,9 +37,9 @@ so those runs may end at the iteration cap (``metrics.converged`` says so) while
 distances have long settled. Not modelled: gravity, friction, elastic bending of the tiles.
 
 A linkage *closes* when its connector can shrink enough: ``rate >= needed``, with the needed
-shrink ``(flat span - target span) / flat length`` (mean over its fibres; ~ the paper's gap rate
-a / b, a little below the flattener's conservative chord figure). An open linkage stays open by
-the remaining length ``(needed - rate) * b``. The prediction is compared with the target by the
+shrink ``1 - (the fibre's path at the target) / b`` (mean over its four fibres: the folded-strip
+length of the notes, at or a little below the flattener's conservative chord figure). An open
+linkage stays open by the remaining length ``(needed - rate) * b``. The prediction is compared with the target by the
 distance of every tile corner to its target position after the best rigid alignment.
 
 Example
@@ -213,6 +214,10 @@ def _build_terms(layout: Layout, rate: float, process: ProcessProfile) -> tuple[
     def to_flat(tile: np.ndarray, p: np.ndarray) -> np.ndarray:
         return np.einsum("lij,lj->li", Q[tile], p - c[tile]) + flat_c[tile]
 
+    def to_target(tile: np.ndarray, xy: np.ndarray, z: float) -> np.ndarray:
+        flat = np.concatenate([xy, np.full((len(xy), 1), z)], axis=1)
+        return np.einsum("lji,lj->li", Q[tile], flat - flat_c[tile]) + c[tile]
+
     def crossing(tile: np.ndarray, anchor: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Edge parameter t (from vertex i to j) where the flat line anchor + s u crosses the
         tile's copy of the edge: anchor + s u = A + t (B - A)."""
@@ -227,27 +232,33 @@ def _build_terms(layout: Layout, rate: float, process: ProcessProfile) -> tuple[
     v = np.stack([-u[:, 1], u[:, 0]], axis=1)
     edge = Vj[r] - Vi[r]
     edge_len = np.linalg.norm(edge, axis=1)
+    slack = process.slot_clearance_mm / edge_len  # sideways play of the strip in a slot, in edge parameter
     fibre_t, fibre_p, rest, needed = [], [], [], []
     for o in (-0.5 * process.connector_width_mm, 0.5 * process.connector_width_mm):
         anchors = (flat_c[f[r], :2] + o * v, flat_c[g[r], :2] + o * v)
         # where the straight flat fibre crosses each tile's edge (mid-plane)
         t_f, t_g = (crossing(tile, anchor, u) for tile, anchor in zip((f[r], g[r]), anchors))
-        # the strip can shift sideways in its slots by the slot clearance on each tile, so only a
-        # shear beyond 2 clearances keeps the closed exit points apart along the edge
-        mid, half = (t_f + t_g) / 2, (t_g - t_f) / 2
-        left = np.sign(half) * np.maximum(np.abs(half) - process.slot_clearance_mm / edge_len, 0.0)
-        tie_f, tie_g = Vi[r] + (mid - left)[:, None] * edge, Vi[r] + (mid + left)[:, None] * edge
+        # in its slots the strip can pivot sideways by the slot clearance, so the closed exit point
+        # can lie anywhere both tiles allow; pulled tight, the strip takes the shortest such path.
+        # Windows that do not overlap (a shear beyond two clearances) leave the exits apart.
+        lo, hi = np.maximum(t_f, t_g) - slack, np.minimum(t_f, t_g) + slack
+        a_f, a_g = to_target(f[r], anchors[0], 0.0), to_target(g[r], anchors[1], 0.0)
+        grid = lo[:, None] + np.linspace(0.0, 1.0, 17)[None] * np.maximum(hi - lo, 0.0)[:, None]
+        points = Vi[r, None] + grid[..., None] * edge[:, None]
+        path = np.linalg.norm(points - a_f[:, None], axis=2) + np.linalg.norm(points - a_g[:, None], axis=2)
+        best = grid[np.arange(len(r)), np.argmin(path, axis=1)]
+        toward = np.sign(t_g - t_f)
+        exit_f = np.where(lo <= hi, best, t_f + toward * slack)
+        exit_g = np.where(lo <= hi, best, t_g - toward * slack)
         for z in (-0.5 * process.connector_thickness_mm, 0.5 * process.connector_thickness_mm):
             # a fibre at height z leaves its tile where the bevelled side face is at height z
-            flat_f = to_flat(f[r], Vi[r] + t_f[:, None] * edge + z * beta[r])
-            flat_g = to_flat(g[r], Vi[r] + t_g[:, None] * edge + z * beta[r])
-            span_flat = np.linalg.norm(flat_g - flat_f, axis=1)
-            length = np.linalg.norm(flat_f[:, :2] - anchors[0], axis=1) + span_flat + np.linalg.norm(flat_g[:, :2] - anchors[1], axis=1)
-            P_f, P_g = tie_f + z * beta[r], tie_g + z * beta[r]
+            P_f = Vi[r] + exit_f[:, None] * edge + z * beta[r]
+            P_g = Vi[r] + exit_g[:, None] * edge + z * beta[r]
+            inside = np.linalg.norm(P_f - to_target(f[r], anchors[0], z), axis=1) + np.linalg.norm(P_g - to_target(g[r], anchors[1], z), axis=1)
             fibre_t.append(np.stack([f[r], g[r]], 1))
             fibre_p.append(np.stack([P_f, P_g], 1))
-            rest.append(span_flat - rate * length)
-            needed.append((span_flat - np.linalg.norm(P_f - P_g, axis=1)) / length)
+            rest.append(b * (1 - rate) - inside)  # flat, every fibre is b long
+            needed.append(1 - (inside + np.linalg.norm(P_f - P_g, axis=1)) / b)
 
     # interlocks (cut linkages), snapped shut by hand: their side faces tied together (rest span 0)
     cut = np.flatnonzero(~kept)
@@ -412,7 +423,7 @@ def predict_layout(
     layout: Layout,
     profile: Profile,
     shrink_rate: float | None = None,
-    max_iterations: int = 100,
+    max_iterations: int = 200,
     seed: int = 0,
     progress: ProgressCallback | None = None,
 ) -> Prediction:
