@@ -66,117 +66,6 @@ def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[
     return meshes
 
 
-def run_full_job(name: str, mesh: Path, options: list, out: Path, no_profiles: Path) -> dict:
-    """One whole job on its own named mock printer, in a worker process; returns the CLI result
-    and the numbered commands the printer executed (None if the port was never opened)."""
-    from hardware_mocks.marlin import device_for, forget
-
-    port = f"mock://?name=print-{name}"
-    result = run_cli("print", mesh, *options, "--profile", "mk4-pla", "--profiles-dir", no_profiles,
-                     "--port", port, "--out", out)
-    try:
-        executed = [text for n, text in device_for(port).journal if n is not None and n >= 1]
-    except KeyError:
-        executed = None
-    forget(f"print-{name}")
-    return {"exit_code": result.exit_code, "output": result.output, "stderr": result.stderr, "executed": executed}
-
-
-@pytest.fixture(scope="module")
-def full_jobs(paper_meshes, tmp_path_factory) -> dict:
-    """The five whole jobs, started together on two worker processes (streaming to the simulated
-    printer is CPU-bound; the machine has two cores). Maps name -> (future, job folder)."""
-    import multiprocessing
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=multiprocessing.get_context("spawn"))
-    no_profiles = tmp_path_factory.mktemp("no-user-profiles")  # the workers see only shipped profiles
-    jobs = {}
-    for name in ("face", "mask", "car", "hyperboloid", "hemisphere"):  # largest first: even finish
-        mesh, options = paper_meshes[name]
-        out = tmp_path_factory.mktemp(f"job-{name}")
-        jobs[name] = (pool.submit(run_full_job, name, mesh, [str(o) for o in options], out, no_profiles), out)
-    yield jobs
-    pool.shutdown(cancel_futures=True)
-
-
-@pytest.fixture(params=FULL_JOBS)
-def job(request, full_jobs):
-    """One finished whole job: (name, result dict, job folder)."""
-    future, out = full_jobs[request.param]
-    return request.param, future.result(), out
-
-
-def test_whole_job_succeeds_and_writes_every_file(job):
-    name, result, out = job
-    assert result["exit_code"] == 0, result["output"]
-    for role in JOB_OUTPUTS:
-        assert (out / JOB_FILES[role]).is_file(), f"{name}: {JOB_FILES[role]} missing"
-    assert not (out / JOB_FILES["gcode_3mf"]).exists()
-    assert leftovers(out) == []
-    report = JobReport.model_validate_json((out / "job.json").read_text())
-    assert report.status == "printed"
-    assert [s.name for s in report.stages] == ["mesh", "flatten", "plate", "slice", "send"]
-    assert all(c.passed for c in report.checks) and {c.name for c in report.checks} == {"shrink", "fits_bed", "can_stream"}
-    # the summary names the folder and the report
-    assert str(out) in result["output"] and "report.html" in result["output"]
-
-
-def test_printer_journal_is_the_gcode_once_in_order(job):
-    name, result, out = job
-    assert result["exit_code"] == 0, result["output"]
-    expected = gcode_commands((out / "plate.gcode").read_text())
-    assert result["executed"] == expected, f"{name}: journal differs from plate.gcode"
-
-
-def test_job_meets_the_physical_limits(job):
-    name, result, out = job
-    assert result["exit_code"] == 0, result["output"]
-    from freeshell_fab.layout import load_layout
-    from freeshell_fab.profiles import resolve_profile
-
-    profile = resolve_profile("mk4-pla")
-    layout = load_layout(out / "layout.json")
-    rate = profile.shrink_rate()
-    # every retained connector can close: 0 <= needed shrink <= the material's rate at 75 C
-    assert 0.0 <= layout.metrics["required_shrink_min"] <= layout.metrics["required_shrink_max"] <= rate + 1e-9
-    assert layout.metrics["connected"] and layout.metrics["overlapping_pairs"] == 0
-    report = json.loads((out / "job.json").read_text())
-    plate = next(s for s in report["stages"] if s["name"] == "plate")["metrics"]
-    xmin, ymin, xmax, ymax = plate["bbox_mm"]
-    assert 0 <= xmin < xmax <= profile.printer.bed_x_mm and 0 <= ymin < ymax <= profile.printer.bed_y_mm
-    slicing = next(s for s in report["stages"] if s["name"] == "slice")["metrics"]
-    assert slicing["estimated_seconds"] > 0 and slicing["filament_g"] > 0
-    # the extruded plastic is the plate's solid volume (the slicer's own 5 % contract)
-    assert slicing["extruded_mm3"] == pytest.approx(slicing["solid_volume_mm3"], rel=0.05)
-
-
-def test_report_is_one_self_contained_page_with_every_section(job):
-    name, result, out = job
-    assert result["exit_code"] == 0, result["output"]
-    html = (out / "report.html").read_text()
-    for section in SECTIONS:
-        assert f'id="{section}"' in html, f"{name}: report lacks section {section}"
-    report = JobReport.model_validate_json((out / "job.json").read_text())
-    # the layout picture, and the map of the cut edges when there are any, inlined
-    assert html.count("<svg") == (2 if report.heating.cut_linkages else 1)
-    for external in ("<link", "<script", "src=", "url(http", "@import"):
-        assert external not in html
-    heating = html[html.index('id="heating"'):html.index('id="printer"')]
-    assert f"{report.profile.bath_temperature_c:g} C water" in heating and "1 min" in heating
-    from freeshell_fab.layout import load_layout
-
-    _, _, kept = load_layout(out / "layout.json").linkage_arrays()
-    assert len(report.heating.cut_linkages) == int((~kept).sum())
-    for cut in report.heating.cut_linkages:
-        assert f"tile {cut.tiles[0]} + tile {cut.tiles[1]}" in heating
-    printer = html[html.index('id="printer"'):html.index('id="files"')]
-    assert "completed" in printer and "mock://" in printer
-    slicing = html[html.index('id="slicing"'):html.index('id="checks"')]
-    assert "Estimated print time" in slicing and "Filament weight" in slicing
-
-
 # --- one small mesh for the other paths through the job ------------------------------------------
 
 
@@ -384,3 +273,123 @@ def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(
     assert before + rest == gcode_commands("\n".join(lines))  # ... and together nothing is lost or repeated
     forget("cut")
     forget("resumed")
+
+
+# --- the whole job on the paper's models and the face scan (started first, checked last) -----
+
+
+def run_full_job(name: str, mesh: Path, options: list, out: Path, no_profiles: Path) -> dict:
+    """One whole job on its own named mock printer, in a worker process; returns the CLI result
+    and the numbered commands the printer executed (None if the port was never opened)."""
+    from hardware_mocks.marlin import device_for, forget
+
+    port = f"mock://?name=print-{name}"
+    result = run_cli("print", mesh, *options, "--profile", "mk4-pla", "--profiles-dir", no_profiles,
+                     "--port", port, "--out", out)
+    try:
+        executed = [text for n, text in device_for(port).journal if n is not None and n >= 1]
+    except KeyError:
+        executed = None
+    forget(f"print-{name}")
+    return {"exit_code": result.exit_code, "output": result.output, "stderr": result.stderr, "executed": executed}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def full_jobs(request, tmp_path_factory) -> dict:
+    """The five whole jobs, started at the module's first test on two worker processes, so the
+    quick tests above run while the workers stream (streaming to the simulated printer is
+    CPU-bound). Started only when a selected test needs them. Maps name -> (future, job folder)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    if not any("job" in getattr(item, "fixturenames", ()) for item in request.session.items):
+        yield {}
+        return
+    paper_meshes = request.getfixturevalue("paper_meshes")
+
+    pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=multiprocessing.get_context("spawn"))
+    no_profiles = tmp_path_factory.mktemp("no-user-profiles")  # the workers see only shipped profiles
+    jobs = {}
+    for name in ("face", "mask", "car", "hyperboloid", "hemisphere"):  # largest first: even finish
+        mesh, options = paper_meshes[name]
+        out = tmp_path_factory.mktemp(f"job-{name}")
+        jobs[name] = (pool.submit(run_full_job, name, mesh, [str(o) for o in options], out, no_profiles), out)
+    yield jobs
+    pool.shutdown(cancel_futures=True)
+
+
+@pytest.fixture(params=FULL_JOBS)
+def job(request, full_jobs):
+    """One finished whole job: (name, result dict, job folder)."""
+    future, out = full_jobs[request.param]
+    return request.param, future.result(), out
+
+
+def test_whole_job_succeeds_and_writes_every_file(job):
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
+    for role in JOB_OUTPUTS:
+        assert (out / JOB_FILES[role]).is_file(), f"{name}: {JOB_FILES[role]} missing"
+    assert not (out / JOB_FILES["gcode_3mf"]).exists()
+    assert leftovers(out) == []
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.status == "printed"
+    assert [s.name for s in report.stages] == ["mesh", "flatten", "plate", "slice", "send"]
+    assert all(c.passed for c in report.checks) and {c.name for c in report.checks} == {"shrink", "fits_bed", "can_stream"}
+    # the summary names the folder and the report
+    assert str(out) in result["output"] and "report.html" in result["output"]
+
+
+def test_printer_journal_is_the_gcode_once_in_order(job):
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
+    expected = gcode_commands((out / "plate.gcode").read_text())
+    assert result["executed"] == expected, f"{name}: journal differs from plate.gcode"
+
+
+def test_job_meets_the_physical_limits(job):
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
+    from freeshell_fab.layout import load_layout
+    from freeshell_fab.profiles import resolve_profile
+
+    profile = resolve_profile("mk4-pla")
+    layout = load_layout(out / "layout.json")
+    rate = profile.shrink_rate()
+    # every retained connector can close: 0 <= needed shrink <= the material's rate at 75 C
+    assert 0.0 <= layout.metrics["required_shrink_min"] <= layout.metrics["required_shrink_max"] <= rate + 1e-9
+    assert layout.metrics["connected"] and layout.metrics["overlapping_pairs"] == 0
+    report = json.loads((out / "job.json").read_text())
+    plate = next(s for s in report["stages"] if s["name"] == "plate")["metrics"]
+    xmin, ymin, xmax, ymax = plate["bbox_mm"]
+    assert 0 <= xmin < xmax <= profile.printer.bed_x_mm and 0 <= ymin < ymax <= profile.printer.bed_y_mm
+    slicing = next(s for s in report["stages"] if s["name"] == "slice")["metrics"]
+    assert slicing["estimated_seconds"] > 0 and slicing["filament_g"] > 0
+    # the extruded plastic is the plate's solid volume (the slicer's own 5 % contract)
+    assert slicing["extruded_mm3"] == pytest.approx(slicing["solid_volume_mm3"], rel=0.05)
+
+
+def test_report_is_one_self_contained_page_with_every_section(job):
+    name, result, out = job
+    assert result["exit_code"] == 0, result["output"]
+    html = (out / "report.html").read_text()
+    for section in SECTIONS:
+        assert f'id="{section}"' in html, f"{name}: report lacks section {section}"
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    # the layout picture, and the map of the cut edges when there are any, inlined
+    assert html.count("<svg") == (2 if report.heating.cut_linkages else 1)
+    for external in ("<link", "<script", "src=", "url(http", "@import"):
+        assert external not in html
+    heating = html[html.index('id="heating"'):html.index('id="printer"')]
+    assert f"{report.profile.bath_temperature_c:g} C water" in heating and "1 min" in heating
+    from freeshell_fab.layout import load_layout
+
+    _, _, kept = load_layout(out / "layout.json").linkage_arrays()
+    assert len(report.heating.cut_linkages) == int((~kept).sum())
+    for cut in report.heating.cut_linkages:
+        assert f"tile {cut.tiles[0]} + tile {cut.tiles[1]}" in heating
+    printer = html[html.index('id="printer"'):html.index('id="files"')]
+    assert "completed" in printer and "mock://" in printer
+    slicing = html[html.index('id="slicing"'):html.index('id="checks"')]
+    assert "Estimated print time" in slicing and "Filament weight" in slicing
