@@ -9,7 +9,7 @@ what the printer says, :mod:`~freeshell_fab.printer.window` decides when the nex
 Correctness rests on the printer's own line counter: Marlin runs a numbered line only if it is
 ``last + 1``, and every resend repeats the exact bytes first sent, so no line can run twice and a
 gap is always reported. When a reply is overdue the streamer sends a *probe* — a numbered line
-with a deliberately wrong checksum, which Marlin never executes — and the printer's answer
+with a deliberately wrong line number, which Marlin never executes — and the printer's answer
 (``Last Line: L`` / ``Resend: L+1``) says exactly where it is. At the handshake two probes also
 tell whether the firmware sends ``ok`` after ``Resend:`` (Marlin 1.1) or not (2.0.x).
 
@@ -39,7 +39,7 @@ from pydantic import BaseModel
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.fileio import atomic_output
-from freeshell_fab.printer.framing import GcodeJob, checksum, frame, load_job
+from freeshell_fab.printer.framing import GcodeJob, frame, load_job
 from freeshell_fab.printer.link import Link, LinkLost
 from freeshell_fab.printer.replies import OK, Reply, parse_reply
 from freeshell_fab.printer.resend import ResendTracker
@@ -289,9 +289,13 @@ class _Session:
         self.link.write(data, self._read_into_backlog)
 
     def _probe(self) -> None:
-        """A numbered line Marlin refuses (wrong checksum): its answer tells the printer's line."""
-        payload = f"N{self.sent_max + 1} M105".encode("ascii")
-        self._write(payload + f"*{(checksum(payload) + 1) % 256}\n".encode("ascii"))
+        """A numbered line Marlin refuses, whose answer tells the printer's line counter.
+
+        Its number is two past the last line sent (the printer can only be waiting for one past
+        at most) and its checksum is right, so no single corrupted byte can make it acceptable:
+        the number check comes first, and a byte that fixed the number would break the checksum.
+        A wrong checksum instead would be "repaired" by a one-bit error. It is an M105 anyway."""
+        self._write(frame(self.sent_max + 2, "M105"))
         self.probe_outstanding = True
         self.tracker.probe_sent()
 
@@ -398,8 +402,7 @@ class _Session:
     def _calibrate(self) -> tuple[bool, bool] | None:
         """Probe once, then (after the answer: Marlin drops what waits behind a bad line) M105:
         returns (the counter is right, an ok follows Resend), or None if the answer was unclear."""
-        payload = f"N{self.first} M105".encode("ascii")
-        self._write(payload + f"*{(checksum(payload) + 1) % 256}\n".encode("ascii"))
+        self._write(frame(self.first + 1, "M105"))  # refused by the number check, see _probe
         resend, oks = None, 0
         last = self.clock()
         while True:
