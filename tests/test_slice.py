@@ -121,6 +121,28 @@ def inside(points: np.ndarray, loops: list[np.ndarray]) -> np.ndarray:
     return result
 
 
+def inside_raster(points: np.ndarray, loops: list[np.ndarray], step: float = 0.01) -> np.ndarray:
+    """Even-odd point-in-region for many points: the region's spans on rows ``step`` mm apart
+    (crossings of each row with the contour edges), each point tested against its nearest row."""
+    a = np.concatenate(loops)
+    b = np.concatenate([np.roll(l, -1, axis=0) for l in loops])
+    y0 = min(a[:, 1].min(), points[:, 1].min()) - step
+    k_lo = np.ceil((np.minimum(a[:, 1], b[:, 1]) - y0) / step).astype(int)
+    k_hi = np.ceil((np.maximum(a[:, 1], b[:, 1]) - y0) / step).astype(int)
+    n = np.maximum(k_hi - k_lo, 0)
+    edge = np.repeat(np.arange(len(a)), n)
+    row = k_lo[edge] + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+    y = y0 + row * step
+    x = a[edge, 0] + (y - a[edge, 1]) * (b[edge, 0] - a[edge, 0]) / (b[edge, 1] - a[edge, 1])
+    order = np.lexsort((x, row))
+    row, x = row[order], x[order]
+    key = row * 1e4 + x  # bed coordinates are below 1e4 mm
+    k = np.round((points[:, 1] - y0) / step).astype(int)
+    # a point is inside when an odd number of crossings of its row lie left of it
+    left = np.searchsorted(key, k * 1e4 + points[:, 0]) - np.searchsorted(key, k * 1e4 - 1e3)
+    return left % 2 == 1
+
+
 def path_samples(points: np.ndarray, closed: bool, step: float = 0.1) -> np.ndarray:
     """Points every ``step`` mm along a path (vertices included)."""
     pts = np.vstack([points, points[:1]]) if closed else points
@@ -312,3 +334,22 @@ def test_an_empty_plate_is_refused(profile):
                             connector_band_mm=(0.96, 1.44), thickness_mm=2.4)
     with pytest.raises(SliceError, match="no tiles"):
         slice_plate(empty, profile)
+
+
+def test_raster_containment_agrees_with_the_exact_test():
+    import manifold3d as m3d
+
+    from freeshell_fab.slicer.paths import to_loops
+
+    region = m3d.CrossSection.square((10.0, 6.0)) - m3d.CrossSection.square((2.0, 2.0)).translate((4.0, 2.0))
+    loops = to_loops(region.translate((100.0, 100.0)))
+    points = np.random.default_rng(1).uniform([98, 98], [112, 108], size=(4000, 2))
+    # away from the boundary by more than the row step, both tests agree
+    exact = inside(points, loops)
+    near = np.zeros(len(points), dtype=bool)
+    for loop in loops:
+        for a, b in zip(loop, np.roll(loop, -1, axis=0)):
+            t = np.clip(((points - a) @ (b - a)) / ((b - a) @ (b - a)), 0, 1)
+            near |= np.hypot(*(points - (a + t[:, None] * (b - a))).T) < 0.02
+    assert (inside_raster(points, loops)[~near] == exact[~near]).all()
+    assert exact.sum() > 1000 and (~exact).sum() > 1000
