@@ -439,7 +439,7 @@ class _Job:
         self.report.seconds = round(time.perf_counter() - started, 3)
         if with_html:
             svg = self.path("layout_svg").read_text(encoding="utf-8") if "layout_svg" in self.report.files else ""
-            self.report.files["report"] = JOB_FILES["report"]
+            self.report.files["report"] = JOB_FILES["report"]  # listed on the page it is
             self.report.files["job"] = JOB_FILES["job"]
             write_text_atomic(self.path("report"), render_report(self.report, svg, self.layout))
         self.report.files["job"] = JOB_FILES["job"]

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import re
 from html import escape
-from typing import TYPE_CHECKING, Any, Iterable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -198,12 +198,8 @@ def _summary(report: "JobReport", title: str) -> str:
         x0, y0, x1, y1 = plate.metrics["bbox_mm"]
         cards.append((f"{x1 - x0:.0f} x {y1 - y0:.0f} mm", "plate footprint"))
     if slicing:
-        seconds = _find(slicing.metrics, ("estimated_seconds", "print_seconds", "seconds_estimated"))
-        if seconds is not None:
-            cards.append((duration_text(seconds), "estimated print time"))
-        grams = _find(slicing.metrics, ("filament_g", "filament_grams", "grams"))
-        if grams is not None:
-            cards.append((f"{grams:.1f} g", "filament"))
+        cards.append((duration_text(slicing.metrics["estimated_seconds"]), "estimated print time"))
+        cards.append((f"{slicing.metrics['filament_g']:.1f} g", "filament"))
     cards.append((f"{p.bath_temperature_c:g} C", "water bath"))
     error = ""
     if report.error:
@@ -465,13 +461,6 @@ def duration_text(seconds: float) -> str:
     minutes = int(round(seconds / 60))
     hours, minutes = divmod(minutes, 60)
     return f"{hours} h {minutes:02d} min" if hours else f"{minutes} min"
-
-
-def _find(metrics: dict[str, Any], keys: Iterable[str]) -> float | None:
-    for key in keys:
-        if isinstance(metrics.get(key), (int, float)):
-            return float(metrics[key])
-    return None
 
 
 def _basename(path: str) -> str:

@@ -9,7 +9,7 @@ $ freeshell-fab print mask.obj --profile x1-pla        # writes mask-job/plate.g
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
@@ -30,6 +30,11 @@ from freeshell_fab.cli.options import (
     mesh_options,
     profile_from_options,
 )
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from freeshell_fab.job import JobReport
 
 _LINK = "Printer link"
 
@@ -108,15 +113,14 @@ def print_job(
     _summary(report, stderr_console if json_ else Console())
 
 
-def _summary(report, console) -> None:
+def _summary(report: "JobReport", console: "Console") -> None:
     """A few lines: what happened, where the folder and the report are, what to do next."""
     from freeshell_fab.report import duration_text
 
     out = Path(report.out_dir)
     slicing = report.stage("slice")
     stats = slicing.metrics if slicing else {}
-    print_s = next((stats[k] for k in ("estimated_seconds", "print_seconds") if k in stats), None)
-    grams = next((stats[k] for k in ("filament_g", "filament_grams", "grams") if k in stats), None)
+    print_s, grams = stats.get("estimated_seconds"), stats.get("filament_g")
     flatten = report.stage("flatten")
     headline = {
         "printed": "[bold green]Printed[/]: every line was acknowledged by the printer.",
