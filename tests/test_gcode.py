@@ -306,3 +306,36 @@ def test_slice_cli_errors(tmp_path, cli):
     result = cli("slice", tmp_path / "bad.json", "-o", tmp_path / "p.gcode")
     assert result.exit_code == 2 and "bad.json" in result.stderr
     assert not list(tmp_path.glob("p.*"))
+
+
+def test_slice_cli_from_a_layout_and_from_a_mesh_with_keep(tmp_path, cli):
+    import json
+
+    import trimesh
+
+    from freeshell_fab.flatten import flatten
+    from freeshell_fab.layout import save_layout
+    from test_slice_real import hemisphere_mesh
+
+    V, F = hemisphere_mesh(30.0)
+    profile = make_profile("x1-pla")
+    layout = flatten(V, F, shrink_rate=profile.shrink_rate(), cutting_rate=profile.process.cutting_rate)
+    save_layout(layout, tmp_path / "layout.json")
+    out = tmp_path / "dome.gcode.3mf"
+    result = cli("slice", tmp_path / "layout.json", "-o", out, "--keep", "--json")
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["flavor"] == "bambu" and summary["connector_layers"] == 8 and summary["tile_layers"] == 10
+    assert summary["extruded_mm3"] == pytest.approx(summary["solid_volume_mm3"], rel=0.05)
+    assert (tmp_path / "dome.plate.3mf").is_file() and (tmp_path / "dome.layout.json").is_file()
+    with zipfile.ZipFile(out) as archive:
+        gcode = archive.read("Metadata/plate_1.gcode")
+        assert archive.read("Metadata/plate_1.gcode.md5").decode() == hashlib.md5(gcode).hexdigest().upper()
+
+    trimesh.Trimesh(V, F).export(tmp_path / "dome.obj")
+    result = cli("slice", tmp_path / "dome.obj", "--no-remesh", "--profile", "mk4-pla", "-o", tmp_path / "dome.gcode", "--keep")
+    assert result.exit_code == 0, result.stderr
+    moves = read_gcode(tmp_path / "dome.gcode")
+    assert set(np.array(moves.type_names())[moves.extrusions()]) >= {"Connector", "Tile perimeter", "Tile infill"}
+    assert (tmp_path / "dome.target.obj").is_file()
+    assert "M73 P100" in (tmp_path / "dome.gcode").read_text()
