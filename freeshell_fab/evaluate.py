@@ -54,10 +54,12 @@ POINT_WEIGHT = 0.3
 
 @dataclass(frozen=True)
 class Scan:
-    """A scan: points (n, 3) float64 mm, and faces (k, 3) int64 when it was a mesh (else None)."""
+    """A scan: points (n, 3) float64 mm, faces (k, 3) int64 when it was a mesh (else None), and
+    the file it came from (for messages)."""
 
     points: np.ndarray
     faces: np.ndarray | None = None
+    source: str = "scan"
 
 
 @dataclass(frozen=True)
@@ -156,7 +158,7 @@ def load_scan(path: str | os.PathLike) -> Scan:
     if not path.is_file():
         raise MeshError(f"{path}: no such file")
     if suffix in TEXT_EXTENSIONS:
-        return Scan(points=_check_points(_read_text_points(path), path))
+        return Scan(points=_check_points(_read_text_points(path), path), source=str(path))
     if suffix not in MESH_EXTENSIONS:
         supported = ", ".join(MESH_EXTENSIONS + TEXT_EXTENSIONS)
         raise MeshError(f"{path}: unsupported scan format {suffix or '(none)'!r}; use one of {supported}")
@@ -174,7 +176,7 @@ def load_scan(path: str | os.PathLike) -> Scan:
     points = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
     faces = getattr(loaded, "faces", None)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3) if faces is not None and len(faces) else None
-    return Scan(points=_check_points(points, path), faces=faces)
+    return Scan(points=_check_points(points, path), faces=faces, source=str(path))
 
 
 def load_target(path: str | os.PathLike, options: "MeshOptions | None" = None) -> tuple[np.ndarray, np.ndarray]:
@@ -403,6 +405,14 @@ def distance_stats(distances_mm: np.ndarray) -> DistanceStats:
     )
 
 
+def check_registrable(scan: Scan) -> None:
+    """Raise MeshError naming the scan's file if its points span no surface (all on a line or at
+    one point): no rigid motion could be told from them."""
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(scan.points.T, bias=True)), 0.0))
+    if spread[2] < 1e-9 or spread[1] <= 1e-6 * spread[2]:
+        raise MeshError(f"{scan.source}: the points lie on a line or at one point; a scan to register must cover a surface")
+
+
 def evaluate_scan(
     scan: Scan,
     V: np.ndarray,
@@ -420,6 +430,8 @@ def evaluate_scan(
     >>> round(result.stats.mean_mm, 2)
     0.65
     """
+    if align:
+        check_registrable(scan)
     registration = register(scan.points, V, F, scale=scale, progress=progress) if align else IDENTITY
     aligned = registration.apply(scan.points)
     distances = point_distances(aligned, V, F)

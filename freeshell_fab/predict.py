@@ -180,19 +180,24 @@ class _Terms:
     plane_n: np.ndarray
 
 
+def check_orientation(layout: Layout) -> None:
+    """Raise LayoutError if the tiles do not all share one orientation (a mirrored tile cannot be
+    printed in the same plate as the others)."""
+    X = layout.tile_array()
+    a, b = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]
+    flipped = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] < 0
+    if flipped.any() and not flipped.all():
+        raise LayoutError(f"layout: tile {int(np.argmax(flipped != flipped[0]))} is mirrored relative to tile 0 (tiles must share one orientation)")
+
+
 def _flat_frames(layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each tile's rigid map from its target triangle to the flat plate: rotation Q (m, 3, 3),
     target centroid c (m, 3), flat centroid (m, 3) (z = 0, the mid-plane), with
     flat = Q (p - c) + flat centroid. Raises LayoutError for mirrored tiles."""
+    check_orientation(layout)
     V, F, X = layout.vertex_array(), layout.face_array(), layout.tile_array()
-    a, b = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]
-    signed = 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-    flipped = signed < 0
-    if flipped.any() and not flipped.all():
-        raise LayoutError(f"layout: tile {int(np.argmax(flipped != flipped[0]))} is mirrored relative to tile 0 (tiles must share one orientation)")
     flat = np.concatenate([X, np.zeros(X.shape[:2] + (1,))], axis=2)
-    Q, c, flat_c = _kabsch(V[F], flat)
-    return Q, c, flat_c
+    return _kabsch(V[F], flat)
 
 
 def _build_terms(layout: Layout, rate: float, process: ProcessProfile) -> tuple[_Terms, np.ndarray, np.ndarray]:

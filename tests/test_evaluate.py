@@ -207,6 +207,9 @@ def test_cli_evaluate_errors(cli, files):
     short = tmp / "short.xyz"
     short.write_text("1 2 3\n4 5 6\n")
     one_line_error(cli("evaluate", short, "--target", target, "--no-remesh"), "short.xyz", "at least 3")
+    line = tmp / "line.xyz"
+    line.write_text("0 0 0\n1 1 1\n2 2 2\n3 3 3\n")
+    one_line_error(cli("evaluate", line, "--target", target, "--no-remesh"), "line.xyz", "line")
     weird = tmp / "scan.vtk"
     weird.write_text("x")
     one_line_error(cli("evaluate", weird, "--target", target, "--no-remesh"), "scan.vtk", "unsupported")

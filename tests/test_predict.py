@@ -67,6 +67,11 @@ def cylinder_strip(lam: float, radius: float = 60.0, columns: int = 6, rows: int
     return spread_layout(V, F, UV, lam)
 
 
+def with_tiles(layout: Layout, X: np.ndarray) -> Layout:
+    """The layout with its tile corners replaced (validated again)."""
+    return Layout.model_validate({**layout.model_dump(), "tiles": X.tolist()})
+
+
 @pytest.fixture(scope="module")
 def cap_layout():
     """A sphere cap (radius 40 mm, ~100 faces) flattened by the flattening stage for PLA."""
@@ -148,7 +153,7 @@ def test_shear_beyond_the_slot_clearance_shows_in_the_prediction(pla):
         layout = cylinder_strip(1.1)
         X = layout.tile_array()
         X[X[:, :, 0].mean(axis=1) > 0, :, 1] += shift_mm
-        return layout.model_copy(update={"tiles": X.tolist()})
+        return with_tiles(layout, X)
 
     small = predict_layout(sheared(0.3), pla).metrics
     large = predict_layout(sheared(3.0), pla).metrics
@@ -161,7 +166,7 @@ def test_a_mirrored_tile_is_refused(pla):
     X = layout.tile_array()
     X[5] = X[5] * np.array([-1.0, 1.0]) + 2 * X[5, :, 0].mean() * np.array([1.0, 0.0])
     with pytest.raises(LayoutError, match="tile 5 is mirrored"):
-        predict_layout(layout.model_copy(update={"tiles": X.tolist()}), pla)
+        predict_layout(with_tiles(layout, X), pla)
 
 
 def test_save_folded_writes_the_predicted_tiles(tmp_path, pla):
@@ -212,3 +217,8 @@ def test_cli_predict_errors(cli, tmp_path):
     one_line_error(cli("predict", path, "--shrink", "1.5"), "--shrink")
     one_line_error(cli("predict", path, "--profile", "no-such-preset"), "no-such-preset")
     one_line_error(cli("predict", path, "--temperature", "95"), "95")
+    layout = cylinder_strip(1.1)
+    X = layout.tile_array()
+    X[7] = X[7, ::-1]  # same corners, clockwise: a mirrored copy of the triangle
+    save_layout(with_tiles(layout, X), path)
+    one_line_error(cli("predict", path), "tile 7 is mirrored")

@@ -64,7 +64,7 @@ def evaluate_command(
 
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import MeshError
-    from freeshell_fab.evaluate import evaluate_scan, load_scan, load_target, save_error_ply
+    from freeshell_fab.evaluate import check_registrable, evaluate_scan, load_scan, load_target, save_error_ply
 
     if not clamp > 0:
         raise MeshError(f"--clamp must be a positive distance in mm, got {clamp:g}")
@@ -73,6 +73,8 @@ def evaluate_command(
     options = None if target.suffix.lower() == ".json" else mesh_options(size, scale, edge, faces, no_remesh)
     V, F = load_target(target, options)
     points = load_scan(scan)
+    if align:
+        check_registrable(points)  # before the progress bar, so the error stays one line
     with stage_progress("Registering" if align else "Measuring") as report:
         result = evaluate_scan(points, V, F, align=align, scale=fit_scale, progress=report)
     if output is not None:
@@ -135,7 +137,7 @@ def predict_command(
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import LayoutError, MeshError
     from freeshell_fab.layout import load_layout
-    from freeshell_fab.predict import FOLDED_FORMATS, predict_layout, save_folded
+    from freeshell_fab.predict import FOLDED_FORMATS, check_orientation, predict_layout, save_folded
 
     if output is not None and output.suffix.lower().lstrip(".") not in FOLDED_FORMATS:
         raise MeshError(f"{output}: unsupported output format {output.suffix!r}; use one of {', '.join('.' + f for f in FOLDED_FORMATS)}")
@@ -143,6 +145,7 @@ def predict_command(
         raise LayoutError(f"--shrink must be a rate in [0, 1), got {shrink:g}")
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     layout = load_layout(layout_path)
+    check_orientation(layout)  # before the progress bar, so the error stays one line
     with stage_progress("Predicting") as report:
         prediction = predict_layout(layout, resolved, shrink_rate=shrink, progress=report)
     if output is not None:
