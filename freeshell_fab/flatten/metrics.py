@@ -51,14 +51,16 @@ def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
     """Tile pairs (K, 2) whose interiors overlap by more than ``tolerance_mm``.
 
     Candidate pairs come from a cKDTree over the centroids (radius: twice the largest
-    centroid-corner distance); each candidate gets a vectorised separating-axis test on the six
-    edge normals. Input X (m, 3, 2) mm.
+    centroid-corner distance), kept when the two tiles' centroid discs meet; each candidate gets
+    a vectorised separating-axis test on the six edge normals. Input X (m, 3, 2) mm.
     """
     from scipy.spatial import cKDTree
 
     c = X.mean(axis=1)
-    reach = float(np.linalg.norm(X - c[:, None], axis=2).max()) if len(X) else 0.0
-    pairs = cKDTree(c).query_pairs(2.0 * reach + tolerance_mm, output_type="ndarray")
+    reach = np.linalg.norm(X - c[:, None], axis=2).max(axis=1)  # each tile's centroid-corner radius
+    pairs = cKDTree(c).query_pairs(2.0 * float(reach.max(initial=0.0)) + tolerance_mm, output_type="ndarray")
+    if pairs.size:  # keep only pairs whose bounding discs meet
+        pairs = pairs[np.linalg.norm(c[pairs[:, 0]] - c[pairs[:, 1]], axis=1) < reach[pairs[:, 0]] + reach[pairs[:, 1]] + tolerance_mm]
     if pairs.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
     A, B = X[pairs[:, 0]], X[pairs[:, 1]]
