@@ -170,9 +170,10 @@ def flatten(
     ``design_fraction x shrink_rate``); ``tile_thickness_mm`` t for the bevel bound
     t tan(phi/2) + clearance; ``max_iterations`` outer iterations; ``solver_iterations``
     L-BFGS-B iterations per solve; ``rigid`` optimise rigid tile poses in the alignment and
-    contraction too (default False: the paper's free corners held by E_rigid, then a rigid snap;
-    measured fewer overlaps on the test caps, e.g. 0 against 3 on a 150-face hemisphere). The
-    final polish always uses rigid poses, so tiles are congruent to ~1e-13 mm either way.
+    contraction too (default False: the paper's free corners held by E_rigid, then a rigid snap).
+    Measured on the four paper models: both meet the acceptance; rigid poses cut 1-2 fewer
+    linkages (24/11/0/14 against 25/13/0/15) at 0.85-2.1x the time. The final polish always
+    uses rigid poses, so tiles are congruent to ~1e-13 mm either way.
     Output: a :class:`Layout` with params and metrics (see :func:`layout_metrics`), its
     ``seconds`` the wall time of this call. Retained linkages needing a shrink outside
     [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
