@@ -238,22 +238,33 @@ def surface_moments(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return mean, second / (12 * total) - np.outer(mean, mean)
 
 
-def _candidate_rotations(scan_axes: np.ndarray, target_axes: np.ndarray, eigenvalues: np.ndarray) -> list[np.ndarray]:
-    """Rotations taking the scan's principal axes onto the target's: the four proper sign choices,
-    and, for each pair of nearly equal principal moments (ratio > 0.8), turns in 30 degree steps
-    in that plane (where the axes themselves are ill-defined: a cap, a disc)."""
+def _candidate_rotations(scan_axes: np.ndarray, target_axes: np.ndarray, eigenvalues: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Rotations taking the scan's principal axes onto the target's: the four proper sign choices.
+    Also returns the target axes about which the principal axes are ill-defined (two principal
+    moments nearly equal, ratio > 0.8: a cap, a disc)."""
     # eigh may return left-handed axes; make both right-handed so every candidate is a rotation
     scan_axes = scan_axes * np.array([1, 1, np.sign(np.linalg.det(scan_axes))])
     target_axes = target_axes * np.array([1, 1, np.sign(np.linalg.det(target_axes))])
     signs = [np.diag(d) for d in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
-    base = [target_axes @ D @ scan_axes.T for D in signs]
-    turns = [np.eye(3)]
     lam = np.maximum(eigenvalues, 1e-300)
-    for a, b, c in ((0, 1, 2), (1, 2, 0)):
-        if lam[a] / lam[b] > 0.8:
-            for angle in np.radians(np.arange(30.0, 180.0, 30.0)):
-                turns.append(_rodrigues(target_axes[:, c] * angle))
-    return [T @ R for T in turns for R in base]
+    spins = [target_axes[:, c] for a, b, c in ((0, 1, 2), (1, 2, 0)) if lam[a] / lam[b] > 0.8]
+    return [target_axes @ D @ scan_axes.T for D in signs], spins
+
+
+def _spin(start: Registration, axis: np.ndarray, P: np.ndarray, score: Callable[[Registration], float]) -> Registration:
+    """Turn ``start`` about ``axis`` (through the moved points' centroid) to the angle with the
+    lowest score: 3 degree steps round the circle, then 0.25 degree steps about the best. On a
+    near-symmetric shell only the boundary fixes this turn, and ICP follows it very slowly."""
+    centre = start.apply(P).mean(axis=0)
+
+    def turned(angle: float) -> Registration:
+        turn = _rodrigues(axis * angle)
+        return Registration(rotation=turn @ start.rotation, translation=turn @ (start.translation - centre) + centre, scale=start.scale)
+
+    coarse = np.radians(np.arange(0.0, 360.0, 3.0))
+    best = coarse[int(np.argmin([score(turned(a)) for a in coarse]))]
+    fine = best + np.radians(np.arange(-3.0, 3.01, 0.25))
+    return turned(fine[int(np.argmin([score(turned(a)) for a in fine]))])
 
 
 def _icp(
@@ -328,9 +339,10 @@ def register(
     """Rigidly (``scale=True``: similarly) register scan points (n, 3) mm to the mesh (V, F) mm.
 
     Initialisation: the scan's centroid and principal axes are matched to the target surface's
-    (area-weighted, exact); every proper sign choice of the axes (and axis turns where two moments
-    are nearly equal) is refined by a short ICP on 500 points and the one with the smallest mean
-    distance is kept. Then trimmed
+    (area-weighted, exact); every proper sign choice of the axes is refined by a short ICP on 500
+    points and the one with the smallest mean distance is kept. Where two principal moments are
+    nearly equal (a cap: the axes in that plane are arbitrary), the best start is also turned
+    about the third axis to the angle with the smallest mean distance, and refined again. Then trimmed
     point-to-plane ICP on up to ``max_points`` points (chosen with ``seed``) converges it. Returns
     the :class:`Registration` taking scan coordinates to target coordinates.
 
@@ -359,16 +371,28 @@ def register(
     s_val, s_axes = np.linalg.eigh(s_cov)
     s0 = float(np.sqrt(t_val.sum() / max(s_val.sum(), 1e-300))) if scale else 1.0
     coarse = P if len(P) <= 500 else P[rng.choice(len(P), 500, replace=False)]
-    candidates = _candidate_rotations(s_axes, t_axes, t_val)
-    best: Registration | None = None
-    for k, R0 in enumerate(candidates):
+    rotations, spins = _candidate_rotations(s_axes, t_axes, t_val)
+
+    def mean_distance(reg: Registration) -> float:
+        return float(np.sqrt(closest(reg.apply(coarse))[0]).mean())
+
+    best, best_score = None, np.inf
+    for k, R0 in enumerate(rotations):
         start = Registration(rotation=R0, translation=t_mean - s0 * R0 @ s_mean, scale=s0)
         trial = _icp(coarse, closest, normals, start, scale, iterations=12, point_to_plane=not scale)
         # judge by the mean distance of all points: it sees misfits at the boundary too
-        score = float(np.sqrt(closest(trial.apply(coarse))[0]).mean())
-        if best is None or score < best_score:
+        score = mean_distance(trial)
+        if score < best_score:
             best, best_score = trial, score
-        report(0.5 * (k + 1) / len(candidates), f"start {k + 1}/{len(candidates)}")
+        report(0.4 * (k + 1) / len(rotations), f"start {k + 1}/{len(rotations)}")
+    if spins:  # the best start's tilt is settled; find its turn, then settle again
+        trial = best
+        for axis in spins:
+            trial = _spin(trial, axis, coarse, mean_distance)
+        trial = _icp(coarse, closest, normals, trial, scale, iterations=12, point_to_plane=not scale)
+        if mean_distance(trial) < best_score:
+            best = trial
+        report(0.5, "turned about the symmetry axis")
     if scale:  # settle the scale point-to-point first, then refine point-to-plane
         best = _icp(P, closest, normals, best, True, iterations=iterations, point_to_plane=False)
     final = _icp(P, closest, normals, best, scale, iterations=iterations)

@@ -74,6 +74,18 @@ def test_fitted_scale_recovers_units(lilium):
     assert np.abs(reg.apply(scan) - P).max() < 0.05
 
 
+def test_a_sphere_cap_registers_by_its_boundary():
+    # every turn about a cap's axis fits the sphere: only the (polygonal) boundary tells them apart
+    V, F = sphere(40.0, subdivisions=3)
+    cap = trimesh.Trimesh(V, F[V[F].mean(axis=1)[:, 2] > 15.0], process=False)
+    cap.remove_unreferenced_vertices()
+    V, F = np.asarray(cap.vertices), np.asarray(cap.faces, dtype=np.int64)
+    P = sample(V, F, 3000, seed=5)
+    R, t = rotation([0.2, 0.5, -0.3], 35.0), np.array([5.0, 6.0, 7.0])
+    stats = evaluate_scan(Scan(points=P @ R.T + t), V, F).stats
+    assert stats.mean_mm < 0.02 and stats.max_mm < 0.5  # a wrong turn leaves mm at the boundary
+
+
 def test_distances_to_a_sphere_are_the_radial_offset():
     # points on spheres of radius R + delta / R - delta against a sphere mesh of radius R: the
     # inscribed polyhedron lies between the balls of radii r_in and R, so the distance is delta
