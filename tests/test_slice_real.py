@@ -1,5 +1,5 @@
-"""Slicing real plates (flatten -> build_plate -> slice -> G-code): the paper's models when the
-example shapes are there, and a hemisphere made here, through the colleagues' real stages."""
+"""Slicing real plates of the paper's four models (remesh -> flatten -> build_plate -> slice ->
+G-code) through the colleagues' real stages."""
 
 from __future__ import annotations
 
@@ -86,7 +86,11 @@ def check_plate(profile, plate, toolpaths, program, moves):
     xy = moves.end[moves.layer >= 0, :2]
     assert xy.min() >= p.bed_margin_mm and xy[:, 0].max() <= p.bed_x_mm - p.bed_margin_mm
     assert xy[:, 1].max() <= p.bed_y_mm - p.bed_margin_mm
-    # 6. absolute E never decreases except on retracts (E-only moves of the retract length)
+    # 6. the band repeats: every connector layer the same region, every strip in it
+    connectors = [l for l in toolpaths.layers if l.kind == "connector"]
+    assert all(math.isclose(l.region.area(), connectors[0].region.area(), rel_tol=1e-6) for l in connectors)
+    assert len(connectors[0].islands) >= len(plate.connector_axes)
+    # 7. absolute E never decreases except on retracts (E-only moves of the retract length)
     if not p.relative_e:
         mask = (moves.layer >= 0) & ~np.isnan(moves.e_abs)
         drops = np.flatnonzero(np.diff(moves.e_abs[mask]) < -1e-9) + 1
@@ -95,30 +99,11 @@ def check_plate(profile, plate, toolpaths, program, moves):
         assert np.allclose(-np.diff(moves.e_abs[mask])[drops - 1], p.retract_length_mm, atol=2e-5)
 
 
-@pytest.fixture(scope="module")
-def hemisphere_job():
-    profile = make_profile("mk4-pla", relative_e=False)
-    V, F = hemisphere_mesh()
-    return (profile, *sliced(V, F, profile))
-
-
-def test_real_hemisphere_plate_meets_every_check(hemisphere_job):
-    check_plate(*hemisphere_job)
-
-
-def test_real_plate_connector_layers_repeat_the_band_and_tiles_alternate(hemisphere_job):
-    profile, plate, toolpaths, program, moves = hemisphere_job
-    connectors = [l for l in toolpaths.layers if l.kind == "connector"]
-    assert all(math.isclose(l.region.area(), connectors[0].region.area(), rel_tol=1e-6) for l in connectors)
-    # each connector strip printed in every connector layer
-    assert sum(1 for _ in connectors[0].islands) >= len(plate.connector_axes)
-    assert program.stats.layers == len(toolpaths.layers)
-
-
 @pytest.mark.parametrize("name", PAPER_MODELS)
 def test_paper_model_plates_meet_every_check(name):
     examples = pytest.importorskip("freeshell_fab.examples", reason="the example shapes have not landed yet")
-    profile = make_profile("x1-pla")
+    # the hemisphere on a Marlin printer in absolute E, the others on the Bambu X1 in relative E
+    profile = make_profile("mk4-pla", relative_e=False) if name == "hemisphere" else make_profile("x1-pla")
     V, F = examples.make_example(name)
     if len(F) != examples.PAPER_FACES[name]:
         from freeshell_fab.mesh import remesh

@@ -33,6 +33,9 @@ from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
 
+#: lift (mm) above the finished plate before the end template runs, clear of the last layer
+PARK_LIFT_MM = 10.0
+
 
 class GcodeStats(BaseModel):
     """Summary of a G-code program: times in seconds, lengths in mm, weight in g, volume in mm^3."""
@@ -277,7 +280,7 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
     prelude = [";START_GCODE", start.rstrip("\n"), ";END_START_GCODE", "G90", "M83" if relative else "M82", "G92 E0",
                "M106 P1 S0" if bambu else "M107"]
     finale = ["G1 " + e_word(-r_len) + " " + retract_f if r_len > 0 and not retracted else "",
-              f"G1 Z{min(toolpaths.layers[-1].z_mm + 10.0, printer.max_z_mm):.3f} {travel_f}",
+              f"G1 Z{min(toolpaths.layers[-1].z_mm + PARK_LIFT_MM, printer.max_z_mm):.3f} {travel_f}",
               "M107" if not bambu else "M106 P1 S0", "M73 P100 R0", ";END_GCODE", end.rstrip("\n")]
     lines = header + prelude + [line for block in blocks for line in block] + [f for f in finale if f]
     text = "\n".join(lines) + "\n"
