@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any, Callable, Literal
 from pydantic import BaseModel, Field
 
 from freeshell_fab import __version__
-from freeshell_fab.errors import FreeshellError, PlateError, PrinterError
+from freeshell_fab.errors import FreeshellError, LayoutError, PlateError, PrinterError
 from freeshell_fab.fileio import write_text_atomic
 from freeshell_fab.progress import ProgressCallback, no_progress
 
@@ -400,11 +400,18 @@ class _Job:
         self.report.checks.append(Check(name=name, passed=passed, message=message))
 
     def check_shrink(self, layout: "Layout", profile: "Profile") -> None:
-        """Every retained connector's needed shrink within the material's rate (else ProfileError)."""
+        """Every retained connector's needed shrink in [0, the material's rate] (else LayoutError for a
+        negative need, ProfileError for a material that shrinks too little)."""
         from freeshell_fab.profiles.checks import check_material_shrink
 
         self.current = "check"
         needed = float(layout.metrics.get("required_shrink_max", 0.0))
+        least = float(layout.metrics.get("required_shrink_min", 0.0))
+        if least < 0.0:  # a connector already shorter than folded: its tiles collide before closing
+            message = (f"layout: a retained connector needs a negative shrink ({least:.3f}): its tiles "
+                       "meet before the shell is folded; remesh to another --edge or cut more (--set process.cutting_rate=0.2)")
+            self.add_check("shrink", False, message)
+            raise LayoutError(message)
         try:
             check_material_shrink(profile, needed)
         except FreeshellError as error:

@@ -168,6 +168,25 @@ def test_tiny_bed_is_refused_with_the_profile(small_mesh, tmp_path, cli):
     assert not (tmp_path / "job").exists()
 
 
+def test_a_connector_that_would_have_to_stretch_stops_the_job(small_mesh, tmp_path, cli, monkeypatch):
+    import freeshell_fab.flatten
+
+    real = freeshell_fab.flatten.flatten_mesh
+
+    def compressed(*args, **kwargs):  # the real layout, with one connector shorter than folded
+        layout = real(*args, **kwargs)
+        layout.metrics["required_shrink_min"] = -0.02
+        return layout
+
+    monkeypatch.setattr(freeshell_fab.flatten, "flatten_mesh", compressed)
+    out = tmp_path / "job"
+    result = cli("print", small_mesh, *SMALL, "--profile", "mk4-pla", "--out", out)
+    assert result.exit_code == 2 and "negative shrink (-0.020)" in error_line(result)
+    assert not (out / "plate.3mf").exists()
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert report.error.kind == "LayoutError" and [c.passed for c in report.checks] == [False]
+
+
 def test_plate_too_large_for_the_bed_stops_before_slicing(small_mesh, tmp_path, cli):
     out = tmp_path / "job"
     # the generic Marlin's templates stay at X <= 2.4, so only the plate itself is too wide
