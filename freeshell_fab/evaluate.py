@@ -7,15 +7,18 @@ every point of a scan of the heated shell to the target mesh. This module reprod
    numpy); :func:`load_target` reads the target (a ``layout.json``, whose target is the exact mesh
    that was flattened, or a mesh file, optionally prepared like the flattening stage does).
 2. :func:`register` rigidly aligns the scan to the target: centroids and principal axes give the
-   start (the axes' sign ambiguities, and the axis order where two principal moments are nearly
-   equal, are all tried), then trimmed point-to-plane ICP with closest points from libigl's
-   ``point_mesh_squared_distance``. With ``scale=True`` a uniform scale is fitted too (for scans in
-   other units); by default it is not, since a fitted scale would hide a print's real shrinkage.
+   start (the axes' sign choices are all tried; where two principal moments are nearly equal, as
+   on a cap, the best turn about the symmetry axis too), then trimmed point-to-plane ICP (with
+   weak point-to-point rows) with closest points from libigl (one AABB tree for all iterations).
+   With ``scale=True`` a uniform scale is fitted too (for scans in other units); by default it is
+   not, since a fitted scale would hide a print's real shrinkage.
 3. :func:`point_distances` and :func:`distance_stats` give the per-point distance (mm) and its
    mean / 95th percentile / max; :func:`save_error_ply` writes the scan coloured blue (0 mm) to red
    (at the clamp, 5 mm by default, as in the paper's figure), with the distance as a vertex scalar.
 
-All lengths are mm. Example
+All lengths are mm.
+
+Example
 -------
 >>> scan = load_scan("scan.ply")
 >>> V, F = load_target("hemisphere.obj")
@@ -118,6 +121,14 @@ def _check_points(points: np.ndarray, path: os.PathLike | str) -> np.ndarray:
     return points
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _read_text_points(path: Path) -> np.ndarray:
     delimiter = "," if path.suffix.lower() == ".csv" else None
     try:
@@ -127,14 +138,7 @@ def _read_text_points(path: Path) -> np.ndarray:
         with open(path, encoding="utf-8", errors="replace") as handle:
             for number, line in enumerate(handle, start=1):
                 text = line.split("#", 1)[0].replace(",", " ").split()
-                if not text:
-                    continue
-                try:
-                    [float(v) for v in text[:3]]
-                    ok = len(text) >= 3
-                except ValueError:
-                    ok = False
-                if not ok:
+                if text and not (len(text) >= 3 and all(_is_number(v) for v in text[:3])):
                     raise MeshError(f"{path}: line {number}: expected 'x y z' numbers, got {line.strip()[:40]!r}") from None
         raise MeshError(f"{path}: cannot read the points as 'x y z' lines") from None
     return data.astype(np.float64)
@@ -342,9 +346,10 @@ def register(
     (area-weighted, exact); every proper sign choice of the axes is refined by a short ICP on 500
     points and the one with the smallest mean distance is kept. Where two principal moments are
     nearly equal (a cap: the axes in that plane are arbitrary), the best start is also turned
-    about the third axis to the angle with the smallest mean distance, and refined again. Then trimmed
-    point-to-plane ICP on up to ``max_points`` points (chosen with ``seed``) converges it. Returns
-    the :class:`Registration` taking scan coordinates to target coordinates.
+    about the third axis to the angle with the smallest mean distance, and refined again. Then
+    trimmed ICP (point-to-plane with weak point-to-point rows) on up to ``max_points`` points
+    (chosen with ``seed``) converges it, ``iterations`` at most. Returns the
+    :class:`Registration` taking scan coordinates to target coordinates.
 
     Example
     -------
