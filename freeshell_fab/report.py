@@ -131,7 +131,7 @@ th { color:var(--muted); font-weight:600; font-size:13px; }
 .pass { color:var(--ok); font-weight:600; } .fail { color:var(--bad); font-weight:600; }
 .error { border-left:4px solid var(--bad); background:#fdf1f0; padding:10px 14px; border-radius:6px; }
 ol li, ul li { margin:4px 0; }
-.pairs { columns:4 190px; margin:0; padding-left:28px; font-variant-numeric:tabular-nums; }
+.pairs { columns:4 240px; column-gap:24px; margin:0; padding-left:34px; font-variant-numeric:tabular-nums; }
 code { background:#eef1f6; padding:1px 5px; border-radius:4px; font-size:13px; }
 .muted { color:var(--muted); }
 @media print { body { background:#fff; } section { break-inside:avoid; } }
