@@ -350,14 +350,14 @@ class _Residuals:
         R, J, d, xa, xb, nb = self._state(x)
         # d(point)/d(x of its tile): [-R [arm]x J / LENGTH_MM, I * moves], (k, 3, 6)
         T = self.tiles
-        dw = -np.einsum("kij,kjl,klm->kim", R[T], _skew(self.arms), J[T]) / LENGTH_MM
+        dw = -(R[T] @ _skew(self.arms) @ J[T]) / LENGTH_MM
         block = np.concatenate([dw, self.moves[:, None, None] * np.eye(3)[None]], axis=2)
         cols = np.concatenate([3 * T[:, None] + np.arange(3), 3 * m + 3 * T[:, None] + np.arange(3)], axis=1)  # (k, 6)
         bf, bg = block[:S], block[S : 2 * S]
         ba, bb, bn = block[2 * S : 2 * S + K], block[2 * S + K : 2 * S + 2 * K], block[2 * S + 2 * K :]
         cf, cg = cols[:S], cols[S : 2 * S]
         ca, cb = cols[2 * S : 2 * S + K], cols[2 * S + K : 2 * S + 2 * K]
-        rows, vals, where = [], [], []
+        rows, vals, where = [], [], []  # COO triplets, one pair of 6-column blocks per residual group
         n = 0
         strong = ~self.weak
         # strong fibres: 3 rows each, d = x_f - x_g
@@ -368,8 +368,8 @@ class _Residuals:
         where += [np.repeat(cf[strong][:, None], 3, axis=1).ravel(), np.repeat(cg[strong][:, None], 3, axis=1).ravel()]
         n += 3 * k
         # weak fibres: one row, d(span)/d(d) = d / root
-        dw_ = d[self.weak]
-        unit = dw_ / np.sqrt(np.einsum("si,si->s", dw_, dw_) + FIBRE_EPS_MM**2)[:, None]
+        gap = d[self.weak]
+        unit = gap / np.sqrt(np.einsum("si,si->s", gap, gap) + FIBRE_EPS_MM**2)[:, None]
         k = int(self.weak.sum())
         r1 = n + np.arange(k)
         vals += [np.einsum("si,sij->sj", unit, bf[self.weak]).ravel(), -np.einsum("si,sij->sj", unit, bg[self.weak]).ravel()]
