@@ -225,9 +225,14 @@ def _build_terms(layout: Layout, rate: float, process: ProcessProfile) -> tuple[
 
     def crossing(tile: np.ndarray, anchor: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Edge parameter t (from vertex i to j) where the flat line anchor + s u crosses the
-        tile's copy of the edge: anchor + s u = A + t (B - A)."""
+        tile's copy of the edge, A + t (B - A); for a line along the edge, the anchor's foot."""
         A, B = to_flat(tile, Vi[r])[:, :2], to_flat(tile, Vj[r])[:, :2]
-        return np.linalg.solve(np.stack([u, A - B], axis=2), (A - anchor)[..., None])[:, 1, 0]
+        e, q = B - A, anchor - A
+        cross = u[:, 0] * e[:, 1] - u[:, 1] * e[:, 0]
+        foot = np.einsum("li,li->l", q, e) / np.einsum("li,li->l", e, e)
+        along = np.abs(cross) < 1e-9 * np.linalg.norm(e, axis=1)
+        safe = np.where(along, 1.0, cross)
+        return np.where(along, foot, (u[:, 0] * q[:, 1] - u[:, 1] * q[:, 0]) / safe)
 
     # connector fibres: 4 per retained linkage, at the corners of the strip's cross-section
     r = np.flatnonzero(kept)
