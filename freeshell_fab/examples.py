@@ -67,8 +67,13 @@ def _resample(polygon: np.ndarray, spacing: float) -> np.ndarray:
 
 
 def _rectangle(width: float, height: float, spacing: float) -> np.ndarray:
-    corners = np.array([[0, 0], [width, 0], [width, height], [0, height]], dtype=float)
-    return _resample(corners - [width / 2, height / 2], spacing)
+    """A centred rectangle sampled side by side, so its four corners are vertices (not chamfered)."""
+    corners = np.array([[0, 0], [width, 0], [width, height], [0, height]], dtype=float) - [width / 2, height / 2]
+    sides = []
+    for a, b in zip(corners, np.roll(corners, -1, axis=0)):
+        steps = max(1, int(round(np.linalg.norm(b - a) / spacing)))
+        sides.append(a + np.arange(steps)[:, None] / steps * (b - a))
+    return np.vstack(sides)
 
 
 def _inside(points: np.ndarray, loops: list[np.ndarray]) -> np.ndarray:
@@ -109,7 +114,7 @@ def planar_domain(loops: list[np.ndarray], spacing: float) -> tuple[np.ndarray, 
     lattice = lattice[_inside(lattice, loops)]
     segments = np.concatenate([np.stack([loop, np.roll(loop, -1, axis=0)], axis=1) for loop in loops])
     flat = lambda a: np.concatenate([a, np.zeros(a.shape[:-1] + (1,))], axis=-1)
-    gap, _ = distance_to_polylines(flat(lattice), flat(segments))
+    gap = distance_to_polylines(flat(lattice), flat(segments))[0]
     points = np.vstack([boundary, lattice[gap > 0.6 * spacing]])
     F = Delaunay(points).simplices.astype(np.int64)
     keep = _inside(points[F].mean(axis=1), loops)
@@ -172,7 +177,7 @@ def hemisphere(radius_mm: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
 
 def hyperboloid(area_mm2: float = 10_000.0) -> tuple[np.ndarray, np.ndarray]:
     """Half a one-sheet hyperboloid r(z) = a sqrt(1 + z^2 / c^2): negative Gaussian curvature."""
-    a, c, half_height = 39.0, 33.0, 42.0
+    a, c, half_height = 45.0, 60.0, 35.0
     P, F = planar_domain([_rectangle(math.pi * a, 2 * half_height, _DENSE_MM)], _DENSE_MM)
     theta = P[:, 0] / a + math.pi / 2  # the half facing +y
     z = P[:, 1]
@@ -213,8 +218,8 @@ def mask(area_mm2: float = 20_500.0) -> tuple[np.ndarray, np.ndarray]:
     # Taller over the forehead than over the cheeks, with a tab down over the nose.
     y = np.where(up, 62.0, 48.0) * np.sin(t) - np.where(up, 0.0, 22.0 * np.exp(-(x / 22.0) ** 2))
     outline = _resample(np.stack([x, y], axis=1), _DENSE_MM)
-    eyes = [_ellipse(-38.0, 8.0, 19.0, 10.0, _DENSE_MM, tilt_deg=-8.0)[::-1],
-            _ellipse(38.0, 8.0, 19.0, 10.0, _DENSE_MM, tilt_deg=8.0)[::-1]]
+    eyes = [_ellipse(-38.0, 8.0, 20.0, 12.5, _DENSE_MM, tilt_deg=-8.0)[::-1],
+            _ellipse(38.0, 8.0, 20.0, 12.5, _DENSE_MM, tilt_deg=8.0)[::-1]]
     P, F = planar_domain([outline] + eyes, _DENSE_MM)
     x, y = P[:, 0], P[:, 1]
     ax = np.abs(x)

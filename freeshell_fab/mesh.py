@@ -44,6 +44,8 @@ _MIN_FACES = 8
 _LONG, _SHORT = 4.0 / 3.0, 4.0 / 5.0
 # Boundary corners sharper than this (turning angle, degrees) are kept when coarsening.
 _CORNER_DEG = 35.0
+# Boundary vertices are only removed where the new chord stays this close (x h) to the boundary.
+_SAGITTA = 0.1
 
 
 @dataclass(frozen=True)
@@ -373,8 +375,9 @@ def scale_mesh(V: np.ndarray, size_mm: float | None = None, scale: float | None 
     return V * scale if scale is not None else V.copy()
 
 
-def distance_to_polylines(points: np.ndarray, segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance (mm) from each point (p, 3) to the nearest of the segments (s, 2, 3), and that nearest point.
+def distance_to_polylines(points: np.ndarray, segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance (mm) from each point (p, 3) to the nearest of the segments (s, 2, 3), that nearest
+    point (p, 3) and the index of its segment (p,).
 
     >>> distance_to_polylines(np.array([[0.5, 1, 0]]), np.array([[[0, 0, 0], [1, 0, 0.0]]]))[0].tolist()
     [1.0]
@@ -383,6 +386,7 @@ def distance_to_polylines(points: np.ndarray, segments: np.ndarray) -> tuple[np.
     dd = np.maximum((D * D).sum(axis=1), 1e-300)
     best = np.full(len(points), np.inf)
     nearest = np.zeros_like(points)
+    index = np.zeros(len(points), dtype=np.int64)
     chunk = max(1, 2_000_000 // max(len(segments), 1))  # bound the (points x segments) temporaries
     for lo in range(0, len(points), chunk):
         P = points[lo:lo + chunk, None, :]
@@ -393,7 +397,8 @@ def distance_to_polylines(points: np.ndarray, segments: np.ndarray) -> tuple[np.
         rows = np.arange(len(k))
         best[lo:lo + chunk] = dist[rows, k]
         nearest[lo:lo + chunk] = Q[rows, k]
-    return best, nearest
+        index[lo:lo + chunk] = k
+    return best, nearest, index
 
 
 def boundary_segments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -455,7 +460,7 @@ def _coarsen_boundary(V: np.ndarray, F: np.ndarray, h: float) -> np.ndarray:
     """Collapse boundary vertices onto a boundary neighbour until boundary edges are about h long.
 
     A vertex u is removed when one of its boundary edges is shorter than 4/5 h, the merged edge
-    stays below 4/3 h, u is not a sharp corner, the collapse keeps the mesh manifold (the link
+    stays below 4/3 h and within 0.1 h of u (the sagitta), u is not a sharp corner, the collapse keeps the mesh manifold (the link
     condition) and no face around u flips. Collapses are done in rounds of independent vertices.
     Returns the new faces (vertices are only ever removed, so V is unchanged and stays exact).
     """
@@ -474,8 +479,11 @@ def _coarsen_boundary(V: np.ndarray, F: np.ndarray, h: float) -> np.ndarray:
         merged = np.linalg.norm(V[q] - V[p], axis=1)
         d1, d2 = V[u] - V[p], V[q] - V[u]
         cos_turn = (d1 * d2).sum(axis=1) / np.maximum(l_prev * l_next, 1e-300)
+        # Sagitta: the distance from u to the new chord p-q; bounding it keeps more vertices
+        # where the boundary bends tightly (eye holes), so its faces do not turn into slivers.
+        sagitta = np.linalg.norm(np.cross(V[u] - V[p], V[q] - V[p]), axis=1) / np.maximum(merged, 1e-300)
         candidate = (np.minimum(l_prev, l_next) < _SHORT * h) & (merged < _LONG * h) \
-            & (cos_turn > math.cos(math.radians(_CORNER_DEG)))
+            & (cos_turn > math.cos(math.radians(_CORNER_DEG))) & (sagitta < _SAGITTA * h)
         order = np.flatnonzero(candidate)
         if len(order) == 0:
             break
@@ -562,26 +570,148 @@ def _decimate(V: np.ndarray, F: np.ndarray, faces: int, loops: int) -> tuple[np.
     return Vd, Fd
 
 
-def _project_interior(U: np.ndarray, G: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Move the interior vertices of ``(U, G)`` to their closest points on the surface ``(V, F)``.
+def _delaunay_flips(U: np.ndarray, G: np.ndarray, rounds: int = 8) -> np.ndarray:
+    """Flip interior edges whose two opposite angles sum to more than pi (Delaunay flips).
+
+    remesh_botsch flips edges for valence only; around tightly bent boundaries that leaves faces
+    with an angle near 180 degrees at a boundary vertex. A flip is taken only when both new faces
+    keep the orientation and the new edge does not exist yet. Returns the new faces."""
+    G = G.copy()
+    for _ in range(rounds):
+        half, edges, inverse, counts = _edge_faces(G)
+        interior = np.flatnonzero(counts[inverse] == 2)
+        order = interior[np.argsort(inverse[interior], kind="stable")]
+        first, second = order[0::2], order[1::2]  # the two half-edges of each interior edge
+        f, g = first // 3, second // 3
+        b = G[f, (first % 3 + 2) % 3]  # the corner opposite the edge in f
+        d = G[g, (second % 3 + 2) % 3]
+        a, c = half[first, 0], half[first, 1]
+
+        def angle(at, p, q):
+            u, v = U[p] - U[at], U[q] - U[at]
+            return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), (u * v).sum(axis=1))
+
+        excess = angle(b, a, c) + angle(d, a, c) - math.pi
+        candidates = np.flatnonzero(excess > 1e-3)
+        if len(candidates) == 0:
+            break
+        existing = set((edges[:, 0] * len(U) + edges[:, 1]).tolist())
+        touched = np.zeros(len(G), dtype=bool)
+        flipped = 0
+        for k in candidates[np.argsort(-excess[candidates])].tolist():  # a few dozen at most
+            if touched[f[k]] or touched[g[k]]:
+                continue
+            key = min(b[k], d[k]) * len(U) + max(b[k], d[k])
+            if key in existing:
+                continue
+            old = _face_normals(U, G[[f[k], g[k]]]).sum(axis=0)
+            new = np.array([[a[k], d[k], b[k]], [d[k], c[k], b[k]]])
+            if ((_face_normals(U, new) @ old) <= 0).any():
+                continue  # the quad is not convex: the flip would fold it
+            G[f[k]], G[g[k]] = new
+            touched[[f[k], g[k]]] = True
+            existing.add(key)
+            flipped += 1
+        if flipped == 0:
+            break
+    return G
+
+
+def _smooth_onto_input(U: np.ndarray, G: np.ndarray, V: np.ndarray, F: np.ndarray, iterations: int = 3) -> np.ndarray:
+    """Relax the interior vertices of ``(U, G)`` toward their neighbours' centroid, on the input surface.
 
     remesh_botsch projects onto the mesh it was given; after decimation and two passes that is
-    not the input any more, so the final vertices are put back on the input surface (libigl)."""
+    not the input any more, so each step puts the vertices back on the input surface ``(V, F)``
+    (closest points, libigl). The relaxation pulls interior vertices off the chords of tightly
+    curved boundaries, where they would make slivers. A step that flips a face is not taken."""
     import igl
+    from scipy.sparse import coo_matrix
 
     interior = np.ones(len(U), dtype=bool)
     interior[np.unique(boundary_edges(G))] = False
-    projected = U.copy()
-    _, _, closest = igl.point_mesh_squared_distance(U[interior], V, F)
-    projected[interior] = closest
-    before = np.cross(U[G[:, 1]] - U[G[:, 0]], U[G[:, 2]] - U[G[:, 0]])
-    after = np.cross(projected[G[:, 1]] - projected[G[:, 0]], projected[G[:, 2]] - projected[G[:, 0]])
-    if ((before * after).sum(axis=1) <= 0).any():
-        return U  # a projection that flips a triangle (a thin fold of the input): keep the remesher's
-    return projected
+    half = _edges(G)
+    adjacency = coo_matrix((np.ones(len(half)), (half[:, 0], half[:, 1])), shape=(len(U), len(U))).tocsr()
+    adjacency = ((adjacency + adjacency.T) > 0).astype(np.float64)
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    reference = _face_normals(U, G)
+    for step in range(iterations + 1):
+        # Step 0 only projects; later steps first move halfway to the neighbours' centroid.
+        moved = U.copy()
+        if step:
+            centroid = adjacency @ U / degree[:, None]
+            moved[interior] = 0.5 * (U[interior] + centroid[interior])
+        _, _, closest = igl.point_mesh_squared_distance(moved[interior], V, F)
+        moved[interior] = closest
+        after = _face_normals(moved, G)
+        if ((reference * after).sum(axis=1) <= 0).any():
+            break  # a thin fold of the input: keep the last good positions
+        U = moved
+    return U
 
 
-def _remesh_once(V, F, h, segments, report) -> tuple[np.ndarray, np.ndarray]:
+def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+
+
+def _relax_boundary(V: np.ndarray, F: np.ndarray, polylines: list[np.ndarray]) -> np.ndarray:
+    """Slide boundary vertices along the input boundary polylines to equal arc-length spacing.
+
+    ``polylines`` are the input's closed boundary loops (k, 3). Sharp corners stay; the vertices
+    between two corners (or around a loop without corners) are spaced evenly in arc length, so
+    they stay exactly on the input polyline. Moves that would flip a face are undone."""
+    V = V.copy()
+    for loop in boundary_loops(F):
+        points = V[loop]
+        turn = _turning_cos(points)
+        # Locate each vertex on the input loop it lies on: (arc length s, loop length L).
+        best = None
+        for poly in polylines:
+            segments = np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
+            dist, _, seg = distance_to_polylines(points, segments)
+            if best is None or dist.max() < best[0]:
+                best = (dist.max(), poly, segments, seg)
+        _, poly, segments, seg = best
+        lengths = np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        total = cum[-1]
+        s = cum[seg] + np.linalg.norm(points - segments[seg, 0], axis=1)
+        fixed = np.flatnonzero(turn < math.cos(math.radians(_CORNER_DEG)))
+        start = int(fixed[0]) if len(fixed) else 0
+        order = np.roll(np.arange(len(loop)), -start)
+        rel = np.mod(s[order] - s[start], total)
+        rel[0] = 0.0
+        if np.any(np.diff(rel) <= 0):
+            continue  # the loop does not run along its polyline in order: leave it as it is
+        anchors = np.union1d(np.mod(fixed - start, len(loop)), [0]).astype(np.int64)  # positions in order
+        anchors_s = np.append(rel[anchors], total)
+        bounds = np.append(anchors, len(order))
+        target = rel.copy()
+        for a in range(len(anchors)):  # spread the vertices between two anchors evenly
+            idx = np.arange(bounds[a], bounds[a + 1])
+            target[idx] = anchors_s[a] + (idx - bounds[a]) * (anchors_s[a + 1] - anchors_s[a]) / (bounds[a + 1] - bounds[a])
+        before = _face_normals(V, F)
+        for step in (1.0, 0.5, 0.25):
+            # Moving every vertex the same fraction of the way keeps their order along the loop.
+            new_s = np.mod(rel + step * (target - rel) + s[start], total)
+            segment = np.clip(np.searchsorted(cum, new_s, side="right") - 1, 0, len(lengths) - 1)
+            t = (new_s - cum[segment]) / np.maximum(lengths[segment], 1e-300)
+            candidate = V.copy()
+            candidate[loop[order]] = segments[segment, 0] + t[:, None] * (segments[segment, 1] - segments[segment, 0])
+            after = _face_normals(candidate, F)
+            if ((before * after).sum(axis=1) > 0.2 * np.linalg.norm(before, axis=1) * np.linalg.norm(after, axis=1)).all():
+                V = candidate
+                break
+    return V
+
+
+def _turning_cos(points: np.ndarray) -> np.ndarray:
+    """Cosine of the turning angle at each vertex of a closed polygon (k, 3)."""
+    d1 = points - np.roll(points, 1, axis=0)
+    d2 = np.roll(points, -1, axis=0) - points
+    return (d1 * d2).sum(axis=1) / np.maximum(np.linalg.norm(d1, axis=1) * np.linalg.norm(d2, axis=1), 1e-300)
+
+
+def _remesh_once(V, F, h, polylines, report) -> tuple[np.ndarray, np.ndarray]:
     """Interior to h, boundary resampled to h on the input polyline, interior again to h."""
     V1, F1 = _botsch(V, F, h)
     report(0.4, "boundary")
@@ -595,7 +725,9 @@ def _remesh_once(V, F, h, segments, report) -> tuple[np.ndarray, np.ndarray]:
     # Decimated or split boundary vertices may lie off the input boundary: snap them back on it.
     on = np.unique(boundary_edges(F1))
     V1 = V1.copy()
+    segments = np.concatenate([np.stack([p, np.roll(p, -1, axis=0)], axis=1) for p in polylines])
     V1[on] = distance_to_polylines(V1[on], segments)[1]
+    V1 = _relax_boundary(V1, F1, polylines)
     report(0.6, "interior")
     return _botsch(V1, F1, h)
 
@@ -635,14 +767,14 @@ def remesh(
         raise MeshError(f"{name}: edge {h:.3g} mm is too long for {area / 100:.0f} cm^2 "
                         f"(about {estimate:.0f} faces, at least {_MIN_FACES}); use a smaller --edge or --size up")
     loops = len(boundary_loops(F))
-    segments = boundary_segments(V, F)
+    polylines = [V[loop] for loop in boundary_loops(F)]
     V_in, F_in = V, F
     budget = max(_DECIMATE_MIN_FACES, int(_DECIMATE_RATIO * estimate))
     if len(F) > 2 * budget:
         report(0.05, f"decimating {len(F)} faces")
         V, F = _decimate(V, F, budget, loops)
     report(0.2, "remeshing")
-    U, G = _remesh_once(V, F, h, segments, report)
+    U, G = _remesh_once(V, F, h, polylines, report)
     if faces is not None:
         # Open meshes and boundary rows make the equilateral estimate off by a few %: correct the
         # edge by sqrt(N / target) up to twice, keeping the closest count.
@@ -651,10 +783,11 @@ def remesh(
                 break
             report(0.7, "correcting the face count")
             h *= math.sqrt(len(G) / faces)
-            U2, G2 = _remesh_once(V, F, h, segments, report)
+            U2, G2 = _remesh_once(V, F, h, polylines, report)
             if abs(len(G2) - faces) < abs(len(G) - faces):
                 U, G = U2, G2
-    U = _project_interior(U, G, V_in, F_in)
+    G = _delaunay_flips(U, G)
+    U = _smooth_onto_input(U, G, V_in, F_in)
     try:
         check_mesh(U, G, f"{name} after remeshing to {h:.3g} mm edges")
     except MeshError as error:
