@@ -194,6 +194,19 @@ def test_cli_evaluate_json_and_error_ply(cli, files):
     assert np.all(mesh.visual.vertex_colors[:, 2] > 200)  # every point near 0 mm: blue
 
 
+def test_cli_evaluate_a_mesh_scan_gives_a_coloured_mesh(cli, files, lilium):
+    tmp, target = files
+    V, F = lilium
+    scan = tmp / "scan.ply"
+    trimesh.Trimesh(V @ rotation([1.0, 0.0, 0.0], 20.0).T + 1.5, F, process=False).export(scan)
+    out = tmp / "error.ply"
+    result = cli("evaluate", scan, "--target", target, "--no-remesh", "-o", out, "--json")
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["max_mm"] < 0.01
+    mesh = trimesh.load(out, process=False)
+    assert len(mesh.vertices) == len(V) and len(mesh.faces) == len(F)
+
+
 def test_cli_evaluate_without_alignment_sees_the_offset(cli, files):
     tmp, target = files
     result = cli("evaluate", tmp / "scan.xyz", "--target", target, "--no-remesh", "--no-align", "--json")
