@@ -2,6 +2,8 @@
 
 Part 1: the paper's four models at the paper's face counts; solver seconds (the layout's own
 ``seconds``: flattening wall time without start-up and file I/O) against the paper's Table 1.
+Both the wall time and the process CPU time are printed: on a shared, overloaded machine the CPU
+time (one BLAS thread) is what an idle core would take; the speed-up is given for both.
 Part 2: cost growth on the hemisphere remeshed to about 250, 1k, 4k and 16k faces, as ratios
 to the 250-face run measured in the same run.
 
@@ -57,28 +59,31 @@ def main(quick: bool = False) -> None:
     flatten(*remesh(V, F, faces=60), shrink_rate=rate)
 
     print("\n1. paper models at the paper's face counts (Table 1)")
-    print(f"{'model':<12}{'faces':>7}{'seconds':>10}{'paper s':>9}{'speed-up':>10}")
+    print(f"{'model':<12}{'faces':>7}{'seconds':>10}{'cpu s':>8}{'paper s':>9}{'speed-up wall/cpu':>19}")
     speedups = []
     for name, target_faces in PAPER_FACES.items():
         V, F = remesh(*make_example(name), faces=target_faces)
         layout = flatten(V, F, shrink_rate=rate, tile_thickness_mm=profile.process.tile_thickness_mm)
         speedup = PAPER_SECONDS[name] / layout.metrics["seconds"]
-        speedups.append(speedup)
-        _row(name, len(F), layout, f"{PAPER_SECONDS[name]:>9.2f}{speedup:>9.0f}x")
-    print(f"smallest speed-up over the paper: {min(speedups):.0f}x (goal >= 200x)")
+        cpu_speedup = PAPER_SECONDS[name] / layout.metrics["cpu_seconds"]
+        speedups.append((speedup, cpu_speedup))
+        _row(name, len(F), layout, f"{layout.metrics['cpu_seconds']:>8.3f}{PAPER_SECONDS[name]:>9.2f}{speedup:>10.0f}x /{cpu_speedup:>5.0f}x")
+    print(f"smallest speed-up over the paper: {min(s[0] for s in speedups):.0f}x wall, "
+          f"{min(s[1] for s in speedups):.0f}x cpu (goal >= 200x)")
 
     print("\n2. cost growth (hemisphere remeshed), ratio to the first row")
-    print(f"{'model':<12}{'faces':>7}{'seconds':>10}{'x time':>9}{'x faces':>9}")
+    print(f"{'model':<12}{'faces':>7}{'seconds':>10}{'cpu s':>8}{'x cpu':>8}{'x faces':>9}")
     base = None
     for target_faces in GROWTH_FACES[: 3 if quick else 4]:
         V, F = _hemisphere(target_faces)
         start = time.perf_counter()
         layout = flatten(V, F, shrink_rate=rate, tile_thickness_mm=profile.process.tile_thickness_mm)
         wall = time.perf_counter() - start
-        base = base or (layout.metrics["seconds"], len(F))
-        _row("hemisphere", len(F), layout, f"{layout.metrics['seconds'] / base[0]:>9.1f}{len(F) / base[1]:>9.1f}")
+        base = base or (layout.metrics["cpu_seconds"], len(F))
+        _row("hemisphere", len(F), layout, f"{layout.metrics['cpu_seconds']:>8.2f}{layout.metrics['cpu_seconds'] / base[0]:>8.1f}{len(F) / base[1]:>9.1f}")
         if target_faces == 16000:
-            print(f"16k faces: {layout.metrics['seconds']:.1f} s (goal < 30 s; call wall time {wall:.1f} s)")
+            print(f"16k faces: {layout.metrics['seconds']:.1f} s wall, {layout.metrics['cpu_seconds']:.1f} s cpu "
+                  f"(goal < 30 s; call wall time {wall:.1f} s)")
 
 
 if __name__ == "__main__":

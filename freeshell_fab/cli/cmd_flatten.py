@@ -58,6 +58,7 @@ _ROWS = [
     ("connected", "connected", "{}"),
     ("bevel_violations", "bevel clearance violations", "{}"),
     ("seconds", "flattening time (s)", "{:.3f}"),
+    ("cpu_seconds", "flattening CPU time (s)", "{:.3f}"),
 ]
 
 

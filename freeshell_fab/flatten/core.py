@@ -194,7 +194,7 @@ def flatten(
 def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
              design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
     report = progress or no_progress
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     V = np.asarray(V, dtype=float)
     F = np.asarray(F, dtype=np.int64)
     if not 0.0 < shrink_rate < 1.0:
@@ -243,6 +243,8 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
     metrics["outer_iterations"] = iterations + 1
     metrics["seconds"] = time.perf_counter() - start
+    # CPU time of this process: what the wall time would be on an otherwise idle core
+    metrics["cpu_seconds"] = time.process_time() - cpu_start
     report(1.0, f"{metrics['cut']} cut")
 
     params = {
