@@ -10,7 +10,7 @@ and never less than the bevel clearance t tan(phi / 2) + clearance.
 Example
 -------
 >>> paper_gap_mm(12.0, 0.14)
-1.1276...
+1.1278...
 >>> linkage_gaps_mm(graph, design_rate=0.112, tile_thickness_mm=2.4).shape
 (L,)
 """
