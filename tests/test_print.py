@@ -148,7 +148,7 @@ def test_bad_profile_value_names_the_field(small_mesh, tmp_path, cli):
 
 def test_too_weak_material_stops_before_the_plate(small_mesh, tmp_path, cli):
     out = tmp_path / "job"
-    result = cli("print", small_mesh, *SMALL, "--profile", "x1-polyterra", "--out", out)
+    result = cli("print", small_mesh, *SMALL, "--printer", "mk4", "--material", "polyterra", "--out", out)
     assert result.exit_code == 2
     message = error_line(result)
     assert "polyterra" in message and "0.04" in message
@@ -158,6 +158,7 @@ def test_too_weak_material_stops_before_the_plate(small_mesh, tmp_path, cli):
     assert leftovers(out) == []
     report = JobReport.model_validate_json((out / "job.json").read_text())
     assert report.status == "failed" and "polyterra" in report.error.message
+    assert (report.profile.printer, report.profile.material, report.profile.material_shrink_rate) == ("mk4", "polyterra", 0.04)
 
 
 def test_tiny_bed_is_refused_with_the_profile(small_mesh, tmp_path, cli):
