@@ -454,7 +454,11 @@ def _num(value: float) -> str:
 
 
 def duration_text(seconds: float) -> str:
-    """A duration in seconds as people read it: ``42.0 s``, ``17 min``, ``2 h 05 min``."""
+    """A duration in seconds as people read it: ``42.0 s``, ``17 min``, ``2 h 05 min``.
+
+    >>> duration_text(7500)
+    '2 h 05 min'
+    """
     seconds = float(seconds)
     if seconds < 60:
         return f"{seconds:.1f} s"

@@ -100,6 +100,15 @@ def test_dry_run_sends_nothing_and_replaces_stale_files(small_mesh, tmp_path, mo
     assert "send" not in [s.name for s in report.stages]
     assert "nothing" in (out / "printer.log").read_text()
     assert (out / "plate.gcode").stat().st_size > 0 and (out / "report.html").is_file()
+    # the map of cut edges: every tile once, each cut edge drawn on both of its tiles
+    from freeshell_fab.layout import load_layout
+    from freeshell_fab.report import assembly_svg
+
+    layout = load_layout(out / "layout.json")
+    _, _, kept = layout.linkage_arrays()
+    cut_map = assembly_svg(layout)
+    assert (~kept).sum() > 0 and cut_map in (out / "report.html").read_text()
+    assert cut_map.count("<polygon") == len(layout.tiles) and cut_map.count("<line") == 2 * int((~kept).sum())
     assert "freeshell-fab send cap-job/plate.gcode --port /dev/no-such-printer" in result.output
 
 
