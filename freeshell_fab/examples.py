@@ -2,18 +2,14 @@
 
 Each example is one open, manifold, connected triangle mesh with at least one boundary loop:
 
-===============  ======================================================  =========  ==========
-name             shape                                                   area       edges
-===============  ======================================================  =========  ==========
-hemisphere       sphere of radius 40 mm cut at the equator               ~100 cm^2  ~4 mm
-hyperboloid      half a one-sheet hyperboloid (negative curvature)        ~100 cm^2  ~4 mm
-car              car-body panel (hood crown, rising cowl, wheel-arch bump) ~110 cm^2  ~4 mm
-mask             face mask ~210 mm wide: forehead, nose, cheeks, 2 eye holes ~205 cm^2  ~4 mm
-wrist-brace      200 degrees of a cone around a forearm (developable)     ~145 cm^2  ~12 mm
-neck-brace       flared collar around a neck (negative curvature)         ~210 cm^2  ~4 mm
-pipe             slit cylinder, 330 degrees (developable)                 ~200 cm^2  ~12 mm
-saddle           hyperbolic paraboloid over a disk                        ~130 cm^2  ~4 mm
-===============  ======================================================  =========  ==========
+- ``hemisphere``: sphere of radius 40 mm cut at the equator, ~100 cm^2, edges ~4 mm
+- ``hyperboloid``: half a one-sheet hyperboloid (negative curvature), ~100 cm^2, ~4 mm
+- ``car``: car-body panel (hood crown, rising cowl, wheel-arch bump), ~110 cm^2, ~4 mm
+- ``mask``: face mask ~210 mm wide (forehead, nose, cheeks, two eye holes), ~205 cm^2, ~4 mm
+- ``wrist-brace``: 200 degrees of a cone around a forearm (developable), ~145 cm^2, ~12 mm
+- ``neck-brace``: collar flared at both rims (negative curvature), ~115 cm^2, ~4 mm
+- ``pipe``: cylinder slit along a ruling, 330 degrees (developable), ~200 cm^2, ~12 mm
+- ``saddle``: hyperbolic paraboloid over a disk, ~130 cm^2, ~4 mm
 
 The dense ones are meant to be remeshed (``remesh(V, F, faces=PAPER_FACES[name])``). The two
 developable ones are grids aligned with the rulings, every quad planar, so the angle sum at each
@@ -262,8 +258,10 @@ def pipe() -> tuple[np.ndarray, np.ndarray]:
 
 
 def neck_brace() -> tuple[np.ndarray, np.ndarray]:
-    """A cervical collar: 240 degrees around a neck, 70 mm high, flared toward chin and shoulders."""
-    radius, height, span = 60.0, 70.0, math.radians(240.0)
+    """A cervical collar: 210 degrees around a neck, 55 mm high, flared toward chin and shoulders.
+
+    About 115 cm^2, half the plate area of a 250 x 210 mm bed."""
+    radius, height, span = 50.0, 55.0, math.radians(210.0)
     P, F = planar_domain([_rectangle(span * radius, height, _DENSE_MM)], _DENSE_MM)
     theta = P[:, 0] / radius + math.pi / 2  # open at the back of the neck
     z = P[:, 1]

@@ -14,7 +14,7 @@ Example
 -------
 >>> prepared = prepare_mesh("face.obj", MeshOptions(size_mm=200, faces=250))
 >>> prepared.stats.faces, prepared.stats.boundary_loops
-(252, 1)
+(248, 1)
 >>> save_mesh("face-250.obj", prepared.vertices, prepared.faces)
 """
 
