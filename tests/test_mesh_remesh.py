@@ -38,6 +38,10 @@ def assert_good_remesh(V, F, U, G, h, loops):
     lengths = edge_lengths(U, G)
     assert 0.85 * h < lengths.mean() < 1.15 * h
     assert lengths.std() / lengths.mean() < 0.25
+    # No sliver tiles: the smallest inscribed radius is a good part of an equilateral one (0.29 h).
+    a, b, c = (np.linalg.norm(U[G[:, (k + 1) % 3]] - U[G[:, k]], axis=1) for k in range(3))
+    double_area = np.linalg.norm(np.cross(U[G[:, 1]] - U[G[:, 0]], U[G[:, 2]] - U[G[:, 0]]), axis=1)
+    assert (double_area / (a + b + c)).min() > 0.08 * h
     # The boundary: every boundary vertex on the input boundary polyline, boundary edges about h.
     on = np.unique(boundary_edges(G))
     scale = float(np.ptp(V, axis=0).max())
