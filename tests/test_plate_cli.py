@@ -120,3 +120,40 @@ def test_forced_plate_too_large_reports_it(cli, tmp_path):
     result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.stl", "--force", "--json")
     assert result.exit_code == 0
     assert json.loads(result.stdout)["fits_bed"] is False
+
+
+def test_prusa_project_is_one_object_with_two_parts_and_fine_band_layers(cli, cap_json, tmp_path):
+    import zipfile
+    import xml.etree.ElementTree as ET
+
+    import trimesh
+
+    project = tmp_path / "plate.prusa.3mf"
+    result = cli("plate", cap_json, "-o", tmp_path / "plate.3mf", "--prusa", project, "--json")
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(result.stdout)
+    with zipfile.ZipFile(project) as archive:
+        config = ET.fromstring(archive.read("Metadata/Slic3r_PE_model.config"))
+        ranges = ET.fromstring(archive.read("Metadata/Prusa_Slicer_layer_config_ranges.xml"))
+        model = archive.read("3D/3dmodel.model").decode()
+    assert 'slic3rpe:Version3mf">1<' in model and model.count("<object ") == 1
+    volumes = config.findall("./object/volume")
+    names = [v.find("metadata[@key='name']").get("value") for v in volumes]
+    assert names == ["tiles", "connectors"]
+    mesh = trimesh.load(project, force="mesh")
+    bounds = [(int(v.get("firstid")), int(v.get("lastid"))) for v in volumes]
+    assert bounds[0][0] == 0 and bounds[1][0] == bounds[0][1] + 1 and bounds[1][1] == len(mesh.faces) - 1
+    # the triangle ranges are the two solids: their volumes are the plate's
+    tiles = trimesh.Trimesh(mesh.vertices, mesh.faces[: bounds[0][1] + 1])
+    connectors = trimesh.Trimesh(mesh.vertices, mesh.faces[bounds[1][0]:])
+    assert tiles.volume == pytest.approx(metrics["tile_volume_mm3"], rel=1e-5)
+    assert connectors.volume == pytest.approx(metrics["connector_volume_mm3"], rel=1e-5)
+    band = ranges.find("./object/range")
+    assert (float(band.get("min_z")), float(band.get("max_z"))) == (0.96, 1.44)
+    assert band.find("option[@opt_key='layer_height']").text == "0.06"
+
+
+def test_prusa_project_must_be_3mf(cli, cap_json, tmp_path):
+    result = cli("plate", cap_json, "-o", tmp_path / "plate.3mf", "--prusa", tmp_path / "plate.stl")
+    assert result.exit_code == 2
+    assert "plate.stl: a PrusaSlicer project is a .3mf file" in result.stderr

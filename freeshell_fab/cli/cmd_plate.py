@@ -8,6 +8,7 @@ Example
 -------
 $ freeshell-fab plate layout.json --profile x1-pla -o plate.3mf --folded folded.stl
 $ freeshell-fab plate mask.obj --profile mk4-pla -o plate.stl --json
+$ freeshell-fab plate layout.json -o plate.3mf --prusa plate.prusa.3mf   # for PrusaSlicer
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def plate_command(
     source: Annotated[Path, typer.Argument(metavar="LAYOUT.json|MESH", help="A layout.json from 'flatten', or a target shell (OBJ, STL, PLY, OFF, 3MF).")],
     output: Annotated[Path, typer.Option("--output", "-o", metavar="FILE", help="plate.3mf (objects 'tiles' and 'connectors') or plate.stl.")],
     folded: Annotated[Optional[Path], typer.Option("--folded", metavar="FILE", help="Also write the folded preview (every tile at its 3D position), e.g. folded.stl.")] = None,
+    prusa: Annotated[Optional[Path], typer.Option("--prusa", metavar="FILE", help="Also write a PrusaSlicer project (.3mf): one object with parts 'tiles' and 'connectors', fine layers in the connector band.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Write the plate even if tiles overlap or it does not fit the bed (for inspection).")] = False,
     size: SizeOpt = None,
     scale: ScaleOpt = None,
@@ -67,6 +69,8 @@ def plate_command(
     for path in (output, folded):
         if path is not None and path.suffix.lower() not in (".3mf", ".stl"):
             raise PlateError(f"{path}: unknown output type '{path.suffix}'; use .3mf or .stl")
+    if prusa is not None and prusa.suffix.lower() != ".3mf":
+        raise PlateError(f"{prusa}: a PrusaSlicer project is a .3mf file")
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     is_layout = source.suffix.lower() == ".json"
     if not source.is_file():
@@ -85,17 +89,19 @@ def plate_command(
         with stage_progress("Flattening") as report:
             layout = flatten_mesh(prepared, resolved, progress=report)
 
-    from freeshell_fab.plate import build_plate, fold_tiles, save_plate
+    from freeshell_fab.plate import build_plate, fold_tiles, save_plate, save_prusa_project
 
     with stage_progress("Plate") as report:
         plate = build_plate(layout, resolved, progress=report, strict=not force)
         save_plate(plate, output)
         if folded is not None:
             _save_folded(fold_tiles(plate), folded)
+        if prusa is not None:
+            save_prusa_project(plate, resolved, prusa)
     if json_:
         typer.echo(plate.metrics.model_dump_json(indent=2))
     else:
-        _print_table(plate.metrics, output, folded)
+        _print_table(plate.metrics, output, folded, prusa)
 
 
 def _save_folded(mesh, path: Path) -> None:
@@ -104,7 +110,7 @@ def _save_folded(mesh, path: Path) -> None:
     write_bytes_atomic(path, mesh.export(file_type=path.suffix.lower().lstrip(".")))
 
 
-def _print_table(metrics, output: Path, folded: Path | None) -> None:
+def _print_table(metrics, output: Path, folded: Path | None, prusa: Path | None) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -130,6 +136,8 @@ def _print_table(metrics, output: Path, folded: Path | None) -> None:
     ]
     if folded is not None:
         rows.append(("folded preview", str(folded)))
+    if prusa is not None:
+        rows.append(("PrusaSlicer project", str(prusa)))
     for key, value in rows:
         table.add_row(key, value)
     Console().print(table)

@@ -2,7 +2,9 @@
 
 Stage 3 of mesh -> layout -> plate -> toolpaths -> G-code -> printer. ``build_plate`` makes the
 printable solids (manifold3d) in printer bed coordinates and checks them; ``save_plate`` writes
-them as 3MF (objects ``tiles`` and ``connectors``) or STL; ``fold_tiles`` is the folded preview.
+them as 3MF (objects ``tiles`` and ``connectors``) or STL; ``save_prusa_project`` as a PrusaSlicer
+project (one object, two parts, fine layers in the connector band); ``fold_tiles`` is the folded
+preview.
 
 Example
 -------
@@ -13,5 +15,6 @@ Example
 
 from freeshell_fab.plate.build import build_plate, fold_tiles, folded_checks, save_plate
 from freeshell_fab.plate.model import Plate, PlateMetrics
+from freeshell_fab.plate.prusa import save_prusa_project
 
-__all__ = ["Plate", "PlateMetrics", "build_plate", "fold_tiles", "folded_checks", "save_plate"]
+__all__ = ["Plate", "PlateMetrics", "build_plate", "fold_tiles", "folded_checks", "save_plate", "save_prusa_project"]
