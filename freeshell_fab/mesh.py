@@ -72,6 +72,8 @@ class MeshOptions:
             raise MeshError("give either --size or --scale, not both")
         if self.edge_mm is not None and self.faces is not None:
             raise MeshError("give either --edge or --faces, not both")
+        if not self.remesh and (self.edge_mm is not None or self.faces is not None):
+            raise MeshError("--no-remesh keeps the mesh as it is: drop --edge/--faces")
         for field, option, value in (("size_mm", "--size", self.size_mm), ("scale", "--scale", self.scale),
                                      ("edge_mm", "--edge", self.edge_mm)):
             if value is not None and not (math.isfinite(value) and value > 0):

@@ -140,6 +140,7 @@ def sheet_obj(tmp_path):
         (["--scale", "0"], "--scale (scale) must be a positive number, got 0.0"),
         (["--edge", "nan"], "--edge (edge_mm) must be a positive number, got nan"),
         (["--faces", "3"], "--faces (faces) must be at least 8, got 3"),
+        (["--no-remesh", "--edge", "10"], "--no-remesh keeps the mesh as it is: drop --edge/--faces"),
         (["--edge", "0.01"], "sheet.obj: edge 0.01 mm is too small"),
         (["--edge", "500"], "sheet.obj: edge 500 mm is too long"),
         (["-o", "{dir}/out.xyz"], "out.xyz: cannot write mesh format '.xyz'"),
