@@ -159,7 +159,7 @@ def flatten(
     tile_thickness_mm: float = 2.4,
     design_fraction: float = 0.8,
     max_iterations: int = 8,
-    solver_iterations: int = 120,
+    solver_iterations: int | None = None,
     rigid: bool = False,
 ) -> Layout:
     """Flatten a target mesh into a layout of rigid tiles.
@@ -169,7 +169,9 @@ def flatten(
     ``cutting_rate`` c of eq. 6; ``target_gap_mm`` a uniform gap (mm; default: per linkage from
     ``design_fraction x shrink_rate``); ``tile_thickness_mm`` t for the bevel bound
     t tan(phi/2) + clearance; ``max_iterations`` outer iterations; ``solver_iterations``
-    L-BFGS-B iterations per solve; ``rigid`` optimise rigid tile poses in the alignment and
+    L-BFGS-B iterations per solve (default 60 sqrt(faces / 250), 60..240: measured, 60 meets
+    the acceptance on the paper models with 40% less time than 120, while at 1k faces 120
+    cuts 153 linkages against 254); ``rigid`` optimise rigid tile poses in the alignment and
     contraction too (default False: the paper's free corners held by E_rigid, then a rigid snap).
     Measured on the four paper models: both meet the acceptance; rigid poses cut 1-2 fewer
     linkages (24/11/0/14 against 25/13/0/15) at 0.85-2.1x the time. The final polish always
@@ -200,6 +202,8 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     if not 0.0 < shrink_rate < 1.0:
         raise ValueError(f"shrink_rate {shrink_rate} is outside (0, 1)")
     design_rate = design_fraction * shrink_rate
+    if solver_iterations is None:
+        solver_iterations = int(np.clip(60.0 * np.sqrt(len(F) / 250.0), 60, 240))
 
     report(0.0, "initial map")
     graph = build_tile_graph(V, F)
