@@ -479,3 +479,24 @@ def test_plate_without_connectors_has_only_tiles(cylinder, profile, tmp_path):
     assert plate.metrics.interlocks + plate.metrics.interlocks_skipped == len(layout.linkages)
     save_plate(plate, tmp_path / "plate.3mf")
     assert set(trimesh.load(tmp_path / "plate.3mf").geometry) == {"tiles"}
+
+
+@pytest.mark.parametrize("name", ["hemisphere", "mask"])
+def test_paper_examples_flattened_build_clean_plates(name, profile):
+    """The paper's hemisphere and mask, remeshed to the paper's face counts and flattened."""
+    from freeshell_fab.examples import PAPER_FACES, make_example
+    from freeshell_fab.flatten import flatten
+    from freeshell_fab.mesh import remesh
+
+    V, F = remesh(*make_example(name), faces=PAPER_FACES[name])
+    layout = flatten(V, F, shrink_rate=profile.shrink_rate(), cutting_rate=profile.process.cutting_rate)
+    plate = build_plate(layout, profile)
+    m = plate.metrics
+    assert m.valid and m.fits_bed and m.tiles == len(F)
+    assert m.flat_overlap_mm3 < 0.01 and m.clearance_violation_mm3 < 1e-4
+    assert m.folded_face_error_mm < 0.01 and m.folded_penetration_mm < 1e-6
+    assert m.connectors == layout.metrics["retained"] and m.interlocks + m.interlocks_skipped == layout.metrics["cut"]
+    assert m.interlocks > 0
+    # analytic layers equal the solid at a coarse layer, in the band and in the slot
+    for z in (0.12, 0.72, 1.2):
+        assert plate.tile_section(z).area() == pytest.approx(plate.tiles.slice(z).area(), rel=1e-6)

@@ -157,3 +157,18 @@ def test_prusa_project_must_be_3mf(cli, cap_json, tmp_path):
     result = cli("plate", cap_json, "-o", tmp_path / "plate.3mf", "--prusa", tmp_path / "plate.stl")
     assert result.exit_code == 2
     assert "plate.stl: a PrusaSlicer project is a .3mf file" in result.stderr
+
+
+def test_plate_from_a_mesh_runs_mesh_and_flatten_first(cli, tmp_path):
+    import trimesh
+
+    from freeshell_fab.examples import make_example
+
+    mesh_path = tmp_path / "hemisphere.obj"
+    trimesh.Trimesh(*make_example("hemisphere"), process=False).export(mesh_path)
+    out = tmp_path / "plate.3mf"
+    result = cli("plate", mesh_path, "--faces", "143", "--profile", "mk4-pla", "-o", out, "--json")
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(result.stdout)
+    assert 120 < metrics["tiles"] < 170 and metrics["valid"] and metrics["fits_bed"]
+    assert metrics["bed_mm"] == [250.0, 210.0] and out.stat().st_size > 0

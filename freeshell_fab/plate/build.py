@@ -41,9 +41,10 @@ _CLEARANCE_CHECK = 0.99
 _ANGLE_STEP_DEG = 1.0
 #: Neighbouring tiles closer than this (mm, about half a line width) may fuse while printing.
 NARROW_GAP_MM = 0.2
-#: Overlap of flat tiles accepted as rounding (mm deep, mm^3).
-OVERLAP_TOLERANCE_MM = 1e-3
-OVERLAP_TOLERANCE_MM3 = 1e-3
+#: Flat tiles overlapping less than this deep across a connector (mm) or in all (mm^3) only touch at
+#: an edge while printing, like a narrow gap: reported, not refused.
+OVERLAP_TOLERANCE_MM = NARROW_GAP_MM
+OVERLAP_TOLERANCE_MM3 = 1.0
 
 
 def build_plate(layout, profile, progress: ProgressCallback | None = None, strict: bool = True) -> Plate:
@@ -53,7 +54,9 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     connector width/thickness, slot clearance, anchor length, layer heights, bed size and margin).
     Output: :class:`Plate`. Raises PlateError when the layout cannot be built as tiles (mirrored or
     non-rigid tiles, tiles too small) or, when ``strict``, when tiles overlap in the flat plate
-    (they would print fused) or the plate does not fit the bed (the messages say by how much).
+    (deeper than ``OVERLAP_TOLERANCE_MM`` across a connector or more than
+    ``OVERLAP_TOLERANCE_MM3`` in all: they would print fused) or the plate does not fit the bed
+    (the messages say by how much).
     ``strict=False`` builds and reports such a plate anyway, for inspection.
 
     Example: ``build_plate(layout, resolve_profile("x1-pla")).metrics.fits_bed`` is True.
@@ -87,7 +90,7 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     prism_total = float(prism_volumes(geom.flat_vertices, geom.orientation).sum())
     flat_overlap = max(prism_total - bare.volume(), 0.0)
     gaps = flat_gaps(geom, link_faces[retained])  # connected neighbours face each other across a gap
-    if strict and flat_overlap > OVERLAP_TOLERANCE_MM3:
+    if strict and (flat_overlap > OVERLAP_TOLERANCE_MM3 or gaps.min(initial=0.0) < -OVERLAP_TOLERANCE_MM):
         raise PlateError(_overlap_message(gaps, link_faces[retained], flat_overlap, geom.thickness_mm))
     has_connectors = len(conns.faces) > 0
     strips = extrude_between(polygons_section(conns.strips), *band.connector_mm) if has_connectors else manifold3d.Manifold()
