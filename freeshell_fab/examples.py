@@ -190,9 +190,9 @@ def car(area_mm2: float = 11_000.0) -> tuple[np.ndarray, np.ndarray]:
     outline = _resample(_superellipse(70.0, 45.0, 4.0, 400), _DENSE_MM)
     P, F = planar_domain([outline], _DENSE_MM)
     x, y = P[:, 0], P[:, 1]
-    crown = 14.0 * (1 - (y / 60.0) ** 2)  # across the hood
+    crown = 12.0 * (1 - (y / 60.0) ** 2)  # across the hood
     cowl = 10.0 * (1 + np.tanh((x - 30.0) / 18.0))  # rising toward the windscreen
-    bulge = 9.0 * np.exp(-(((x + 35.0) / 22.0) ** 2 + ((y - 32.0) / 14.0) ** 2))  # wheel arch
+    bulge = 7.0 * np.exp(-(((x + 35.0) / 22.0) ** 2 + ((y - 32.0) / 14.0) ** 2))  # wheel arch
     V = np.stack([x, y, crown + cowl + bulge - 0.002 * x * x], axis=1)
     return _scaled_to_area(V, F, area_mm2), F
 
