@@ -16,7 +16,6 @@ import os
 import sys
 import time
 
-import numpy as np
 
 PAPER_SECONDS = {"hemisphere": 64.05, "hyperboloid": 17.02, "car": 36.24, "mask": 49.36}
 GROWTH_FACES = [250, 1000, 4000, 16000]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 
-import numpy as np
 import pytest
 
 from freeshell_fab.flatten import flatten
