@@ -780,12 +780,14 @@ def remesh(
     if faces is not None:
         # Open meshes and boundary rows make the equilateral estimate off by a few %: correct the
         # edge by sqrt(N / target) up to twice, keeping the closest count.
+        last = len(G)  # face count of the last attempt, made with edge h
         for _ in range(2):
             if abs(len(G) - faces) <= 0.03 * faces:
                 break
             report(0.7, "correcting the face count")
-            h *= math.sqrt(len(G) / faces)
+            h *= math.sqrt(last / faces)
             U2, G2 = _remesh_once(V, F, h, polylines, report)
+            last = len(G2)
             if abs(len(G2) - faces) < abs(len(G) - faces):
                 U, G = U2, G2
     G = _delaunay_flips(U, G)
