@@ -221,7 +221,7 @@ class _Session:
                 return
             if reply.line is not None:
                 self.confirmed = max(self.confirmed, reply.line)
-            n = self.flow.ok(reply, after_resend)
+            n = self.flow.ok(reply, after_resend and self.resend_ok)
             if n is not None and n > self.acked:
                 self.acked = n
             self.timeouts_in_row = 0

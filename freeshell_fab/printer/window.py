@@ -82,9 +82,12 @@ class AdvancedWindow(PingPong):
         self.queued = 0
 
     def can_send(self, sent_upto: int) -> bool:
-        """May the next line go out? One at a time until the first snapshot arrived."""
+        """May the next line go out? One at a time until the first snapshot arrived; always
+        when nothing is pending (a snapshot older than the last resync must not stall)."""
+        if not self.pending:
+            return True
         if self.device_line is None or self.bufsize < 2:
-            return not self.pending
+            return False
         outstanding = max(sent_upto - self.device_line, 0) + self.queued
         return outstanding < (self.limit or self.bufsize - 1)
 
