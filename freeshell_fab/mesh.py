@@ -6,9 +6,12 @@ open, manifold, connected triangle mesh in mm whose edges are about the printabl
 :class:`~freeshell_fab.errors.MeshError` naming the file and what is wrong.
 
 Remeshing uses gpytoolbox's Botsch-Kobbelt ``remesh_botsch``, which keeps boundary vertices fixed.
-So the boundary is resampled here first (short boundary edges collapsed, long ones split, new
-vertices snapped onto the input boundary polyline) and large scans are decimated with
-trimesh's quadric decimation, which keeps remeshing to a fraction of a second.
+So: large scans are first decimated (trimesh's quadric decimation) so remeshing takes a fraction
+of a second; a first pass remeshes the interior; the boundary is then resampled to the target
+length (short boundary edges collapsed unless at corners or tight bends, long ones split, every
+boundary vertex snapped onto the input boundary polyline and slid to even arc-length spacing);
+a second pass remeshes the interior against that boundary; Delaunay flips and a relaxation onto
+the input surface (libigl closest points) remove the slivers the fixed boundary leaves.
 
 Example
 -------
@@ -404,7 +407,11 @@ def distance_to_polylines(points: np.ndarray, segments: np.ndarray) -> tuple[np.
 
 
 def boundary_segments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """The boundary polyline of ``(V, F)`` as segments (b, 2, 3) in mm."""
+    """The boundary polyline of ``(V, F)`` as segments (b, 2, 3) in mm.
+
+    >>> boundary_segments(np.eye(3), np.array([[0, 1, 2]])).shape
+    (3, 2, 3)
+    """
     return V[boundary_edges(F)]
 
 
