@@ -1,7 +1,8 @@
 """The ``freeshell-fab`` command line.
 
 One typer app; each stage registers its own commands from a module ``freeshell_fab/cli/cmd_*.py``
-that defines ``register(app)``, so a stage's CLI lives beside nothing but itself. Shared options
+that defines ``register(app)``, so a stage's CLI lives beside nothing but itself. They are listed in
+:data:`COMMAND_MODULES` in the order of the data flow, which is the order ``--help`` shows. Shared options
 (mesh scaling and remeshing, profile selection) are spelled once, in :mod:`freeshell_fab.cli.options`.
 
 A :class:`~freeshell_fab.errors.FreeshellError` raised anywhere below a command becomes one line on
@@ -11,7 +12,6 @@ stderr, ``error: <message>``, and the error's exit code; no traceback.
 from __future__ import annotations
 
 import importlib
-import pkgutil
 from typing import Annotated, Optional
 
 import typer
@@ -59,11 +59,24 @@ def _root(
     """Fabricate curved thin shells on an FDM printer, with no supports and no molds."""
 
 
+#: mesh -> layout -> plate -> toolpaths -> G-code -> printer, then the whole job, then the tools around it.
+COMMAND_MODULES = (
+    "cmd_mesh",  # mesh, example
+    "cmd_flatten",  # flatten
+    "cmd_plate",  # plate
+    "cmd_slice",  # slice
+    "cmd_preview",  # preview
+    "cmd_send",  # send
+    "cmd_print",  # print
+    "cmd_calibrate",  # calibrate ...
+    "cmd_evaluate",  # predict, evaluate
+    "cmd_profiles",  # profiles ...
+)
+
+
 def _register_commands() -> None:
-    package = importlib.import_module(__name__)
-    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
-        if info.name.startswith("cmd_"):
-            importlib.import_module(f"{__name__}.{info.name}").register(app)
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"{__name__}.{name}").register(app)
 
 
 _register_commands()
