@@ -290,3 +290,23 @@ def test_refinement_moves_the_mean_gap_to_the_target_and_keeps_tiles():
         Y = refine_gaps(X, graph, retained, target)
         assert gaps(Y, graph).mean() == pytest.approx(target, abs=1e-4)
         assert congruence_error(Y, graph.canonical).max() < 1e-9
+
+
+def test_pull_bridges_brings_a_bridge_connector_inside_the_rate():
+    """Two flat tiles joined by one linkage (a bridge: cutting it splits the plate) laid too far
+    apart: the smaller side moves along the connector until it needs rate - margin, exactly."""
+    from freeshell_fab.flatten.core import pull_bridges
+    from freeshell_fab.flatten.metrics import required_shrink
+    from freeshell_fab.flatten.tiles import build_tile_graph, split_tiles
+
+    V = np.array([[0.0, 0.0, 0.0], [12.0, 0.0, 0.0], [6.0, 10.0, 0.0], [6.0, -10.0, 0.0]])
+    F = np.array([[0, 1, 2], [1, 0, 3]])
+    graph = build_tile_graph(V, F)
+    X = split_tiles(V[:, :2], F)
+    X[1] += [0.0, -3.0]  # 3 mm gap: far beyond what 0.14 can close
+    retained = np.ones(graph.n_links, dtype=bool)
+    assert required_shrink(X, graph)[0] > 0.14
+    pulled = pull_bridges(X, graph, retained, 0.14, margin=0.005)
+    assert required_shrink(pulled, graph)[0] == pytest.approx(0.135, abs=1e-12)
+    # rigid move: both tiles keep their shape
+    assert np.allclose(pulled[0], X[0]) and np.allclose(pulled[1] - pulled[1].mean(0), X[1] - X[1].mean(0))

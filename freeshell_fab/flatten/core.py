@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from freeshell_fab.flatten.align import align, contract_start, magnification
-from freeshell_fab.flatten.cutting import auto_cut, cut_selected, cut_threshold
+from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, Energy, PairTerms
 from freeshell_fab.flatten.initial import initial_map
 from freeshell_fab.flatten.metrics import gaps, layout_metrics, overlapping_pairs, required_shrink
@@ -193,6 +193,35 @@ def flatten(
                         design_fraction, max_iterations, solver_iterations, rigid)
 
 
+def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_rate: float,
+                 margin: float = 0.005) -> np.ndarray:
+    """Fix the retained linkages still outside [0, rate] after polishing: they are bridges of the
+    tile graph (cutting one would split the plate), so move the smaller side rigidly along the
+    connector axis until its connector needs ``rate - margin`` (or ``margin`` if it was pressed
+    together). Linkages inside the moved side keep their shrink exactly; a move that would make
+    tiles overlap is not made. Input and output tiles (m, 3, 2) mm.
+
+    >>> X = pull_bridges(X, graph, retained, 0.14)
+    """
+    shrink = required_shrink(X, graph)
+    outside = np.flatnonzero(retained & ((shrink > shrink_rate) | (shrink < 0.0)))
+    overlaps = len(overlapping_pairs(X))
+    for link in outside:
+        side = bridge_side(graph.n_tiles, graph.link_faces, retained, link)
+        if side is None:
+            continue
+        f, g = graph.link_faces[link]
+        mover, anchor = (g, f) if side[g] else (f, g)
+        axis = X[mover].mean(axis=0) - X[anchor].mean(axis=0)
+        flat = float(np.linalg.norm(axis))
+        wanted = graph.chord_mm[link] / (1.0 - np.clip(shrink[link], margin, shrink_rate - margin))
+        trial = X.copy()
+        trial[side] += (wanted - flat) * axis / flat
+        if len(overlapping_pairs(trial)) <= overlaps:
+            X = trial
+    return X
+
+
 def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
              design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
     report = progress or no_progress
@@ -244,6 +273,7 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     X = snap_tiles(X, graph.canonical)
     X = refine_gaps(X, graph, retained, float(gap_mm[retained].mean()) if retained.any() else d)
     X, retained = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations)
+    X = pull_bridges(X, graph, retained, shrink_rate)
     metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
     metrics["outer_iterations"] = iterations + 1
     metrics["seconds"] = time.perf_counter() - start

@@ -83,3 +83,23 @@ def auto_cut(n_tiles: int, link_faces: np.ndarray, retained: np.ndarray, gaps: n
     """
     severity = np.where(gaps > threshold, gaps, 0.0)
     return cut_selected(n_tiles, link_faces, retained, severity)
+
+
+def bridge_side(n_tiles: int, link_faces: np.ndarray, retained: np.ndarray, link: int) -> np.ndarray | None:
+    """The tiles (m,) bool on the smaller side of retained linkage ``link`` if it is a bridge
+    (cutting it would split the tile graph in two), else None.
+
+    >>> bridge_side(3, np.array([[0, 1], [1, 2]]), np.array([True, True]), 1)
+    array([False, False,  True])
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    others = retained.copy()
+    others[link] = False
+    pairs = link_faces[others]
+    count, labels = connected_components(_graph(n_tiles, pairs, np.ones(len(pairs))), directed=False)
+    if count == 1:
+        return None
+    f, g = link_faces[link]
+    side_f, side_g = labels == labels[f], labels == labels[g]
+    return side_g if side_g.sum() <= side_f.sum() else side_f
