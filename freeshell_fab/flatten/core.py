@@ -30,10 +30,10 @@ from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, Energy, PairTerms
 from freeshell_fab.flatten.initial import initial_map
-from freeshell_fab.flatten.metrics import gaps, layout_metrics, overlapping_pairs, required_shrink
+from freeshell_fab.flatten.metrics import centroid_distances, gaps, layout_metrics, overlapping_pairs, required_shrink
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
-from freeshell_fab.flatten.targets import linkage_gaps_mm, paper_gap_mm
+from freeshell_fab.flatten.targets import bevel_flat_mm, linkage_gaps_mm, paper_gap_mm
 from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph, split_tiles
 from freeshell_fab.layout import Layout, Linkage, TargetMesh
 from freeshell_fab.progress import ProgressCallback, no_progress
@@ -119,12 +119,14 @@ def cut_beyond_rate(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrin
 
 
 def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, collisions: np.ndarray,
-           shrink_rate: float, iteration: int, solver_iterations: int, margin: float = 0.005,
-           rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
+           shrink_rate: float, iteration: int, solver_iterations: int, bevel_flat: np.ndarray,
+           margin: float = 0.005, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Final rounds on rigid tile poses (congruence stays exact). Each round cuts the linkages
     beyond the rate (:func:`cut_beyond_rate`), then, if some retained linkage is still outside
-    [0, rate] or some tiles overlap, solves the contraction terms at full weight plus E_window
-    (every retained connector's required shrink held inside [margin, rate - margin]), E_collide
+    [0, rate] or closer than its bevels allow (``bevel_flat`` (L,) mm, centroid distance), or
+    some tiles overlap, solves the contraction terms at full weight plus E_window (every retained
+    connector's required shrink held inside [margin, rate - margin], its length at least
+    ``bevel_flat``), E_collide
     on every non-neighbour pair seen overlapping and a 10x one-sided E_cross on every neighbour
     pair seen overlapping. Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
     solve = lbfgs_solver(solver_iterations, rigid=True)
@@ -133,14 +135,16 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
     for _ in range(rounds):
         retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
+        too_close = (centroid_distances(X, graph) < bevel_flat - 1e-3)[retained]
         overlaps = np.sort(overlapping_pairs(X), axis=1)
-        if not (np.any((shrink < 0) | (shrink > shrink_rate)) or len(overlaps)):
+        if not (np.any((shrink < 0) | (shrink > shrink_rate) | too_close) or len(overlaps)):
             break
         # neighbours lying on each other: their cross distances, one-sided and 10x stronger
         pressed |= np.isin(keys, overlaps @ [graph.n_tiles, 1])
         collisions = np.unique(np.concatenate([collisions, _unheld_overlaps(X, graph, retained)]), axis=0)
         terms = (contraction_terms(graph, gap_mm, retained, iteration, rigid=True),
-                 CentroidDistance.window(graph, np.flatnonzero(retained), margin, shrink_rate - margin, 100.0 * W_RIGID),
+                 CentroidDistance.window(graph, np.flatnonzero(retained), margin, shrink_rate - margin, 100.0 * W_RIGID,
+                                         min_flat_mm=bevel_flat),
                  PairTerms.cross(graph, gap_mm, np.flatnonzero(pressed), 10.0 * W_RIGID, one_sided=True))
         if len(collisions):
             terms += (CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID),)
@@ -247,7 +251,11 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     mag = magnification(d, graph.mean_edge_mm)
     centre = UV.mean(axis=0)
     X = split_tiles(centre + (UV - centre) * mag, F)
-    retained = np.ones(graph.n_links, dtype=bool)
+    bevel_flat = bevel_flat_mm(graph, tile_thickness_mm)
+    # where the bevels need more gap than the rate can close, no connector can ever hold the pair:
+    # cut those linkages from the start (as far as the plate stays in one piece)
+    retained = cut_selected(graph.n_tiles, graph.link_faces, np.ones(graph.n_links, dtype=bool),
+                            np.maximum(bevel_flat - graph.chord_mm / (1.0 - shrink_rate), 0.0))
     tolerance = float(limit_mm.mean()) / d - 1.0
     X, retained = align(X, graph, d, retained, cutting_rate, solve, tolerance, rigid=rigid)
     X = contract_start(X, graph)
@@ -272,7 +280,7 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     report(0.92, "refinement")
     X = snap_tiles(X, graph.canonical)
     X = refine_gaps(X, graph, retained, float(gap_mm[retained].mean()) if retained.any() else d)
-    X, retained = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations)
+    X, retained = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations, bevel_flat)
     X = pull_bridges(X, graph, retained, shrink_rate)
     metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
     metrics["outer_iterations"] = iterations + 1

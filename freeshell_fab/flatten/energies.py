@@ -210,10 +210,15 @@ class CentroidDistance:
         return CentroidDistance(pairs, lower, np.full(len(pairs), np.inf), np.full(len(pairs), weight / graph.mean_edge_mm**2))
 
     @staticmethod
-    def window(graph: TileGraph, links: np.ndarray, low_shrink: float, high_shrink: float, weight: float = 1.0) -> "CentroidDistance":
-        """E_window for the selected linkages: required shrink in [low_shrink, high_shrink]."""
+    def window(graph: TileGraph, links: np.ndarray, low_shrink: float, high_shrink: float, weight: float = 1.0,
+               min_flat_mm: np.ndarray | None = None) -> "CentroidDistance":
+        """E_window for the selected linkages: required shrink in [low_shrink, high_shrink], and
+        the centroid distance at least ``min_flat_mm`` (L,) mm where given (the bevel clearance)."""
         chord = graph.chord_mm[links]
-        return CentroidDistance(graph.link_faces[links], chord / (1.0 - low_shrink), chord / (1.0 - high_shrink),
+        lower = chord / (1.0 - low_shrink)
+        if min_flat_mm is not None:
+            lower = np.maximum(lower, min_flat_mm[links])
+        return CentroidDistance(graph.link_faces[links], lower, chord / (1.0 - high_shrink),
                                 np.full(len(links), weight / graph.mean_edge_mm**2))
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:

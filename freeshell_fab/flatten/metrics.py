@@ -34,11 +34,15 @@ def gaps(X: np.ndarray, graph: TileGraph) -> np.ndarray:
     return copy_distances(X, graph).mean(axis=1)
 
 
+def centroid_distances(X: np.ndarray, graph: TileGraph) -> np.ndarray:
+    """Flat connector length |c_f - c_g|_2D per linkage, (L,) mm."""
+    c = X.mean(axis=1)
+    return np.linalg.norm(c[graph.link_faces[:, 0]] - c[graph.link_faces[:, 1]], axis=1)
+
+
 def required_shrink(X: np.ndarray, graph: TileGraph) -> np.ndarray:
     """Shrink each linkage's connector needs: 1 - chord_3D / |c_f - c_g|_2D, (L,) (fraction)."""
-    c = X.mean(axis=1)
-    flat = np.linalg.norm(c[graph.link_faces[:, 0]] - c[graph.link_faces[:, 1]], axis=1)
-    return 1.0 - graph.chord_mm / np.maximum(flat, 1e-12)
+    return 1.0 - graph.chord_mm / np.maximum(centroid_distances(X, graph), 1e-12)
 
 
 def bevel_gap_mm(graph: TileGraph, tile_thickness_mm: float, clearance_mm: float = BEVEL_CLEARANCE_MM) -> np.ndarray:

@@ -13,6 +13,8 @@ Example
 1.1278...
 >>> linkage_gaps_mm(graph, design_rate=0.112, tile_thickness_mm=2.4).shape
 (L,)
+>>> bevel_flat_mm(graph, 2.4).shape
+(L,)
 """
 
 from __future__ import annotations
@@ -41,3 +43,9 @@ def linkage_gaps_mm(graph: TileGraph, design_rate: float, tile_thickness_mm: flo
     else:
         gap = np.full(graph.n_links, float(target_gap_mm))
     return np.maximum(gap, bevel_gap_mm(graph, tile_thickness_mm))
+
+
+def bevel_flat_mm(graph: TileGraph, tile_thickness_mm: float) -> np.ndarray:
+    """Smallest flat centroid distance (L,) mm at which a shear-free pair keeps the bevel
+    clearance: sqrt((across + bevel gap)^2 + along^2), with :func:`bevel_gap_mm`."""
+    return np.sqrt((graph.across_mm + bevel_gap_mm(graph, tile_thickness_mm)) ** 2 + graph.along_mm**2)
