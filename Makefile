@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/freeshell-fab example mask -o $(DEMO_DIR)/mask.obj
-	$(BIN)/freeshell-fab print $(DEMO_DIR)/mask.obj --profile mk4-pla --port mock:// --out $(DEMO_DIR)
+	$(BIN)/freeshell-fab print $(DEMO_DIR)/mask.obj --faces 241 --profile mk4-pla --port mock:// --out $(DEMO_DIR)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
