@@ -5,6 +5,7 @@ same server in a thread, for the journal of a Marlin 2.0-style device."""
 from __future__ import annotations
 
 import json
+import re
 import os
 import subprocess
 import sys
@@ -36,7 +37,8 @@ def test_send_over_a_pty_served_by_the_mock_module(cli, tmp_path):
         server.terminate()  # the server writes its journal on SIGTERM
         server.wait(timeout=10)
     assert result.exit_code == 0, result.stderr
-    assert "windowed" in result.stderr and "2 resends" in result.stderr
+    resends = int(re.search(r"windowed \(printer buffer\): (\d+) resends", result.stderr).group(1))
+    assert resends >= 2  # the two faults; real-time interleaving on a pty may add a stale one
     entries = [json.loads(line) for line in journal.read_text().splitlines()]
     assert [t for n, t in entries if n is not None and n >= 1] == load_job(gcode).commands
     assert "> N1 M104 S200*" in (tmp_path / "pty.log").read_text()

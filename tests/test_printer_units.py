@@ -91,12 +91,15 @@ def test_reply_classes():
 def test_resend_tracker_ignores_stale_requests_and_rewinds_on_real_ones():
     tracker = ResendTracker(history=100)
     assert tracker.request(7, sent_upto=10, after_line_number_error=False)  # 7 was corrupted
-    # Lines 8, 9, 10 were on the wire behind it: up to three stale copies of the same request.
+    # Lines 8, 9, 10 were on the wire behind it: stale copies of the same request.
     assert not tracker.request(7, sent_upto=7, after_line_number_error=True)
     assert not tracker.request(7, sent_upto=8, after_line_number_error=True)
     # The resent 7 itself fails its checksum: that is a new, real request.
     assert tracker.request(7, sent_upto=9, after_line_number_error=False)
-    assert tracker.request(9, sent_upto=12, after_line_number_error=False)
+    # A probe's answer is honoured even when it looks like a stale line-number error.
+    tracker.probe_sent()
+    assert tracker.request(7, sent_upto=9, after_line_number_error=True)
+    assert tracker.request(9, sent_upto=12, after_line_number_error=True)  # a new line: real
     assert not tracker.request(8, sent_upto=12, after_line_number_error=False)  # older than the last: stale
 
 
