@@ -253,13 +253,13 @@ def run_job(
         if not profile.printer.can_stream:
             job.add_check("can_stream", False, f"{profile.printer.name} takes no serial stream: "
                           f"{gcode_name} is written for offline printing instead")
-            report.offline = offline_instructions(profile, job.path("gcode"), port, reason="can_stream")
+            report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="can_stream")
             _write_log(job, _offline_log(report.offline))
             report.status = "offline"
         else:
             job.add_check("can_stream", True, f"{profile.printer.name} streams over {port}")
             if dry_run:
-                report.offline = offline_instructions(profile, job.path("gcode"), port, reason="dry_run")
+                report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="dry_run")
                 _write_log(job, _offline_log(report.offline))
                 report.status = "dry-run"
             else:

@@ -124,6 +124,7 @@ def test_x1_writes_the_bambu_archive_and_says_how_to_print_it(small_mesh, tmp_pa
     assert gcode_commands(gcode)
     text = " ".join(report.offline.instructions)
     assert "SD card" in text and "Bambu Studio" in text
+    assert "plate.gcode.3mf" in text and "plate.gcode " not in text
     assert "SD card" in result.stderr  # the summary, on stderr when --json owns stdout
     html = (out / "report.html").read_text()
     assert "Bambu Studio" in html[html.index('id="printer"'):]
