@@ -377,7 +377,7 @@ _FILE_ROLES = {
     "layout_svg": "the layout picture",
     "plate": "the flat plate: objects tiles and connectors, for any slicer",
     "gcode": "the G-code to print",
-    "printer_log": "the printer session, every line sent and received",
+    "printer_log": "the printer session log (or why nothing was sent)",
     "report": "this page",
     "job": "everything on this page, as JSON",
 }
