@@ -133,15 +133,15 @@ def test_advanced_window_follows_the_printer_snapshots():
     assert flow.can_send(0)
     flow.sent(1)
     assert not flow.can_send(1)  # no snapshot yet: one line at a time
-    flow.ok(parse_reply("ok N1 P15 B3"))  # idle after a command: BUFSIZE 4, 3 lines may be out
-    for n in range(2, 5):
+    flow.ok(parse_reply("ok N1 P15 B3"))  # idle after a command: BUFSIZE 4
+    for n in range(2, 6):
         assert flow.can_send(n - 1)
         flow.sent(n)
-    assert not flow.can_send(4)  # 3 lines beyond N1
+    assert not flow.can_send(5)  # 4 lines beyond N1: as many as the queue holds
     flow.ok(parse_reply("ok N3 P15 B1"))  # the printer got 3; 2 of its commands still queued
-    assert not flow.can_send(4)  # line 4 in transit + 2 queued = 3
-    flow.ok(parse_reply("ok N4 P15 B3"))
-    assert flow.can_send(4) and list(flow.pending) == []
+    assert not flow.can_send(5)  # lines 4, 5 in transit + 2 queued = 4
+    flow.ok(parse_reply("ok N5 P15 B3"))
+    assert flow.can_send(5) and list(flow.pending) == []
     after_resend = AdvancedWindow()
     after_resend.ok(parse_reply("ok N0 P16 B4"), after_resend=True)  # empty queue: B = BUFSIZE
     after_resend.ok(parse_reply("ok N1 P16 B3"))

@@ -70,9 +70,9 @@ class AdvancedWindow(PingPong):
     that command, so ``B`` is at most ``BUFSIZE - 1``; after a resend request it can be
     ``BUFSIZE``. Hence ``bufsize`` is learnt as the larger of (normal B + 1) and (resend B), and
     the commands still waiting in the printer are ``bufsize - B - 1`` (``bufsize - B`` after a
-    resend). Outstanding work is those plus the lines sent after the snapshot's ``N``; a line
-    may go out while it is below ``limit`` (default ``bufsize - 1``: the queue never overflows,
-    whatever command is executing)."""
+    resend). Outstanding work is those plus the lines sent after the snapshot's ``N``: commands
+    not yet executed. A line may go out while it is below ``limit`` (default ``bufsize``: all of
+    them fit in the printer's queue even if none finishes, so it can never overflow)."""
 
     def __init__(self, limit: int | None = None) -> None:
         super().__init__()
@@ -89,7 +89,7 @@ class AdvancedWindow(PingPong):
         if self.device_line is None or self.bufsize < 2:
             return False
         outstanding = max(sent_upto - self.device_line, 0) + self.queued
-        return outstanding < (self.limit or self.bufsize - 1)
+        return outstanding < (self.limit or self.bufsize)
 
     def ok(self, reply: Reply, after_resend: bool = False) -> int | None:
         """Take the snapshot of an ADVANCED_OK reply; returns the newest line it acknowledges."""
