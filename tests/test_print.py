@@ -156,18 +156,29 @@ def test_bad_profile_value_names_the_field(small_mesh, tmp_path, cli):
     assert not (tmp_path / "job").exists()
 
 
-def test_too_weak_material_stops_before_the_plate(small_mesh, tmp_path, cli):
+def test_too_weak_material_stops_before_the_plate(small_mesh, tmp_path, cli, monkeypatch):
+    # flattening adapts the gaps to the material, so a too-weak filament meets a layout designed
+    # for another one: here gaps for PLA's 0.14, printed in Polyterra (0.04 at 75 C, Table 2)
+    import freeshell_fab.flatten
+
+    real = freeshell_fab.flatten.flatten_mesh
+    monkeypatch.setattr(freeshell_fab.flatten, "flatten_mesh",
+                        lambda prepared, profile, **kw: real(prepared, profile, shrink_rate=0.14, **kw))
     out = tmp_path / "job"
     result = cli("print", small_mesh, *SMALL, "--printer", "mk4", "--material", "polyterra", "--out", out)
     assert result.exit_code == 2
+    from freeshell_fab.layout import load_layout
+
+    needed = load_layout(out / "layout.json").metrics["required_shrink_max"]
+    assert needed > 0.04
     message = error_line(result)
-    assert "polyterra" in message and "0.04" in message
+    assert "'polyterra'" in message and "shrinks 0.04 at 75 C" in message and f"needs {needed:.3g}" in message
     assert (out / "target.obj").is_file()
     for later in ("plate.3mf", "plate.gcode", "plate.gcode.3mf", "printer.log", "report.html"):
         assert not (out / later).exists()
     assert leftovers(out) == []
     report = JobReport.model_validate_json((out / "job.json").read_text())
-    assert report.status == "failed" and "polyterra" in report.error.message
+    assert report.status == "failed" and report.error.stage == "check" and "polyterra" in report.error.message
     assert (report.profile.printer, report.profile.material, report.profile.material_shrink_rate) == ("mk4", "polyterra", 0.04)
 
 
