@@ -331,3 +331,10 @@ def test_endless_resend_loop_aborts_with_the_line():
     port = port_for("fault_at=12:" + "+".join(["corrupt"] * 40))
     with pytest.raises(PrinterError, match=r"resend loop: the printer asked for line N12 26 times in a row at line \d+"):
         stream_gcode(make_job(40), port)
+
+
+def test_handshake_retries_a_lost_m110_even_while_the_printer_says_wait():
+    # "wait" every second must not keep the lost M110's deadline from expiring.
+    port = port_for("fault_at=0:drop_line&wait=1")
+    report = stream_gcode(["G28", "G1 X5"], port)
+    assert report.completed and [t for n, t in device_for(port).journal if n == 0] == ["M110 N0"]

@@ -50,6 +50,9 @@ from freeshell_fab.printer.window import AdvancedWindow, PingPong
 LONG_COMMANDS_S = {"G28": 240.0, "G29": 900.0, "M109": 900.0, "M190": 900.0, "M400": 300.0, "M303": 1800.0}
 END_SEQUENCE = ("M104 S0", "M140 S0", "M107", "G91", "G1 Z5 F600", "G90", "M84")
 PARK_LIFT_MM = 5.0
+# Replies that show the printer is working on what we sent. Auto-reported temperatures, "wait"
+# and noise do not: they must not keep a lost command's deadline from expiring.
+_ANSWERS = frozenset({"ok", "resend", "error", "busy", "position", "firmware", "cap"})
 
 
 class StreamReport(BaseModel):
@@ -205,7 +208,7 @@ class _Session:
         after_resend, self.after_resend = self.after_resend, False
         reply = OK if text == "ok" else parse_reply(text)
         kind = reply.kind
-        if kind in ("ok", "resend", "error", "busy", "position"):
+        if kind in _ANSWERS:
             # Auto-reported temperatures and noise say nothing about the command we wait for.
             self.last_activity = self.clock()
         if kind == "ok":
@@ -383,8 +386,9 @@ class _Session:
                 if self.clock() - last > self.timeout_s:
                     return None
                 continue
-            last = self.clock()
             reply = parse_reply(text)
+            if reply.kind in _ANSWERS:
+                last = self.clock()
             if reply.kind == "start":
                 continue
             if reply.kind == "error" and reply.error_class == "fatal":
@@ -396,7 +400,8 @@ class _Session:
     def _collect_quiet(self, quiet_s: float = 1.0) -> None:
         last = self.clock()
         while self.clock() - last < quiet_s:
-            if self.link.readline() is not None:
+            text = self.link.readline()
+            if text is not None and parse_reply(text).kind in _ANSWERS:
                 last = self.clock()
 
     def _calibrate(self) -> tuple[bool, bool] | None:
@@ -411,8 +416,9 @@ class _Session:
                 if self.clock() - last > self.timeout_s:
                     return None
                 continue
-            last = self.clock()
             reply = parse_reply(text)
+            if reply.kind in _ANSWERS:
+                last = self.clock()
             if reply.kind == "resend" and resend is None:
                 resend = reply.resend
                 self._write(b"M105\n")
