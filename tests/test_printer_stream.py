@@ -338,3 +338,21 @@ def test_handshake_retries_a_lost_m110_even_while_the_printer_says_wait():
     port = port_for("fault_at=0:drop_line&wait=1")
     report = stream_gcode(["G28", "G1 X5"], port)
     assert report.completed and [t for n, t in device_for(port).journal if n == 0] == ["M110 N0"]
+
+
+def test_no_single_corrupted_byte_makes_a_probe_acceptable():
+    # A probe is numbered two past the last line sent, with a right checksum. (A probe with a
+    # deliberately wrong checksum was made valid by a one-bit error in a 6 % fault run.)
+    from freeshell_fab.printer.framing import frame
+    from hardware_mocks.marlin import MarlinConfig, MarlinDevice
+
+    probe = frame(1234 + 2, "M105")
+    for i in range(len(probe) - 1):
+        for value in range(33, 127):
+            if value == probe[i]:
+                continue
+            device = MarlinDevice(MarlinConfig(start=False))
+            device.connect()
+            device.last_n = 1234
+            device.write(probe[:i] + bytes([value]) + probe[i + 1:])
+            assert all(n is None for n, _ in device.journal), (i, chr(value))
