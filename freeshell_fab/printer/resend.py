@@ -55,9 +55,10 @@ class ResendTracker:
         Returns True when the stream must continue from ``n``, False for a stale request."""
         if n > sent_upto + 1:
             raise PrinterError(f"the printer asked for line N{n}, which was never sent (last sent: N{sent_upto})")
-        if n < self.last:
-            return False
         honour, self.honour_next = self.honour_next, False
+        # a probe's answer is the printer's own line counter: authoritative even if older
+        if n < self.last and not honour:
+            return False
         if n == self.last:
             if after_line_number_error and not honour:
                 return False

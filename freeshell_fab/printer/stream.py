@@ -166,6 +166,7 @@ class _Session:
         self.position: dict | None = None
         self.temps: dict = {}
         self.last_activity = self.clock()
+        self.last_progress = self.clock()  # a line acknowledged, or the printer busy with one
         self.t_start = self.clock()
         self.state = "connecting"
         self._report_every = max(1, (self.last - first + 1) // 500)
@@ -181,6 +182,10 @@ class _Session:
 
     def _step(self) -> None:
         """Handle one reply, or notice that one is overdue."""
+        stalled_s = self.clock() - self.last_progress
+        if stalled_s > 2 * self.max_timeouts * self._deadline_s():
+            # replies keep coming (so no timeout fires) but no line gets through: stop, never hang
+            raise _Stop(f"no line was acknowledged for {stalled_s:.0f} s although the printer keeps answering")
         text = self.backlog.popleft() if self.backlog else self.link.readline()
         now = self.clock()
         if text is None:
@@ -227,6 +232,7 @@ class _Session:
             n = self.flow.ok(reply, after_resend and self.resend_ok)
             if n is not None and n > self.acked:
                 self.acked = n
+                self.last_progress = self.clock()
             self.timeouts_in_row = 0
         elif kind == "resend":
             self._on_resend(reply.resend)
@@ -242,6 +248,8 @@ class _Session:
                     self.report.warnings.append(text)
             else:
                 raise _Stop(f"the printer reported {text!r}")
+        elif kind == "busy":
+            self.last_progress = self.clock()
         elif kind == "start":
             raise _Stop("the printer reset itself (it printed 'start') and lost its queue and position")
         elif kind == "wait":
