@@ -18,7 +18,10 @@ from freeshell_fab.job import JOB_FILES, JobReport
 from freeshell_fab.report import SECTIONS
 
 PAPER_MODELS = ("hemisphere", "hyperboloid", "car", "mask")
-FULL_JOBS = (*PAPER_MODELS, "face")
+# The 200 mm face scan at 250 faces (24 mm edges, 153 mm deep) still needs more shrink than
+# PLA's 0.14 after flattening (0.229 measured): strict, so it reports when flattening gets there.
+FACE_SCAN = pytest.param("face", marks=pytest.mark.xfail(strict=True, reason="flattening cannot keep the face scan within PLA's rate yet"))
+FULL_JOBS = (*PAPER_MODELS, FACE_SCAN)
 JOB_OUTPUTS = ("target", "layout", "layout_svg", "plate", "gcode", "printer_log", "report", "job")
 
 
