@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 import freeshell_fab
 from freeshell_fab.cli import COMMAND_MODULES
 
@@ -26,9 +28,14 @@ def test_help_lists_the_stages_in_data_flow_order(cli):
     assert positions == sorted(positions)
 
 
-def test_a_bad_input_is_one_line_and_exit_code_2(cli, tmp_path):
-    result = cli("mesh", tmp_path / "missing.obj", "-o", tmp_path / "out.obj")
+@pytest.mark.parametrize(
+    "command, output",
+    [("mesh", "out.obj"), ("flatten", "out.json"), ("plate", "out.3mf"), ("slice", "out.gcode"), ("print", "job")],
+)
+def test_a_bad_input_is_one_line_and_exit_code_2(cli, tmp_path, command, output):
+    args = [command, tmp_path / "missing.obj"] + (["--out" if command == "print" else "-o", tmp_path / output])
+    result = cli(*args)
     assert result.exit_code == 2
     lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "missing.obj" in lines[0]
-    assert not (tmp_path / "out.obj").exists()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "missing.obj" in lines[0], result.stderr
+    assert not (tmp_path / output).exists()
