@@ -177,7 +177,10 @@ class _Session:
         text = self.link.readline()
         if text is not None:
             self.backlog.append(text)
-        elif self.clock() - self.last_activity > self.timeout_s * self.max_timeouts:
+            if parse_reply(text).kind in _ANSWERS:
+                self.last_activity = self.clock()
+        # checked after chatter too: temperature reports must not keep a blocked write alive
+        if self.clock() - self.last_activity > self.timeout_s * self.max_timeouts:
             raise _Stop("the printer stopped taking data")
 
     def _step(self) -> None:
@@ -187,13 +190,13 @@ class _Session:
             # replies keep coming (so no timeout fires) but no line gets through: stop, never hang
             raise _Stop(f"no line was acknowledged for {stalled_s:.0f} s although the printer keeps answering")
         text = self.backlog.popleft() if self.backlog else self.link.readline()
-        now = self.clock()
-        if text is None:
-            waiting = self.flow.in_flight or self.probe_outstanding or self.poll_outstanding or self.command_outstanding
-            if waiting and now - self.last_activity > self._deadline_s():
-                self._on_timeout()
-            return
-        self._handle(text)
+        if text is not None:
+            self._handle(text)
+        # Checked after every line, not only after a silent read: auto-reported temperatures
+        # (every 10 ms on a fast pty) must not keep an overdue reply from timing out.
+        waiting = self.flow.in_flight or self.probe_outstanding or self.poll_outstanding or self.command_outstanding
+        if waiting and self.clock() - self.last_activity > self._deadline_s():
+            self._on_timeout()
 
     def _deadline_s(self) -> float:
         if not self.flow.pending:
@@ -390,13 +393,13 @@ class _Session:
         last = self.clock()
         while True:
             text = self.link.readline()
-            if text is None:
-                if self.clock() - last > self.timeout_s:
-                    return None
-                continue
-            reply = parse_reply(text)
-            if reply.kind in _ANSWERS:
+            reply = None if text is None else parse_reply(text)
+            if reply is not None and reply.kind in _ANSWERS:
                 last = self.clock()
+            elif self.clock() - last > self.timeout_s:
+                return None  # chatter (temperature reports, wait) is no answer: the deadline runs on
+            if reply is None:
+                continue
             if reply.kind == "start":
                 continue
             if reply.kind == "error" and reply.error_class == "fatal":
