@@ -14,6 +14,10 @@ Fault kinds
 ``silent``        the device stops processing and answering for ``silent_s`` seconds
 ``disconnect``    the connection drops (reads and writes raise ``SerialException``)
 ``reset``         the board resets: queue, planner and line number are lost, ``start`` is printed
+``stuck``         the firmware answers but takes no line: from this line on every received line
+                  (numbered or not, probes included) is discarded, while commands already queued
+                  finish and ``wait`` (every ``wait`` s, 1 s if ``wait=0``) and auto-reported
+                  temperatures keep coming; only a board reset (a reconnect) cures it
 
 Example
 -------
@@ -26,7 +30,7 @@ from __future__ import annotations
 
 import random
 
-KINDS = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "disconnect", "reset")
+KINDS = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "disconnect", "reset", "stuck")
 # The kinds a job survives without the user: the default mix for rate faults.
 RECOVERABLE = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent")
 

@@ -19,7 +19,7 @@ Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ``bufsize=4``, ``planner=16``, ``rx=128``   queue slots, planner blocks, RX buffer bytes
 ``start=0``             no ``start`` banner on connect (a board without auto-reset)
 ``busy=2``              M113 keep-alive interval in s (0: no ``busy:`` messages)
-``wait=0``              print ``wait`` every N s while idle (Marlin NO_TIMEOUTS), 0: never
+``wait=0``              print ``wait`` every N s while idle (Marlin NO_TIMEOUTS), 0: never (1 s once ``stuck``)
 ``baud=250000``, ``latency=0.001``   simulated wire speed and reply latency in s
 ``bed=256x256x256``     soft-endstop volume in mm
 ``caps=AUTOREPORT_TEMP:0,EMERGENCY_PARSER:1``   M115 capability overrides
@@ -260,7 +260,9 @@ class MarlinDevice:
         self._skip_fault = False
         self._autoreport_s = 0.0
         self._next_autoreport = math.inf
-        self._next_wait = self.now + self.config.wait_interval_s if self.config.wait_interval_s else math.inf
+        self._wait_s = self.config.wait_interval_s
+        self._next_wait = self.now + self._wait_s if self._wait_s else math.inf
+        self._stuck = False
         self.relative = False
         self.relative_e = False
         self.feedrate_mm_min = 1500.0
@@ -394,7 +396,7 @@ class MarlinDevice:
         if self._next_wait <= now:
             if not self._queue and not self._rx and not self._wire:
                 self._emit("wait")
-            self._next_wait = now + self.config.wait_interval_s
+            self._next_wait = now + self._wait_s
         while True:
             while self._wire and self._wire[0][0] <= now:
                 chunk = self._wire.popleft()[1]
@@ -421,6 +423,8 @@ class MarlinDevice:
         raw = bytes(self._rx[: i + 1])
         del self._rx[: i + 1]
         drop_ok = no_resend_ok = False
+        if self._stuck:
+            return
         if raw[:1] == b"N":
             if self._skip_fault:
                 self._skip_fault = False
@@ -440,6 +444,12 @@ class MarlinDevice:
                 return
             if fault == "reset":
                 self.reset()
+                return
+            if fault == "stuck":
+                # a hung firmware still prints its idle "wait": the host hears it but gets no line through
+                self._stuck = True
+                self._wait_s = self._wait_s or 1.0
+                self._next_wait = min(self._next_wait, self.now + self._wait_s)
                 return
             if fault == "corrupt":
                 raw = self.faults.corrupt(raw)
@@ -568,8 +578,8 @@ class MarlinDevice:
         if not own_ok and not cmd.drop_ok:
             self._ok()
         self._queue.popleft()
-        if self.config.wait_interval_s:
-            self._next_wait = self.now + self.config.wait_interval_s
+        if self._wait_s:
+            self._next_wait = self.now + self._wait_s
         return True
 
     def _dispatch(self, cmd: _Command) -> list[str] | None:

@@ -280,3 +280,16 @@ def test_bad_options_and_registry():
     forget("registry-test")
     with pytest.raises(KeyError, match="no mock printer registered"):
         device_for("mock://?name=registry-test")
+
+
+def test_stuck_fault_discards_every_line_but_keeps_saying_wait():
+    port, device = open_port("name=stuck1&fault_at=2:stuck", timeout=1.5)
+    port.write(framed(1, "G90"))
+    assert port.readline() == b"ok\n"
+    port.write(framed(2, "G91") + framed(3, "M105") + b"M105\n" + framed(9, "M105"))  # probe included
+    t0 = device.now
+    # No ok, no error, no resend: only "wait", once a simulated second (wait=0 would mean never).
+    assert lines(port, 3) == ["wait", "wait", "wait"]
+    assert 2.0 <= device.now - t0 <= 3.1
+    assert device.journal == [(1, "G90")] and device.faults.counts["stuck"] == 1
+    forget("stuck1")

@@ -356,3 +356,32 @@ def test_no_single_corrupted_byte_makes_a_probe_acceptable():
             device.last_n = 1234
             device.write(probe[:i] + bytes([value]) + probe[i + 1:])
             assert all(n is None for n, _ in device.journal), (i, chr(value))
+
+
+@pytest.mark.parametrize("chatter", ["", "&wait=0.1"], ids=["wait-1s", "wait-100ms"])
+@pytest.mark.parametrize("windowed", [False, True], ids=["pingpong", "windowed"])
+def test_a_printer_that_answers_but_takes_no_line_stops_the_job_then_resume_completes(windowed, chatter, tmp_path):
+    # "stuck": the printer keeps printing "wait" (the host's probes get no answer), so replies
+    # never stop, yet no line is acknowledged. The job must stop by its timeouts, not hang:
+    # "wait" every 100 ms keeps every 0.25 s read busy, which once kept the timeout from firing
+    # (the pty hang: temperature reports every 10 ms), leaving only the 100 s stall guard.
+    lines = make_job(600, seed=6)
+    path = tmp_path / "job.gcode"
+    path.write_text("\n".join(lines) + "\n")
+    job = load_job(path)
+    port = port_for(f"fault_at=400:stuck&advanced_ok={int(windowed)}{chatter}")
+    with pytest.raises(PrinterError, match=r"stopped answering \(5 timeouts of 10 s\) at line \d+ ") as caught:
+        stream_gcode(path, port)
+    message, report = str(caught.value), caught.value.report
+    assert device_for(port).faults.counts["stuck"] == 1
+    resume = report.stopped_at_line
+    assert "\n" not in message and f"of {path}" in message
+    assert message.endswith(f"continue with --resume-from-line {resume}")
+    assert report.timeouts == 6  # five in a row allowed, the sixth ends the job
+    done = executed(port)
+    assert len(done) < 400 and done == job.commands[: len(done)]  # nothing from the fault on
+    assert int(job.file_lines[len(done)]) == resume
+    # Reconnecting resets the board (DTR), which cures it: the rest runs, nothing twice.
+    second = stream_gcode(path, port, resume_from_line=resume)
+    assert second.completed and second.lines_total == len(job) - len(done)
+    assert executed(port) == job.commands
