@@ -20,6 +20,7 @@ True
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import TYPE_CHECKING
 
@@ -142,13 +143,14 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
         # neighbours lying on each other: their cross distances, one-sided and 10x stronger
         pressed |= np.isin(keys, overlaps @ [graph.n_tiles, 1])
         collisions = np.unique(np.concatenate([collisions, _unheld_overlaps(X, graph, retained)]), axis=0)
-        terms = (contraction_terms(graph, gap_mm, retained, iteration, rigid=True),
-                 CentroidDistance.window(graph, np.flatnonzero(retained), margin, shrink_rate - margin, 100.0 * W_RIGID,
-                                         min_flat_mm=bevel_flat),
+        pairs = (contraction_terms(graph, gap_mm, retained, iteration, rigid=True),
                  PairTerms.cross(graph, gap_mm, np.flatnonzero(pressed), 10.0 * W_RIGID, one_sided=True))
+        # the centroid terms as one: each is a sparse product per evaluation
+        centroids = CentroidDistance.window(graph, np.flatnonzero(retained), margin, shrink_rate - margin, 100.0 * W_RIGID,
+                                            min_flat_mm=bevel_flat)
         if len(collisions):
-            terms += (CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID),)
-        X = solve(Energy(terms), X, graph.canonical)
+            centroids += CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID)
+        X = solve(Energy(pairs + (centroids,)), X, graph.canonical)
     return X, cut_beyond_rate(X, graph, retained, shrink_rate)
 
 
@@ -189,12 +191,19 @@ def flatten(
     >>> layout.metrics["connected"], layout.metrics["overlapping_pairs"]
     (True, 0)
     """
-    from threadpoolctl import threadpool_limits
-
     # L-BFGS-B's small vector operations run 6x slower with threaded BLAS on this size of problem
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _threadpools().limit(limits=1, user_api="blas"):
         return _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
                         design_fraction, max_iterations, solver_iterations, rigid)
+
+
+@functools.cache
+def _threadpools():
+    """One threadpoolctl controller per process: building it scans the loaded libraries, which
+    took 4 ms per :func:`flatten` call (measured) against 0.02 ms for a limit on a kept one."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_rate: float,

@@ -185,7 +185,8 @@ def fair_energy(x: np.ndarray, graph: TileGraph, gap_mm: np.ndarray | float, ret
 @dataclass(frozen=True)
 class CentroidDistance:
     """Tile pairs (K, 2) whose centroid distance should lie in [lower, upper] (K,) mm; only a
-    distance outside the window costs. ``weight`` (K,) already divided by E^2.
+    distance outside the window costs. ``weight`` (K,) already divided by E^2; ``n_corners`` = 3 m.
+    Terms add with ``+``.
 
     Two uses: E_collide (:meth:`between`, tiles found overlapping keep their centroids at least
     the sum of their centroid-to-edge distances plus the gap apart: closer than that, their
@@ -196,6 +197,7 @@ class CentroidDistance:
     lower: np.ndarray
     upper: np.ndarray
     weight: np.ndarray
+    n_corners: int
 
     @staticmethod
     def between(graph: TileGraph, pairs: np.ndarray, gap_mm: float, weight: float = 1.0) -> "CentroidDistance":
@@ -207,7 +209,8 @@ class CentroidDistance:
         inner = reach.min(axis=1)
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
         lower = inner[pairs[:, 0]] + inner[pairs[:, 1]] + gap_mm
-        return CentroidDistance(pairs, lower, np.full(len(pairs), np.inf), np.full(len(pairs), weight / graph.mean_edge_mm**2))
+        return CentroidDistance(pairs, lower, np.full(len(pairs), np.inf), np.full(len(pairs), weight / graph.mean_edge_mm**2),
+                                3 * graph.n_tiles)
 
     @staticmethod
     def window(graph: TileGraph, links: np.ndarray, low_shrink: float, high_shrink: float, weight: float = 1.0,
@@ -219,20 +222,33 @@ class CentroidDistance:
         if min_flat_mm is not None:
             lower = np.maximum(lower, min_flat_mm[links])
         return CentroidDistance(graph.link_faces[links], lower, chord / (1.0 - high_shrink),
-                                np.full(len(links), weight / graph.mean_edge_mm**2))
+                                np.full(len(links), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
+
+    def __add__(self, other: "CentroidDistance") -> "CentroidDistance":
+        return CentroidDistance(*(np.concatenate([getattr(self, k), getattr(other, k)]) for k in ("pairs", "lower", "upper", "weight")),
+                                n_corners=self.n_corners)
+
+    @cached_property
+    def _difference(self):
+        """Sparse (K, corners) operator with +1/3 at the corners of tile f, -1/3 at those of g:
+        c_f - c_g = C X, corner gradient = C^T g (one sparse product instead of means and
+        bincounts on every evaluation)."""
+        from scipy.sparse import csr_matrix
+
+        K = len(self.pairs)
+        corners = (3 * self.pairs[:, :, None] + np.arange(3)).reshape(-1)
+        signs = np.tile(np.repeat([1.0, -1.0], 3) / 3.0, K)
+        C = csr_matrix((signs, (np.repeat(np.arange(K), 6), corners)), shape=(K, self.n_corners))
+        return C, C.T.tocsr()
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and gradient at corners x (6 m,) mm."""
-        X = x.reshape(-1, 3, 2)
-        c = X.mean(axis=1)
-        d = c[self.pairs[:, 0]] - c[self.pairs[:, 1]]
+        C, CT = self._difference
+        d = C @ x.reshape(-1, 2)
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         r = np.minimum(length - self.lower, 0.0) + np.maximum(length - self.upper, 0.0)
-        gd = d * (2.0 * self.weight * r / np.maximum(length, 1e-12))[:, None] / 3.0  # each corner moves c by 1/3
-        m = X.shape[0]
-        idx = np.concatenate([self.pairs[:, 0], self.pairs[:, 1]])
-        grad_c = np.stack([np.bincount(idx, weights=np.concatenate([gd[:, k], -gd[:, k]]), minlength=m) for k in range(2)], 1)
-        return float(np.dot(self.weight, r * r)), np.repeat(grad_c[:, None, :], 3, axis=1).reshape(-1)
+        gd = d * (2.0 * self.weight * r / np.maximum(length, 1e-12))[:, None]
+        return float(np.dot(self.weight, r * r)), (CT @ gd).reshape(-1)
 
 
 @dataclass(frozen=True)
