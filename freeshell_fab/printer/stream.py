@@ -179,8 +179,9 @@ class _Session:
             self.backlog.append(text)
             if parse_reply(text).kind in _ANSWERS:
                 self.last_activity = self.clock()
-        # checked after chatter too: temperature reports must not keep a blocked write alive
-        if self.clock() - self.last_activity > self.timeout_s * self.max_timeouts:
+        # checked after chatter too (temperature reports must not keep a blocked write alive),
+        # with the allowance of the command the printer is busy with (a heating M109 reports T:)
+        if self.clock() - self.last_activity > self._deadline_s() * self.max_timeouts:
             raise _Stop("the printer stopped taking data")
 
     def _step(self) -> None:
