@@ -60,16 +60,15 @@ def register(app: typer.Typer) -> None:
 
 
 def _check_output(output: Path, profile) -> None:
+    """G-code outputs as for ``slice``; the solids (.3mf, .stl) as for ``plate``."""
     from freeshell_fab.errors import SliceError
+    from freeshell_fab.slicer import check_gcode_output
 
     name = output.name.lower()
-    if not any(name.endswith(s) for s in (".gcode", ".gcode.3mf", ".3mf", ".stl")):
+    if name.endswith(".gcode") or name.endswith(".gcode.3mf"):
+        check_gcode_output(output, profile)
+    elif not (name.endswith(".3mf") or name.endswith(".stl")):
         raise SliceError(f"{output}: unknown output type; use .gcode, .gcode.3mf, .3mf or .stl")
-    if name.endswith(".gcode.3mf") and profile.printer.flavor != "bambu":
-        raise SliceError(
-            f"{output}: a .gcode.3mf archive is for Bambu printers; printer '{profile.printer.name}' "
-            f"is {profile.printer.flavor}, write a .gcode file instead"
-        )
 
 
 def _finish(calibration, output: Path, json_: bool) -> None:

@@ -80,19 +80,13 @@ def slice_command(
 
     Writes .gcode (Marlin or Bambu flavour) or .gcode.3mf (Bambu SD-card archive)."""
     from freeshell_fab.cli.progress import stage_progress, stderr_console
-    from freeshell_fab.errors import LayoutError, MeshError, SliceError
+    from freeshell_fab.errors import LayoutError, MeshError
+    from freeshell_fab.slicer import check_gcode_output
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     if flavor is not None and flavor.value != resolved.printer.flavor:
         resolved = resolved.model_copy(update={"printer": resolved.printer.model_copy(update={"flavor": flavor.value})})
-    lower = output.name.lower()
-    if not (lower.endswith(".gcode") or lower.endswith(".gcode.3mf")):
-        raise SliceError(f"{output}: unknown output type; use .gcode or .gcode.3mf")
-    if lower.endswith(".gcode.3mf") and resolved.printer.flavor != "bambu":
-        raise SliceError(
-            f"{output}: a .gcode.3mf archive is for Bambu printers; printer '{resolved.printer.name}' "
-            f"is {resolved.printer.flavor}, write a .gcode file instead"
-        )
+    check_gcode_output(output, resolved)
     is_layout = source.suffix.lower() == ".json"
     if not source.is_file():
         error = LayoutError if is_layout else MeshError

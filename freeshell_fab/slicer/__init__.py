@@ -13,7 +13,7 @@ Example
 >>> save_gcode(program, "plate.gcode.3mf", profile)
 """
 
-from freeshell_fab.slicer.bambu import save_gcode
+from freeshell_fab.slicer.bambu import check_gcode_output, save_gcode
 from freeshell_fab.slicer.gcode import GcodeProgram, GcodeStats, write_gcode
 from freeshell_fab.slicer.parse import Moves, parse_gcode, read_gcode
 from freeshell_fab.slicer.slicing import ToolLayer, Toolpaths, slice_plate
@@ -26,6 +26,7 @@ __all__ = [
     "Toolpaths",
     "parse_gcode",
     "read_gcode",
+    "check_gcode_output",
     "save_gcode",
     "slice_plate",
     "write_gcode",

@@ -134,18 +134,33 @@ def slice_info(program, profile) -> str:
     )
 
 
-def save_gcode(program, path: str | os.PathLike, profile) -> None:
-    """Write ``program`` to ``path``: ``.gcode`` as text, ``.gcode.3mf`` as the Bambu archive (only
-    for a ``bambu`` flavour printer). Raises SliceError for another extension or a flavour mismatch.
+def check_gcode_output(path: str | os.PathLike, profile) -> None:
+    """Raise SliceError unless ``path`` is a ``.gcode``, or a ``.gcode.3mf`` for a ``bambu``
+    flavour printer. Commands call it before slicing, so a wrong name fails at once.
+
+    >>> check_gcode_output("plate.gcode.3mf", resolve_profile("mk4-pla"))
+    Traceback (most recent call last):
+    SliceError: plate.gcode.3mf: a .gcode.3mf archive is for Bambu printers; ...
     """
     name = os.fspath(path)
     lower = name.lower()
-    if lower.endswith(".gcode.3mf"):
-        if profile.printer.flavor != "bambu":
-            raise SliceError(
-                f"{name}: a .gcode.3mf archive is for Bambu printers; printer '{profile.printer.name}' "
-                f"is {profile.printer.flavor}, write a .gcode file instead"
-            )
+    if not (lower.endswith(".gcode") or lower.endswith(".gcode.3mf")):
+        raise SliceError(f"{name}: unknown output type; use .gcode or .gcode.3mf")
+    if lower.endswith(".gcode.3mf") and profile.printer.flavor != "bambu":
+        raise SliceError(
+            f"{name}: a .gcode.3mf archive is for Bambu printers; printer '{profile.printer.name}' "
+            f"is {profile.printer.flavor}, write a .gcode file instead"
+        )
+
+
+def save_gcode(program, path: str | os.PathLike, profile) -> None:
+    """Write ``program`` to ``path``: ``.gcode`` as text, ``.gcode.3mf`` as the Bambu archive (only
+    for a ``bambu`` flavour printer). Raises SliceError for another extension or a flavour mismatch
+    (:func:`check_gcode_output`).
+    """
+    check_gcode_output(path, profile)
+    name = os.fspath(path)
+    if name.lower().endswith(".gcode.3mf"):
         gcode = program.text.encode("utf-8")
         members = {
             "[Content_Types].xml": CONTENT_TYPES,
@@ -160,7 +175,5 @@ def save_gcode(program, path: str | os.PathLike, profile) -> None:
             with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
                 for member, data in members.items():
                     archive.writestr(member, data)
-    elif lower.endswith(".gcode"):
-        write_text_atomic(name, program.text)
     else:
-        raise SliceError(f"{name}: unknown output type; use .gcode or .gcode.3mf")
+        write_text_atomic(name, program.text)
