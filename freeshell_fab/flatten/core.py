@@ -230,8 +230,9 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
         wanted = graph.chord_mm[link] / (1.0 - np.clip(shrink[link], margin, shrink_rate - margin))
         trial = X.copy()
         trial[side] += (wanted - flat) * axis / flat
-        if len(overlapping_pairs(trial)) <= overlaps:
-            X = trial
+        trial_overlaps = len(overlapping_pairs(trial))
+        if trial_overlaps <= overlaps:  # the count moves with the accepted layout
+            X, overlaps = trial, trial_overlaps
     return X
 
 
