@@ -53,7 +53,7 @@ def cylinder_strip(n_around: int = 8, n_along: int = 4, radius_mm: float = 50.0,
 import pytest  # noqa: E402
 
 from freeshell_fab.flatten.cutting import cut_selected, is_connected  # noqa: E402
-from freeshell_fab.flatten.energies import CentroidDistance, PairTerms, fair_energy, gap_energy, rigid_energy  # noqa: E402
+from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, PairTerms, fair_energy, gap_energy, rigid_energy  # noqa: E402
 from freeshell_fab.flatten.initial import harmonic_map, initial_map  # noqa: E402
 from freeshell_fab.flatten.metrics import gaps, overlapping_pairs, required_shrink  # noqa: E402
 from freeshell_fab.flatten.refine import refine_gaps  # noqa: E402
@@ -122,7 +122,7 @@ def test_canonical_triangles_are_congruent_and_dihedral_of_a_plane_is_zero(cap):
     assert np.all(graph.dihedral_deg > 0) and np.all(graph.dihedral_deg < 45)
 
 
-@pytest.mark.parametrize("name", ["rigid", "gap", "fair", "cross", "separation", "fan", "collide", "window", "all"])
+@pytest.mark.parametrize("name", ["rigid", "gap", "fair", "cross", "separation", "fan", "collide", "window", "bevel", "all"])
 def test_energy_gradients_match_finite_differences(cap, name):
     V, F, graph = cap
     x = _perturbed_tiles(V, F, graph)
@@ -137,6 +137,7 @@ def test_energy_gradients_match_finite_differences(cap, name):
         "fan": PairTerms.fan(graph, 3.0),
         "collide": CentroidDistance.between(graph, np.array([[0, 5], [1, 7], [2, 9]]), 40.0),
         "window": CentroidDistance.window(graph, np.arange(graph.n_links), 0.2, 0.3),
+        "bevel": EdgeClearance.of(graph, np.arange(graph.n_links), np.full(graph.n_links, 1.0)),
         "all": PairTerms.rigid(graph) + PairTerms.gap(graph, gap, np.arange(graph.n_links)) + PairTerms.fan(graph, 3.0),
     }
     energy, _ = funs[name](x)

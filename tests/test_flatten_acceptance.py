@@ -46,18 +46,20 @@ def test_developable_wrist_brace_needs_no_cut(profile):
     assert layout.metrics["cut"] == 0
 
 
-# Known shortfall, measured: at these sizes both scans have many linkages folded past what the
-# rate allows (face.obj: 24 mm edges, folds to ~59 degrees; halftunnel: 10 % of its linkages
-# need more than 14 % even at zero gap), and some of them are bridges of the tile graph, so a
-# few retained linkages stay beyond the rate and tiles overlap. strict: a pass is reported.
-_SHORTFALL = pytest.mark.xfail(strict=True, reason="retained bridges beyond the rate and overlapping tiles remain (see report)")
+def test_face_scan_meets_the_acceptance(profile, shared_meshes):
+    """A whole head open at the neck: the uncut map squeezes it to 45 % of its area, so it needs seams."""
+    layout = flatten_mesh(prepare_mesh(shared_meshes / "face.obj", MeshOptions(size_mm=200, faces=250)), profile)
+    _report("face.obj", layout)
+    _check_acceptance(layout, profile.shrink_rate())
+    assert layout.metrics["seam_cuts"] > 0 and layout.metrics["bevel_violations"] <= 4
 
 
-@pytest.mark.parametrize("file, options", [
-    pytest.param("face.obj", MeshOptions(size_mm=200, faces=250), marks=_SHORTFALL),
-    pytest.param("halftunnel.off", MeshOptions(size_mm=150), marks=_SHORTFALL),
-])
-def test_real_meshes_meet_the_acceptance(profile, shared_meshes, file, options):
-    layout = flatten_mesh(prepare_mesh(shared_meshes / file, options), profile)
-    _report(file, layout)
+# Physically out of reach, measured: at 150 mm the half tunnel's rims curve to radii of 6-8 mm,
+# where 2.4 mm bevelled tiles need more gap than 14 % shrink can close at any edge length (the
+# linkages a connector could hold split the tiles into 16-59 groups from 5 to 16 mm edges; even
+# 1.2 mm tiles leave 2). strict: a pass is reported.
+@pytest.mark.xfail(strict=True, reason="tiles no connector within the rate can join (see joinable_groups)")
+def test_half_tunnel_meets_the_acceptance(profile, shared_meshes):
+    layout = flatten_mesh(prepare_mesh(shared_meshes / "halftunnel.off", MeshOptions(size_mm=150)), profile)
+    _report("halftunnel.off", layout)
     _check_acceptance(layout, profile.shrink_rate())

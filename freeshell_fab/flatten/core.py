@@ -29,13 +29,13 @@ from scipy.optimize import minimize
 
 from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
-from freeshell_fab.flatten.energies import CentroidDistance, Energy, PairTerms
-from freeshell_fab.flatten.initial import initial_map
-from freeshell_fab.flatten.metrics import centroid_distances, gaps, layout_metrics, overlapping_pairs, required_shrink
+from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
+from freeshell_fab.flatten.seams import SeamLevel, seam_levels, trial_order
+from freeshell_fab.flatten.metrics import bevel_gap_mm, centroid_distances, edge_clearances, gaps, layout_metrics, overlapping_pairs, required_shrink
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
-from freeshell_fab.flatten.targets import bevel_flat_mm, linkage_gaps_mm, paper_gap_mm
-from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph, split_tiles
+from freeshell_fab.flatten.targets import bevel_flat_mm, joinable_groups, linkage_gaps_mm, paper_gap_mm
+from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph
 from freeshell_fab.layout import Layout, Linkage, TargetMesh
 from freeshell_fab.progress import ProgressCallback, no_progress
 
@@ -44,6 +44,8 @@ if TYPE_CHECKING:
     from freeshell_fab.profiles import Profile
 
 W_RIGID = 100.0
+#: E_bevel aims this far (mm) beyond the bevel gap, so the solver's residual stays on the safe side.
+BEVEL_MARGIN_MM = 0.02
 
 
 def dynamic_weight(iteration: int) -> float:
@@ -121,7 +123,7 @@ def cut_beyond_rate(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrin
 
 def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, collisions: np.ndarray,
            shrink_rate: float, iteration: int, solver_iterations: int, bevel_flat: np.ndarray,
-           margin: float = 0.005, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
+           bevel_gap: np.ndarray, margin: float = 0.005, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Final rounds on rigid tile poses (congruence stays exact). Each round cuts the linkages
     beyond the rate (:func:`cut_beyond_rate`), then, if some retained linkage is still outside
     [0, rate] or closer than its bevels allow (``bevel_flat`` (L,) mm, centroid distance), or
@@ -136,7 +138,7 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
     for _ in range(rounds):
         retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
-        too_close = (centroid_distances(X, graph) < bevel_flat - 1e-3)[retained]
+        too_close = ((centroid_distances(X, graph) < bevel_flat - 1e-3) | (edge_clearances(X, graph) < bevel_gap - 1e-3))[retained]
         overlaps = np.sort(overlapping_pairs(X), axis=1)
         if not (np.any((shrink < 0) | (shrink > shrink_rate) | too_close) or len(overlaps)):
             break
@@ -150,7 +152,8 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
                                             min_flat_mm=bevel_flat)
         if len(collisions):
             centroids += CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID)
-        X = solve(Energy(pairs + (centroids,)), X, graph.canonical)
+        bevels = EdgeClearance.of(graph, np.flatnonzero(retained), bevel_gap + BEVEL_MARGIN_MM, 100.0 * W_RIGID)
+        X = solve(Energy(pairs + (centroids, bevels)), X, graph.canonical)
     return X, cut_beyond_rate(X, graph, retained, shrink_rate)
 
 
@@ -191,10 +194,36 @@ def flatten(
     >>> layout.metrics["connected"], layout.metrics["overlapping_pairs"]
     (True, 0)
     """
+    start, cpu_start = time.perf_counter(), time.process_time()
+    V = np.asarray(V, dtype=float)
+    F = np.asarray(F, dtype=np.int64)
+    if not 0.0 < shrink_rate < 1.0:
+        raise ValueError(f"shrink_rate {shrink_rate} is outside (0, 1)")
+    report = progress or no_progress
+    report(0.0, "initial map")
     # L-BFGS-B's small vector operations run 6x slower with threaded BLAS on this size of problem
     with _threadpools().limit(limits=1, user_api="blas"):
-        return _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
-                        design_fraction, max_iterations, solver_iterations, rigid)
+        levels = seam_levels(V, F)
+        best = None
+        for trial in trial_order(levels):
+            layout = _flatten(V, F, levels[trial], shrink_rate, cutting_rate, target_gap_mm, report, tile_thickness_mm,
+                              design_fraction, max_iterations, solver_iterations, rigid)
+            if best is None or _defects(layout) < _defects(best):
+                best = layout
+            if _defects(best) == (0, 0):
+                break
+    best.metrics["seam_trials"] = trial_order(levels).index(trial) + 1
+    best.metrics["seconds"] = time.perf_counter() - start
+    # CPU time of this process: what the wall time would be on an otherwise idle core
+    best.metrics["cpu_seconds"] = time.process_time() - cpu_start
+    report(1.0, f"{best.metrics['cut']} cut")
+    return best
+
+
+def _defects(layout: Layout) -> tuple[int, int]:
+    """What keeps a layout from the acceptance: (shrink violations + a split plate, overlaps)."""
+    m = layout.metrics
+    return m["shrink_violations"] + (0 if m["connected"] else 1000), m["overlapping_pairs"]
 
 
 @functools.cache
@@ -236,35 +265,30 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
     return X
 
 
-def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thickness_mm,
-             design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
-    report = progress or no_progress
-    start, cpu_start = time.perf_counter(), time.process_time()
-    V = np.asarray(V, dtype=float)
-    F = np.asarray(F, dtype=np.int64)
-    if not 0.0 < shrink_rate < 1.0:
-        raise ValueError(f"shrink_rate {shrink_rate} is outside (0, 1)")
+def _flatten(V: np.ndarray, F: np.ndarray, level: SeamLevel, shrink_rate, cutting_rate, target_gap_mm, report,
+             tile_thickness_mm, design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
+    """One flattening from the initial map ``level`` (its seam linkages start cut)."""
     design_rate = design_fraction * shrink_rate
     if solver_iterations is None:
         solver_iterations = int(np.clip(60.0 * np.sqrt(len(F) / 250.0), 60, 240))
 
-    report(0.0, "initial map")
     graph = build_tile_graph(V, F)
     gap_mm = linkage_gaps_mm(graph, design_rate, tile_thickness_mm, target_gap_mm)
     # the gap at which a linkage needs the full rate: the tolerance eps_tor of eq. 6, per linkage
     limit_mm = np.maximum(linkage_gaps_mm(graph, shrink_rate, tile_thickness_mm), gap_mm)
     d = float(gap_mm.mean()) if graph.n_links else paper_gap_mm(graph.mean_edge_mm, design_rate)
-    UV = initial_map(V, F)
     solve = lbfgs_solver(solver_iterations, rigid)
 
     report(0.1, "alignment")
     mag = magnification(d, graph.mean_edge_mm)
-    centre = UV.mean(axis=0)
-    X = split_tiles(centre + (UV - centre) * mag, F)
+    centre = level.corners.reshape(-1, 2).mean(axis=0)
+    X = centre + (level.corners - centre) * mag
     bevel_flat = bevel_flat_mm(graph, tile_thickness_mm)
+    n = len(V)
+    on_seam = np.isin(np.sort(graph.link_vertices, axis=1) @ [n, 1], level.seam_edges @ [n, 1])
     # where the bevels need more gap than the rate can close, no connector can ever hold the pair:
     # cut those linkages from the start (as far as the plate stays in one piece)
-    retained = cut_selected(graph.n_tiles, graph.link_faces, np.ones(graph.n_links, dtype=bool),
+    retained = cut_selected(graph.n_tiles, graph.link_faces, ~on_seam,
                             np.maximum(bevel_flat - graph.chord_mm / (1.0 - shrink_rate), 0.0))
     tolerance = float(limit_mm.mean()) / d - 1.0
     X, retained = align(X, graph, d, retained, cutting_rate, solve, tolerance, rigid=rigid)
@@ -290,14 +314,13 @@ def _flatten(V, F, shrink_rate, cutting_rate, target_gap_mm, progress, tile_thic
     report(0.92, "refinement")
     X = snap_tiles(X, graph.canonical)
     X = refine_gaps(X, graph, retained, float(gap_mm[retained].mean()) if retained.any() else d)
-    X, retained = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations, bevel_flat)
+    X, retained = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations, bevel_flat,
+                         bevel_gap_mm(graph, tile_thickness_mm))
     X = pull_bridges(X, graph, retained, shrink_rate)
     metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
     metrics["outer_iterations"] = iterations + 1
-    metrics["seconds"] = time.perf_counter() - start
-    # CPU time of this process: what the wall time would be on an otherwise idle core
-    metrics["cpu_seconds"] = time.process_time() - cpu_start
-    report(1.0, f"{metrics['cut']} cut")
+    metrics["seam_cuts"] = int(on_seam.sum())
+    metrics["joinable_groups"] = joinable_groups(graph, shrink_rate, tile_thickness_mm)[0]
 
     params = {
         "shrink_rate": shrink_rate,

@@ -24,7 +24,8 @@ vertex. Two additions keep the layout overlap-free:
 
 :class:`CentroidDistance` adds two terms on tile centroids: E_collide (tiles seen overlapping
 kept apart) and E_window (a connector's required shrink held inside [0, rate]), used by the
-final polish.
+final polish. :class:`EdgeClearance` (E_bevel) keeps a retained neighbour's edge corners beyond
+the tile's edge line by the bevel gap.
 
 The variable vector x is the flattened (m, 3, 2) array of tile corners, in mm; corner ``3 f + k``
 is vertex k of tile f. Every function returns (energy, gradient (6 m,)).
@@ -249,6 +250,75 @@ class CentroidDistance:
         r = np.minimum(length - self.lower, 0.0) + np.maximum(length - self.upper, 0.0)
         gd = d * (2.0 * self.weight * r / np.maximum(length, 1e-12))[:, None]
         return float(np.dot(self.weight, r * r)), (CT @ gd).reshape(-1)
+
+
+def edge_lines(graph: TileGraph, links: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each selected linkage, both tiles' shared edges as lines and the other tile's two
+    copies of that edge as points: lines (4 K, 3) corner ids (a, b, apex of the line's tile),
+    points (4 K,) corner ids; entry k belongs to linkage ``links[k % K]``."""
+    c, apex = graph.copies[links], graph.apexes[links]
+    lines, points = [], []
+    for side, other in ((0, 1), (1, 0)):
+        line = np.stack([c[:, 0, side], c[:, 1, side], apex[:, side]], axis=1)
+        for end in (0, 1):
+            lines.append(line)
+            points.append(c[:, end, other])
+    return np.concatenate(lines), np.concatenate(points)
+
+
+def signed_edge_distances(P: np.ndarray, lines: np.ndarray, points: np.ndarray):
+    """Distance (K,) mm of each point beyond its line, positive on the side away from the line's
+    apex (outside that tile), and the pieces of its gradient: (s, n, ds/de, e) with e = b - a.
+
+    P (corners, 2) mm; lines (K, 3) corner ids (a, b, apex); points (K,) corner ids.
+    """
+    a, b, o, q = P[lines[:, 0]], P[lines[:, 1]], P[lines[:, 2]], P[points]
+    e, w = b - a, q - a
+    length = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
+    perp = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    sigma = np.where(np.einsum("ij,ij->i", a - o, perp) >= 0.0, 1.0, -1.0)
+    cross = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]
+    s = sigma * cross / length
+    n = sigma[:, None] * perp / length[:, None]
+    ds_de = sigma[:, None] * (np.stack([-w[:, 1], w[:, 0]], axis=1) / length[:, None] - (cross / length**3)[:, None] * e)
+    return s, n, ds_de
+
+
+@dataclass(frozen=True)
+class EdgeClearance:
+    """E_bevel: every corner of a retained neighbour at least its linkage's bevel gap beyond the
+    tile's shared edge (one-sided, squared, weight already divided by E^2).
+
+    The connector length alone cannot see two tiles turned against each other: one end of the
+    shared edge then comes closer than the bevels t tan(phi/2) allow while the centroids stay
+    apart. This measures what the plate stage checks: each of the neighbour's two edge corners
+    against the tile's edge line, both ways. ``lines`` (K, 3), ``points`` (K,) from
+    :func:`edge_lines`; ``target`` (K,) mm.
+    """
+
+    lines: np.ndarray
+    points: np.ndarray
+    target: np.ndarray
+    weight: np.ndarray
+    n_corners: int
+
+    @staticmethod
+    def of(graph: TileGraph, links: np.ndarray, clearance_mm: np.ndarray, weight: float = 1.0) -> "EdgeClearance":
+        """E_bevel for the selected linkages, each at least ``clearance_mm`` (L,) mm apart."""
+        lines, points = edge_lines(graph, links)
+        target = np.tile(np.asarray(clearance_mm, dtype=float)[links], 4)
+        return EdgeClearance(lines, points, target, np.full(len(points), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """Energy and gradient at corners x (6 m,) mm."""
+        P = x.reshape(-1, 2)
+        s, n, ds_de = signed_edge_distances(P, self.lines, self.points)
+        r = np.minimum(s - self.target, 0.0)
+        g = (2.0 * self.weight * r)[:, None]
+        ids = np.concatenate([self.points, self.lines[:, 0], self.lines[:, 1]])
+        parts = np.concatenate([g * n, g * (-n - ds_de), g * ds_de])
+        grad = np.stack([np.bincount(ids, parts[:, k], self.n_corners) for k in range(2)], axis=1)
+        return float(np.dot(self.weight, r * r)), grad.reshape(-1)
 
 
 @dataclass(frozen=True)

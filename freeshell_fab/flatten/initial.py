@@ -73,17 +73,55 @@ def initial_map(V: np.ndarray, F: np.ndarray, arap_iterations: int = 50) -> np.n
 
     >>> UV = initial_map(V, F)
     """
-    import igl
-
     V = np.ascontiguousarray(V, dtype=float)
     F = np.ascontiguousarray(F, dtype=np.int64)
-    UV = harmonic_map(V, F)
+    return arap_from(V, F, harmonic_map(V, F), arap_iterations)
+
+
+def arap_from(V: np.ndarray, F: np.ndarray, start: np.ndarray, arap_iterations: int = 50) -> np.ndarray:
+    """2D ARAP (libigl, ``with_dynamics=False``) from ``start`` (n, 2) mm, with vertex F[0, 0]
+    pinned where ``start`` puts it (libigl's precomputation fails with none pinned). Output: UV
+    (n, 2) mm with the faces counter-clockwise.
+
+    >>> UV = arap_from(V, F, harmonic_map(V, F))
+    """
+    import igl
+
     data = igl.ARAPData()
     data.with_dynamics = False
     data.max_iter = arap_iterations
-    pinned = np.array([F[0, 0]], dtype=np.int32)  # libigl's precomputation fails with no pinned vertex
+    pinned = np.array([F[0, 0]], dtype=np.int32)
     igl.arap_precomputation(V, F, 2, pinned, data)
-    arap = igl.arap_solve(np.ascontiguousarray(UV[pinned]), data, np.ascontiguousarray(UV))
+    arap = igl.arap_solve(np.ascontiguousarray(start[pinned]), data, np.ascontiguousarray(start))
     if _signed_area_2d(arap, F).sum() < 0:
         arap[:, 0] *= -1
     return np.asarray(arap, dtype=float)
+
+
+def lscm_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Least-squares conformal map (libigl) with a free boundary, scaled to the surface's area.
+
+    Two boundary vertices far apart are pinned at their 3D distance. Input: V (n, 3) mm, F (m, 3)
+    int64 with a boundary. Output: UV (n, 2) mm. Unlike :func:`harmonic_map` it needs no circle,
+    so it suits a mesh whose boundary runs along cut seams.
+
+    >>> UV = lscm_map(V, F)
+    """
+    import igl
+
+    loop = boundary_loops(F)[0]
+    far = loop[np.argmax(np.linalg.norm(V[loop] - V[loop[0]], axis=1))]
+    pinned = np.array([loop[0], far], dtype=np.int64)
+    UV = igl.lscm(V, F, pinned, np.array([[0.0, 0.0], [np.linalg.norm(V[far] - V[loop[0]]), 0.0]]))[0]
+    return UV * np.sqrt(_area_3d(V, F) / max(np.abs(_signed_area_2d(UV, F)).sum(), 1e-300))
+
+
+def area_ratios(V: np.ndarray, F: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Signed 2D area over 3D area per face (m,): 1 = area kept, < 0 = folded over.
+
+    Input: V (n, 3) mm, F (m, 3), corners (m, 3, 2) mm (the 2D positions of each face's corners).
+    """
+    e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    area_2d = 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    area_3d = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    return area_2d / area_3d

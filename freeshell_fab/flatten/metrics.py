@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from freeshell_fab.flatten.cutting import is_connected
+from freeshell_fab.flatten.energies import edge_lines, signed_edge_distances
 from freeshell_fab.flatten.rigid import congruence_error
 from freeshell_fab.flatten.tiles import TileGraph
 
@@ -49,6 +50,15 @@ def bevel_gap_mm(graph: TileGraph, tile_thickness_mm: float, clearance_mm: float
     """Smallest mid-plane gap (L,) mm at which two bevelled tiles of thickness t clear each other
     in the flat plate: t tan(phi / 2) + clearance (notes section 1)."""
     return tile_thickness_mm * np.tan(np.radians(graph.dihedral_deg) / 2.0) + clearance_mm
+
+
+def edge_clearances(X: np.ndarray, graph: TileGraph) -> np.ndarray:
+    """Narrowest mid-plane gap (L,) mm of each linkage: the smallest distance of a tile's two
+    shared-edge corners beyond the neighbour's edge line, both ways (negative: they overlap).
+    Equals the gap for a shear-free pair; less when the tiles are turned against each other."""
+    lines, points = edge_lines(graph, np.arange(graph.n_links))
+    s = signed_edge_distances(X.reshape(-1, 2), lines, points)[0]
+    return s.reshape(4, graph.n_links).min(axis=0)
 
 
 def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
@@ -93,7 +103,8 @@ def layout_metrics(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink
     Keys: faces, linkages, retained, cut, mean_gap_mm, max_gap_mm, min_gap_mm (retained
     linkages), required_shrink_min/mean/max (retained), shrink_violations (retained linkages
     outside [0, rate]), max_congruence_error_mm, overlapping_pairs, connected,
-    bevel_violations (linkages whose smaller copy distance is below t tan(phi/2) + clearance).
+    bevel_violations (retained linkages whose :func:`edge_clearances` is below t tan(phi/2) +
+    clearance: the plate's bevelled tiles would touch).
     """
     a = gaps(X, graph)[retained]
     shrink = required_shrink(X, graph)[retained]
@@ -118,5 +129,5 @@ def layout_metrics(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink
         "max_congruence_error_mm": float(congruence_error(X, graph.canonical).max()) if graph.n_tiles else 0.0,
         "overlapping_pairs": int(len(overlapping_pairs(X))),
         "connected": bool(is_connected(graph.n_tiles, graph.link_faces[retained])),
-        "bevel_violations": int(np.count_nonzero(copy_distances(X, graph).min(axis=1) < bevel - 1e-9)),
+        "bevel_violations": int(np.count_nonzero(edge_clearances(X, graph)[retained] < bevel[retained] - 1e-6)),
     }

@@ -15,6 +15,8 @@ Example
 (L,)
 >>> bevel_flat_mm(graph, 2.4).shape
 (L,)
+>>> joinable_groups(graph, 0.14, 2.4)[0]      # 1: the plate can be one piece within the rate
+1
 """
 
 from __future__ import annotations
@@ -49,3 +51,25 @@ def bevel_flat_mm(graph: TileGraph, tile_thickness_mm: float) -> np.ndarray:
     """Smallest flat centroid distance (L,) mm at which a shear-free pair keeps the bevel
     clearance: sqrt((across + bevel gap)^2 + along^2), with :func:`bevel_gap_mm`."""
     return np.sqrt((graph.across_mm + bevel_gap_mm(graph, tile_thickness_mm)) ** 2 + graph.along_mm**2)
+
+
+def joinable_groups(graph: TileGraph, shrink_rate: float, tile_thickness_mm: float) -> tuple[int, np.ndarray]:
+    """Groups of tiles that connectors within ``shrink_rate`` can join at all: (count, label (m,)).
+
+    A linkage can be held only if its shear-free pair at the bevel clearance (:func:`bevel_flat_mm`)
+    needs at most the rate; the tiles joined by such linkages form the groups. More than one group
+    means no layout can be both in one piece and within the rate: some fold is too tight for tiles
+    this thick at this size (make the shell larger, the tiles thinner, or use a material that
+    shrinks more).
+
+    >>> joinable_groups(graph, 0.14, 2.4)[0]
+    1
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    holdable = 1.0 - graph.chord_mm / bevel_flat_mm(graph, tile_thickness_mm) <= shrink_rate
+    pairs = graph.link_faces[holdable]
+    adjacency = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(graph.n_tiles, graph.n_tiles))
+    count, labels = connected_components(adjacency, directed=False)
+    return int(count), labels

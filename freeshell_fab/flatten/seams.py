@@ -1,0 +1,121 @@
+"""Seams for surfaces that no disc map can lay flat: cut paths from the boundary, then re-map.
+
+A deep, closed-up surface (a whole head scan open only at the neck, a camel's head) has far more
+area than its boundary can hold: ARAP of the uncut mesh then squeezes most triangles to a
+quarter of their area and folds some, and no amount of gap optimisation recovers from that start.
+Like bounded-distortion parametrisation (Sorkine et al. 2002), each round finds the most
+compressed interior vertex, cuts the shortest edge path from the boundary to it (scipy
+Dijkstra), and re-maps the cut mesh (libigl LSCM with a free boundary, then ARAP), until every
+triangle keeps at least ``min_area_ratio`` of its area. The seam linkages start out cut; the
+flattening keeps the tile graph connected as before (a seam is a slit, the mesh stays one piece).
+
+Measured (initial map only): face.obj at 200 mm / 248 faces, area ratio min -0.06, median 0.27
+uncut; after 5 seams (52 mm.. edges) min 0.63, median 0.97. The paper's models need none
+(hemisphere min 0.72, the others >= 0.92).
+
+Example
+-------
+>>> levels = seam_levels(V, F)
+>>> levels[trial_order(levels)[0]].seam_edges.shape
+(K, 2)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from freeshell_fab.flatten.initial import area_ratios, initial_map, arap_from, lscm_map
+
+
+def _edge_graph(V: np.ndarray, F: np.ndarray):
+    """Symmetric sparse (n, n) matrix of mesh edge lengths (mm)."""
+    from scipy.sparse import coo_matrix
+
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    G = coo_matrix((length, (E[:, 0], E[:, 1])), shape=(len(V), len(V))).tocsr()
+    return G.maximum(G.T)
+
+
+def _path_to_boundary(G, boundary: np.ndarray, target: int) -> np.ndarray:
+    """Edges (K, 2) of the shortest path from any of ``boundary`` to vertex ``target``."""
+    from scipy.sparse.csgraph import dijkstra
+
+    _, previous, _ = dijkstra(G, directed=False, indices=boundary, return_predecessors=True, min_only=True)
+    path = [target]
+    while previous[path[-1]] >= 0:
+        path.append(int(previous[path[-1]]))
+    return np.sort(np.stack([path[:-1], path[1:]], axis=1), axis=1)
+
+
+@dataclass(frozen=True)
+class SeamLevel:
+    """One initial map: tile ``corners`` (m, 3, 2) mm, ``seam_edges`` (K, 2) sorted vertex pairs
+    cut so far, and the smallest area ratio of any triangle in that map."""
+
+    corners: np.ndarray
+    seam_edges: np.ndarray
+    min_area_ratio: float
+
+
+def seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float = 0.8, max_seams: int = 24) -> list[SeamLevel]:
+    """Initial maps with 0, 1, 2, ... seams, until every triangle keeps ``stop_ratio`` of its area.
+
+    Input: V (n, 3) mm, F (m, 3) int64 (a manifold mesh with a boundary). Level 0 is
+    :func:`initial_map` of the whole mesh; each next level cuts the shortest path from the current
+    boundary to the interior vertex whose faces are squeezed most (mean log area ratio) and
+    re-maps the cut mesh (:func:`lscm_map`, then ARAP). Stops after ``max_seams`` paths or when
+    no interior vertex is left. ``corners[f, k]`` is the 2D position of ``F[f, k]``, faces
+    counter-clockwise.
+
+    >>> [level.min_area_ratio for level in seam_levels(V, F)]
+    [-0.06, 0.2, ..., 0.81]
+    """
+    import igl
+
+    V = np.ascontiguousarray(V, dtype=float)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    UV, Fc, original = initial_map(V, F), F, np.arange(len(V))
+    seams = np.zeros((0, 2), dtype=np.int64)
+    G = _edge_graph(V, F)
+    levels = []
+    for _ in range(max_seams + 1):
+        ratio = area_ratios(V, F, UV[Fc])
+        levels.append(SeamLevel(UV[Fc], seams, float(ratio.min())))
+        if ratio.min() >= stop_ratio or len(levels) > max_seams:
+            break
+        log_ratio = np.log(np.clip(ratio, 1e-3, None))
+        squeeze = np.bincount(F.ravel(), np.repeat(log_ratio, 3), len(V)) / np.maximum(np.bincount(F.ravel(), minlength=len(V)), 1)
+        boundary = np.unique(original[np.concatenate(igl.boundary_loop_all(Fc))])
+        squeeze[boundary] = np.inf
+        if not np.isfinite(squeeze).any():
+            break
+        seams = np.unique(np.concatenate([seams, _path_to_boundary(G, boundary, int(np.argmin(squeeze)))]), axis=0)
+        Vc, Fc, original = igl.cut_mesh(V, F, _face_edge_flags(F, seams))
+        UV = arap_from(Vc, Fc, lscm_map(Vc, Fc))
+    return levels
+
+
+def trial_order(levels: list[SeamLevel], preferred_ratio: float = 0.7, trials: int = 4) -> list[int]:
+    """Which levels to flatten, in order: first the fewest seams that keep ``preferred_ratio`` of
+    every triangle's area (else the last level), then its neighbours, one more seam before one
+    fewer, ``trials`` at most.
+
+    >>> trial_order(levels)   # e.g. 7 levels, level 5 first reaching 0.7
+    [5, 6, 4, 3]
+    """
+    first = next((k for k, level in enumerate(levels) if level.min_area_ratio >= preferred_ratio), len(levels) - 1)
+    order = [first]
+    for step in range(1, len(levels)):
+        order += [k for k in (first + step, first - step) if 0 <= k < len(levels)]
+    return order[:trials]
+
+
+def _face_edge_flags(F: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(m, 3) bool: face edge (k, k+1) is one of ``edges`` (K, 2) sorted vertex pairs."""
+    n = int(F.max()) + 1
+    keys = edges[:, 0] * n + edges[:, 1]
+    a, b = F, np.roll(F, -1, axis=1)
+    return np.isin(np.minimum(a, b) * n + np.maximum(a, b), keys)
