@@ -18,9 +18,9 @@ from freeshell_fab.job import JOB_FILES, JobReport
 from freeshell_fab.report import SECTIONS
 
 PAPER_MODELS = ("hemisphere", "hyperboloid", "car", "mask")
-# The 200 mm face scan at 250 faces (24 mm edges, 153 mm deep) still needs more shrink than
-# PLA's 0.14 after flattening (0.229 measured): strict, so it reports when flattening gets there.
-FACE_SCAN = pytest.param("face", marks=pytest.mark.xfail(strict=True, reason="flattening cannot keep the face scan within PLA's rate yet"))
+# The face scan is a whole head open at the neck: at 200 mm its 597 cm^2 flatten (with seams) to
+# a plate about 400 x 340 mm, so it prints on the 500 mm CR-10 S5 rather than the MK4.
+FACE_SCAN = "face"
 FULL_JOBS = (*PAPER_MODELS, FACE_SCAN)
 JOB_OUTPUTS = ("target", "layout", "layout_svg", "plate", "gcode", "printer_log", "report", "job")
 
@@ -53,9 +53,9 @@ def leftovers(folder: Path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[str]]]:
-    """Mesh path and mesh options per model: the paper's examples at their face counts and the
-    shared face scan scaled to 200 mm, about 250 faces."""
+def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[str], str]]:
+    """Mesh path, mesh options and preset per model: the paper's examples at their face counts on
+    the MK4, and the shared face scan scaled to 200 mm, about 250 faces, on the CR-10 S5."""
     from freeshell_fab.examples import PAPER_FACES
 
     folder = tmp_path_factory.mktemp("meshes")
@@ -64,8 +64,8 @@ def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[
         path = folder / f"{name}.obj"
         result = run_cli("example", name, "-o", path)
         assert result.exit_code == 0, result.output
-        meshes[name] = (path, ["--faces", PAPER_FACES[name]])
-    meshes["face"] = (shared_meshes / "face.obj", ["--size", 200, "--faces", 250])
+        meshes[name] = (path, ["--faces", PAPER_FACES[name]], "mk4-pla")
+    meshes["face"] = (shared_meshes / "face.obj", ["--size", 200, "--faces", 250], "cr10-s5-pla")
     return meshes
 
 
@@ -322,13 +322,13 @@ def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(
 # --- the whole job on the paper's models and the face scan (started first, checked last) -----
 
 
-def run_full_job(name: str, mesh: Path, options: list, out: Path, no_profiles: Path) -> dict:
+def run_full_job(name: str, mesh: Path, options: list, preset: str, out: Path, no_profiles: Path) -> dict:
     """One whole job on its own named mock printer, in a worker process; returns the CLI result
     and the numbered commands the printer executed (None if the port was never opened)."""
     from hardware_mocks.marlin import device_for, forget
 
     port = f"mock://?name=print-{name}"
-    result = run_cli("print", mesh, *options, "--profile", "mk4-pla", "--profiles-dir", no_profiles,
+    result = run_cli("print", mesh, *options, "--profile", preset, "--profiles-dir", no_profiles,
                      "--port", port, "--out", out)
     try:
         executed = [text for n, text in device_for(port).journal if n is not None and n >= 1]
@@ -356,9 +356,9 @@ def full_jobs(request, tmp_path_factory) -> dict:
     no_profiles = tmp_path_factory.mktemp("no-user-profiles")  # the workers see only shipped profiles
     jobs = {}
     for name in ("face", "mask", "car", "hyperboloid", "hemisphere"):  # largest first: even finish
-        mesh, options = paper_meshes[name]
+        mesh, options, preset = paper_meshes[name]
         out = tmp_path_factory.mktemp(f"job-{name}")
-        jobs[name] = (pool.submit(run_full_job, name, mesh, [str(o) for o in options], out, no_profiles), out)
+        jobs[name] = (pool.submit(run_full_job, name, mesh, [str(o) for o in options], preset, out, no_profiles), out)
     yield jobs
     pool.shutdown(cancel_futures=True)
 
@@ -398,7 +398,7 @@ def test_job_meets_the_physical_limits(job):
     from freeshell_fab.layout import load_layout
     from freeshell_fab.profiles import resolve_profile
 
-    profile = resolve_profile("mk4-pla")
+    profile = resolve_profile(json.loads((out / "job.json").read_text())["profile"]["name"])
     layout = load_layout(out / "layout.json")
     rate = profile.shrink_rate()
     # every retained connector can close: 0 <= needed shrink <= the material's rate at 75 C

@@ -33,6 +33,7 @@ PRINTER_BEDS = {
     "mk4": (250, 210, 220),
     "mk3s": (250, 210, 210),
     "ender3": (220, 220, 250),
+    "cr10-s5": (500, 500, 500),
 }
 SHIPPED = list_profiles()
 
@@ -44,10 +45,10 @@ def test_shipped_dir_is_the_repository_profiles_folder():
 
 
 def test_the_required_profiles_are_shipped():
-    assert set(SHIPPED["printer"]) >= {"x1", "mk4", "mk3s", "ender3", "generic-marlin"}
+    assert set(SHIPPED["printer"]) >= {"x1", "mk4", "mk3s", "ender3", "cr10-s5", "generic-marlin"}
     assert set(SHIPPED["material"]) >= {"pla", *TABLE_2}
     assert "default" in SHIPPED["process"]
-    assert set(SHIPPED["preset"]) >= {"x1-pla", "mk4-pla", "mk3s-pla", "ender3-pla", "generic-marlin-pla"} | {
+    assert set(SHIPPED["preset"]) >= {"x1-pla", "mk4-pla", "mk3s-pla", "ender3-pla", "cr10-s5-pla", "generic-marlin-pla"} | {
         f"x1-{vendor}" for vendor in TABLE_2
     }
 
