@@ -415,8 +415,13 @@ class _Job:
         try:
             check_material_shrink(profile, needed)
         except FreeshellError as error:
+            groups = int(layout.metrics.get("joinable_groups", 1))
+            if groups > 1:  # no gap fixes this: say what does
+                error = type(error)(f"{error}; no layout can do better at this size: its folds split the tiles into {groups} "
+                                    f"groups no connector within the rate can join ({profile.process.tile_thickness_mm:g} mm "
+                                    f"tiles); make the shell larger (--size) or the tiles thinner (--set process.tile_thickness_mm=...)")
             self.add_check("shrink", False, str(error))
-            raise
+            raise error
         self.add_check("shrink", True, f"connectors need at most {needed:.3f}; "
                        f"{profile.material.name} shrinks {self.report.profile.material_shrink_rate:.3f} "
                        f"at {profile.process.bath_temperature_c:g} C")

@@ -57,6 +57,8 @@ _ROWS = [
     ("overlapping_pairs", "overlapping tile pairs", "{}"),
     ("connected", "connected", "{}"),
     ("bevel_violations", "bevel clearance violations", "{}"),
+    ("seam_cuts", "linkages cut as seams", "{}"),
+    ("joinable_groups", "tile groups joinable within the rate", "{}"),
     ("seconds", "flattening time (s)", "{:.3f}"),
     ("cpu_seconds", "flattening CPU time (s)", "{:.3f}"),
 ]
