@@ -311,3 +311,24 @@ def test_pull_bridges_brings_a_bridge_connector_inside_the_rate():
     assert required_shrink(pulled, graph)[0] == pytest.approx(0.135, abs=1e-12)
     # rigid move: both tiles keep their shape
     assert np.allclose(pulled[0], X[0]) and np.allclose(pulled[1] - pulled[1].mean(0), X[1] - X[1].mean(0))
+
+
+def test_restricted_terms_keep_the_moving_tiles_energy_and_gradient(cap):
+    from freeshell_fab.flatten.energies import Energy
+
+    V, F, graph = cap
+    x = _perturbed_tiles(V, F, graph)
+    gap = np.full(graph.n_links, 1.2)
+    full = Energy((PairTerms.gap(graph, gap, np.arange(graph.n_links)) + PairTerms.fan(graph, 3.0),
+                   CentroidDistance.window(graph, np.arange(graph.n_links), 0.2, 0.3),
+                   EdgeClearance.of(graph, np.arange(graph.n_links), np.full(graph.n_links, 1.0))))
+    moving = np.zeros(graph.n_tiles, dtype=bool)
+    moving[:3] = True
+    part = full.restricted(moving)
+    _, g_full = full(x)
+    _, g_part = part(x)
+    corners = np.repeat(moving, 6)
+    assert np.allclose(g_part[corners], g_full[corners]) and np.any(g_part[corners] != 0)
+    # moving those tiles changes both energies by the same amount: the dropped terms are constant
+    step = np.where(corners, 0.05, 0.0)
+    assert full(x + step)[0] - full(x)[0] == pytest.approx(part(x + step)[0] - part(x)[0], rel=1e-9)

@@ -44,6 +44,8 @@ if TYPE_CHECKING:
     from freeshell_fab.profiles import Profile
 
 W_RIGID = 100.0
+#: after its first round the polish moves only the tiles this many linkages from a problem
+MEND_RINGS = 3
 #: E_bevel aims this far (mm) beyond the bevel gap, so the solver's residual stays on the safe side.
 BEVEL_MARGIN_MM = 0.02
 
@@ -57,25 +59,33 @@ def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
     """A solver ``solve(terms, X, shape) -> X`` running scipy's L-BFGS-B on tiles X (m, 3, 2) mm.
 
     ``rigid=True`` optimises one pose per tile (:class:`RigidPoses` of ``shape``): tiles stay
-    exactly congruent and never mirror, and the problem has 3 m instead of 6 m unknowns.
+    exactly congruent and never mirror, and the problem has 3 m instead of 6 m unknowns; with a
+    ``moving`` (m,) bool mask only those tiles move and only the terms touching them are
+    evaluated (the polish's later rounds, which mend a few places).
     ``rigid=False`` is the paper's form: free corners, shape held by the E_rigid term the caller
     includes (``shape`` is then unused).
     """
     options = {"maxiter": max_iterations, "maxcor": 10, "gtol": 1e-10, "ftol": 1e-13}
 
-    def solve(terms: PairTerms, X: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    def solve(terms: PairTerms, X: np.ndarray, shape: np.ndarray, moving: np.ndarray | None = None) -> np.ndarray:
         if not rigid:
             return minimize(terms, X.ravel(), jac=True, method="L-BFGS-B", options=options).x.reshape(X.shape)
-        poses = RigidPoses(shape)
+        if moving is None:
+            moving = np.ones(len(X), dtype=bool)
+        else:  # the other tiles stay put: only the terms that touch a moving tile can change
+            terms = terms.restricted(moving)
+        poses = RigidPoses(shape[moving])
+        corners = X.copy()
 
         def fun(flat: np.ndarray) -> tuple[float, np.ndarray]:
             p = flat.reshape(-1, 3)
-            corners = poses.corners(p)
+            corners[moving] = poses.corners(p)
             energy, grad = terms(corners.ravel())
-            return energy, poses.pull_back(p, corners, grad.reshape(corners.shape)).ravel()
+            return energy, poses.pull_back(p, corners[moving], grad.reshape(corners.shape)[moving]).ravel()
 
-        result = minimize(fun, poses.fit(X).ravel(), jac=True, method="L-BFGS-B", options=options)
-        return poses.corners(result.x.reshape(-1, 3))
+        result = minimize(fun, poses.fit(X[moving]).ravel(), jac=True, method="L-BFGS-B", options=options)
+        corners[moving] = poses.corners(result.x.reshape(-1, 3))
+        return corners
 
     return solve
 
@@ -135,6 +145,7 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
     solve = lbfgs_solver(solver_iterations, rigid=True)
     pressed = np.zeros(graph.n_links, dtype=bool)
     keys = np.sort(graph.link_faces, axis=1) @ [graph.n_tiles, 1]
+    previous, local = None, False  # problem tiles before the last round, and whether it was local
     for _ in range(rounds):
         retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
@@ -153,8 +164,28 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
         if len(collisions):
             centroids += CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID)
         bevels = EdgeClearance.of(graph, np.flatnonzero(retained), bevel_gap + BEVEL_MARGIN_MM, 100.0 * W_RIGID)
-        X = solve(Energy(pairs + (centroids, bevels)), X, graph.canonical)
+        trouble = np.zeros(graph.n_tiles, dtype=bool)
+        trouble[graph.link_faces[retained][(shrink < 0) | (shrink > shrink_rate) | too_close].ravel()] = True
+        trouble[overlaps.ravel()] = True
+        # mend locally while that helps; a problem that moves whole branches needs a global round
+        count = int(trouble.sum())
+        local = previous is not None and (not local or count < previous)
+        X = solve(Energy(pairs + (centroids, bevels)), X, graph.canonical, _rings(graph, trouble, MEND_RINGS) if local else None)
+        previous = count
     return X, cut_beyond_rate(X, graph, retained, shrink_rate)
+
+
+def _rings(graph: TileGraph, tiles: np.ndarray, rings: int) -> np.ndarray:
+    """The tiles (m,) bool within ``rings`` linkage steps of the ``tiles`` (m,) bool."""
+    from scipy.sparse import coo_matrix
+
+    f, g = graph.link_faces[:, 0], graph.link_faces[:, 1]
+    adjacency = coo_matrix((np.ones(2 * len(f)), (np.concatenate([f, g]), np.concatenate([g, f]))),
+                           shape=(graph.n_tiles, graph.n_tiles)).tocsr()
+    near = tiles.copy()
+    for _ in range(rings):
+        near |= (adjacency @ near.astype(float)) > 0
+    return near
 
 
 def flatten(

@@ -69,6 +69,12 @@ class PairTerms:
             n_corners=self.n_corners,
         )
 
+    def restricted(self, moving: np.ndarray) -> "PairTerms":
+        """Only the pairs with a corner on a ``moving`` (m,) bool tile: the others are constant
+        while those tiles alone move."""
+        keep = moving[self.a // 3] | moving[self.b // 3]
+        return PairTerms(self.a[keep], self.b[keep], self.target[keep], self.weight[keep], self.one_sided[keep], self.n_corners)
+
     def scaled(self, factor: float) -> "PairTerms":
         """The same terms with every weight multiplied by ``factor``."""
         return PairTerms(self.a, self.b, self.target, self.weight * factor, self.one_sided, self.n_corners)
@@ -225,6 +231,11 @@ class CentroidDistance:
         return CentroidDistance(graph.link_faces[links], lower, chord / (1.0 - high_shrink),
                                 np.full(len(links), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
 
+    def restricted(self, moving: np.ndarray) -> "CentroidDistance":
+        """Only the pairs with a ``moving`` (m,) bool tile."""
+        keep = moving[self.pairs].any(axis=1)
+        return CentroidDistance(self.pairs[keep], self.lower[keep], self.upper[keep], self.weight[keep], self.n_corners)
+
     def __add__(self, other: "CentroidDistance") -> "CentroidDistance":
         return CentroidDistance(*(np.concatenate([getattr(self, k), getattr(other, k)]) for k in ("pairs", "lower", "upper", "weight")),
                                 n_corners=self.n_corners)
@@ -309,6 +320,11 @@ class EdgeClearance:
         target = np.tile(np.asarray(clearance_mm, dtype=float)[links], 4)
         return EdgeClearance(lines, points, target, np.full(len(points), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
 
+    def restricted(self, moving: np.ndarray) -> "EdgeClearance":
+        """Only the entries with a corner on a ``moving`` (m,) bool tile."""
+        keep = moving[self.lines[:, 0] // 3] | moving[self.points // 3]
+        return EdgeClearance(self.lines[keep], self.points[keep], self.target[keep], self.weight[keep], self.n_corners)
+
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and gradient at corners x (6 m,) mm."""
         P = x.reshape(-1, 2)
@@ -326,6 +342,10 @@ class Energy:
     """A sum of energy terms, each ``term(x) -> (energy, gradient)``."""
 
     terms: tuple
+
+    def restricted(self, moving: np.ndarray) -> "Energy":
+        """The same sum with each term :meth:`restricted` to the ``moving`` (m,) bool tiles."""
+        return Energy(tuple(term.restricted(moving) for term in self.terms))
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         energy, grad = self.terms[0](x)
