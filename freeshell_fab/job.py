@@ -228,7 +228,9 @@ def run_job(
     started = time.perf_counter()
     mesh_path = Path(mesh_path)
     out = Path(out_dir)
-    options = _with_profile_edge(mesh_options or MeshOptions(), profile)
+    options = mesh_options or MeshOptions()
+    edge_is_ours = options.remesh and options.edge_mm is None and options.faces is None
+    options = _with_profile_edge(options, profile)
     factory = progress_factory or (lambda title: nullcontext(no_progress))
     _refuse_overwriting_input(mesh_path, out)
 
@@ -242,7 +244,7 @@ def run_job(
     )
     job = _Job(report, out, factory)
     try:
-        prepared = job.run("mesh", lambda p: _mesh_stage(job, mesh_path, options, p))
+        prepared = job.run("mesh", lambda p: _mesh_stage(job, mesh_path, options, profile if edge_is_ours else None, p))
         layout = job.run("flatten", lambda p: _flatten_stage(job, prepared, profile, p))
         report.heating = heating_instructions(layout, profile)
         job.check_shrink(layout, profile)
@@ -458,14 +460,54 @@ class _Job:
         write_text_atomic(self.path("job"), self.report.model_dump_json(indent=1))
 
 
-def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions", progress: ProgressCallback) -> tuple[Any, dict]:
+def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions", profile: "Profile | None",
+                progress: ProgressCallback) -> tuple[Any, dict]:
+    """Prepare the target; with ``profile`` (the edge length is the profile's, not the user's) an
+    edge length whose tiles connectors within the rate can join (:func:`_joinable_mesh`)."""
     from freeshell_fab.mesh import prepare_mesh, save_mesh
 
-    prepared = prepare_mesh(mesh_path, options, progress=progress)
+    if profile is None:
+        prepared, metrics = prepare_mesh(mesh_path, options, progress=progress), {}
+    else:
+        prepared, metrics = _joinable_mesh(mesh_path, options, profile, progress)
     job.open_folder()
     save_mesh(job.path("target"), prepared.vertices, prepared.faces)
     job.wrote("target")
-    return prepared, prepared.stats.model_dump()
+    return prepared, {**prepared.stats.model_dump(), **metrics}
+
+
+#: edge lengths tried, as factors of the profile's, nearest first
+_EDGE_FACTORS = (1.0, 11 / 12, 13 / 12, 10 / 12, 14 / 12, 9 / 12, 15 / 12)
+
+
+def _joinable_mesh(mesh_path: Path, options: "MeshOptions", profile: "Profile",
+                   progress: ProgressCallback) -> tuple[Any, dict]:
+    """Remesh at the profile's edge length, or else at the nearest of :data:`_EDGE_FACTORS` x it
+    whose folds connectors within the material's rate can join (one joinable group, see
+    :func:`~freeshell_fab.flatten.targets.joinable_groups`). On the example mask 12 mm edges
+    leave 4 groups (a one-tile strip between an eye hole and the edge folds too sharply) and
+    11 mm leave 1. Returns (prepared mesh, metrics: the edge used and the groups at each edge
+    tried); the profile's edge when none is joinable (the shrink check then says why)."""
+    from freeshell_fab.flatten.targets import joinable_groups
+    from freeshell_fab.flatten.tiles import build_tile_graph
+    from freeshell_fab.mesh import prepare_mesh
+
+    tried, first = {}, None
+    for factor in _EDGE_FACTORS:
+        trial = dataclasses.replace(options, edge_mm=options.edge_mm * factor)
+        prepared = prepare_mesh(mesh_path, trial, progress=progress)
+        groups = joinable_groups(build_tile_graph(prepared.vertices, prepared.faces), profile.shrink_rate(),
+                                 profile.process.tile_thickness_mm)[0]
+        tried[f"{trial.edge_mm:.1f}"] = groups
+        first = first or (prepared, trial)
+        if groups == 1:
+            break
+    else:
+        prepared, trial = first
+    if trial.edge_mm != options.edge_mm:
+        progress(1.0, f"{len(prepared.faces)} faces at {trial.edge_mm:.1f} mm edges ({options.edge_mm:g} mm left "
+                      f"{tried[f'{options.edge_mm:.1f}']} tile groups no connector can join)")
+    return prepared, {"edge_mm": trial.edge_mm, "joinable_groups_by_edge_mm": tried}
 
 
 def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:

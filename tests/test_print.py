@@ -212,6 +212,39 @@ def test_a_connector_that_would_have_to_stretch_stops_the_job(small_mesh, tmp_pa
     assert report.error.kind == "LayoutError" and [c.passed for c in report.checks] == [False]
 
 
+@pytest.fixture(scope="module")
+def example_mask(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("mask") / "mask.obj"
+    assert run_cli("example", "mask", "-o", path).exit_code == 0
+    return path
+
+
+def test_the_profile_edge_gives_way_to_one_whose_folds_can_be_joined(example_mask, tmp_path, cli):
+    # the main job on the example mask with every default: at the profile's 12 mm a one-tile strip
+    # beside an eye hole folds too sharply for 2.4 mm tiles, so the job remeshes nearby
+    out = tmp_path / "job"
+    result = cli("print", example_mask, "--profile", "x1-pla", "--out", out)
+    assert result.exit_code == 0, result.output
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    mesh = report.stages[0].metrics
+    tried = mesh["joinable_groups_by_edge_mm"]
+    assert tried["12.0"] > 1 and tried[f"{mesh['edge_mm']:.1f}"] == 1
+    assert all(groups > 1 for groups in list(tried.values())[:-1])
+    assert report.status == "offline"
+    assert {c.name for c in report.checks if c.passed} >= {"shrink", "fits_bed"}
+
+
+def test_an_edge_the_user_chose_is_kept_and_the_error_says_why_it_fails(example_mask, tmp_path, cli):
+    out = tmp_path / "job"
+    result = cli("print", example_mask, "--edge", "12", "--profile", "x1-pla", "--out", out)
+    assert result.exit_code == 2
+    line = error_line(result)
+    assert "groups no connector within the rate can join" in line and "--edge" in line
+    report = JobReport.model_validate_json((out / "job.json").read_text())
+    assert "joinable_groups_by_edge_mm" not in report.stages[0].metrics
+    assert not (out / "plate.3mf").exists() and leftovers(out) == []
+
+
 def test_plate_too_large_for_the_bed_stops_before_slicing(small_mesh, tmp_path, cli):
     out = tmp_path / "job"
     # the generic Marlin's templates stay at X <= 2.4, so only the plate itself is too wide

@@ -277,22 +277,14 @@ def edge_lines(graph: TileGraph, links: np.ndarray) -> tuple[np.ndarray, np.ndar
     return np.concatenate(lines), np.concatenate(points)
 
 
-def signed_edge_distances(P: np.ndarray, lines: np.ndarray, points: np.ndarray):
+def signed_edge_distances(P: np.ndarray, lines: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Distance (K,) mm of each point beyond its line, positive on the side away from the line's
-    apex (outside that tile), and the pieces of its gradient: (s, n, ds/de, e) with e = b - a.
-
-    P (corners, 2) mm; lines (K, 3) corner ids (a, b, apex); points (K,) corner ids.
-    """
+    apex (outside that tile). P (corners, 2) mm; lines (K, 3) corner ids (a, b, apex); points (K,)
+    corner ids."""
     a, b, o, q = P[lines[:, 0]], P[lines[:, 1]], P[lines[:, 2]], P[points]
-    e, w = b - a, q - a
-    length = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
-    perp = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    sigma = np.where(np.einsum("ij,ij->i", a - o, perp) >= 0.0, 1.0, -1.0)
-    cross = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]
-    s = sigma * cross / length
-    n = sigma[:, None] * perp / length[:, None]
-    ds_de = sigma[:, None] * (np.stack([-w[:, 1], w[:, 0]], axis=1) / length[:, None] - (cross / length**3)[:, None] * e)
-    return s, n, ds_de
+    ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    outward = np.sign((a[:, 0] - o[:, 0]) * ey - (a[:, 1] - o[:, 1]) * ex)
+    return outward * ((q[:, 0] - a[:, 0]) * ey - (q[:, 1] - a[:, 1]) * ex) / np.maximum(np.hypot(ex, ey), 1e-12)
 
 
 @dataclass(frozen=True)
@@ -326,15 +318,29 @@ class EdgeClearance:
         return EdgeClearance(self.lines[keep], self.points[keep], self.target[keep], self.weight[keep], self.n_corners)
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        """Energy and gradient at corners x (6 m,) mm."""
+        """Energy and gradient at corners x (6 m,) mm. Only the few entries closer than their
+        target cost, so the gradient is formed for those alone."""
         P = x.reshape(-1, 2)
-        s, n, ds_de = signed_edge_distances(P, self.lines, self.points)
-        r = np.minimum(s - self.target, 0.0)
-        g = (2.0 * self.weight * r)[:, None]
-        ids = np.concatenate([self.points, self.lines[:, 0], self.lines[:, 1]])
+        s = signed_edge_distances(P, self.lines, self.points)
+        short = np.flatnonzero(s < self.target)
+        grad = np.zeros_like(P)
+        if short.size == 0:
+            return 0.0, grad.reshape(-1)
+        lines, points, r = self.lines[short], self.points[short], s[short] - self.target[short]
+        a, b, o, q = P[lines[:, 0]], P[lines[:, 1]], P[lines[:, 2]], P[points]
+        e, w = b - a, q - a
+        length = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
+        outward = np.sign((a[:, 0] - o[:, 0]) * e[:, 1] - (a[:, 1] - o[:, 1]) * e[:, 0])
+        cross = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]
+        # s = outward (w x e) / |e|: ds/dq = n, ds/db = ds/de, ds/da = -n - ds/de
+        n = (outward / length)[:, None] * np.stack([e[:, 1], -e[:, 0]], axis=1)
+        ds_de = outward[:, None] * (np.stack([-w[:, 1], w[:, 0]], axis=1) / length[:, None] - (cross / length**3)[:, None] * e)
+        g = (2.0 * self.weight[short] * r)[:, None]
+        ids = np.concatenate([points, lines[:, 0], lines[:, 1]])
         parts = np.concatenate([g * n, g * (-n - ds_de), g * ds_de])
-        grad = np.stack([np.bincount(ids, parts[:, k], self.n_corners) for k in range(2)], axis=1)
-        return float(np.dot(self.weight, r * r)), grad.reshape(-1)
+        for k in range(2):
+            grad[:, k] = np.bincount(ids, parts[:, k], len(P))
+        return float(np.dot(self.weight[short], r * r)), grad.reshape(-1)
 
 
 @dataclass(frozen=True)

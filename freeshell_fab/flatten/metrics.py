@@ -57,7 +57,7 @@ def edge_clearances(X: np.ndarray, graph: TileGraph) -> np.ndarray:
     shared-edge corners beyond the neighbour's edge line, both ways (negative: they overlap).
     Equals the gap for a shear-free pair; less when the tiles are turned against each other."""
     lines, points = edge_lines(graph, np.arange(graph.n_links))
-    s = signed_edge_distances(X.reshape(-1, 2), lines, points)[0]
+    s = signed_edge_distances(X.reshape(-1, 2), lines, points)
     return s.reshape(4, graph.n_links).min(axis=0)
 
 

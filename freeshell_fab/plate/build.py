@@ -91,7 +91,8 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     flat_overlap = max(prism_total - bare.volume(), 0.0)
     gaps = flat_gaps(geom, link_faces[retained])  # connected neighbours face each other across a gap
     if strict and (flat_overlap > OVERLAP_TOLERANCE_MM3 or gaps.min(initial=0.0) < -OVERLAP_TOLERANCE_MM):
-        raise PlateError(_overlap_message(gaps, link_faces[retained], flat_overlap, geom.thickness_mm))
+        raise PlateError(_overlap_message(gaps, link_faces[retained], flat_overlap, geom.thickness_mm,
+                                          int(layout.metrics.get("joinable_groups", 1))))
     has_connectors = len(conns.faces) > 0
     strips = extrude_between(polygons_section(conns.strips), *band.connector_mm) if has_connectors else manifold3d.Manifold()
     slots = extrude_between(polygons_section(conns.slots), *band.slot_mm) if has_connectors else manifold3d.Manifold()
@@ -327,15 +328,17 @@ def _place_on_bed(geom: TileGeometry, printer, strict: bool) -> tuple[float, Til
     return float(np.degrees(angles[best])), geom.moved(rotation, offset)
 
 
-def _overlap_message(gaps: np.ndarray, link_faces: np.ndarray, volume: float, thickness: float) -> str:
+def _overlap_message(gaps: np.ndarray, link_faces: np.ndarray, volume: float, thickness: float, groups: int = 1) -> str:
     bad = gaps < -OVERLAP_TOLERANCE_MM
     if bad.any():
         worst = int(np.argmin(gaps))
         f, g = link_faces[worst]
+        fix = ("flatten with larger gaps or use thinner tiles (process.tile_thickness_mm)" if groups == 1 else
+               f"at this edge length the folds split the tiles into {groups} groups no connector within the rate can "
+               f"join: remesh to another --edge, make the shell larger (--size) or the tiles thinner (process.tile_thickness_mm)")
         return (
             f"tiles {f} and {g} overlap by {-gaps[worst]:.2f} mm in the flat plate ({int(bad.sum())} linkages "
-            f"overlap, {volume:.1f} mm^3 in all): bevelled {thickness:g} mm tiles need a gap of at least t tan(phi/2) there; "
-            f"flatten with larger gaps or use thinner tiles (process.tile_thickness_mm)"
+            f"overlap, {volume:.1f} mm^3 in all): bevelled {thickness:g} mm tiles need a gap of at least t tan(phi/2) there; {fix}"
         )
     return (
         f"tiles overlap in the flat plate ({volume:.1f} mm^3, none of them across a connector): the "
