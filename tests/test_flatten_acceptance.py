@@ -69,3 +69,16 @@ def test_half_tunnel_meets_the_acceptance(profile, shared_meshes):
     layout = flatten_mesh(prepare_mesh(shared_meshes / "halftunnel.off", MeshOptions(size_mm=150)), profile)
     _report("halftunnel.off", layout)
     _check_acceptance(layout, profile.shrink_rate())
+
+
+def test_a_four_times_larger_hemisphere_meets_the_acceptance(profile):
+    """The hemisphere grown to 1000 faces at the paper's 12 mm edges (a 210 mm dome): starting
+    from seams (see preferred_area_ratio) it needs no second trial."""
+    import numpy as np
+
+    V, F = make_example("hemisphere")
+    V, F = remesh(V * np.sqrt(1000 / PAPER_FACES["hemisphere"]), F, faces=1000)
+    layout = flatten(V, F, shrink_rate=profile.shrink_rate(), tile_thickness_mm=profile.process.tile_thickness_mm)
+    _report("hemisphere-1k", layout)
+    _check_acceptance(layout, profile.shrink_rate())
+    assert layout.metrics["seam_cuts"] > 0 and layout.metrics["seam_trials"] == 1

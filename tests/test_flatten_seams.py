@@ -10,7 +10,7 @@ from freeshell_fab.flatten.cutting import is_connected
 from freeshell_fab.flatten.energies import EdgeClearance
 from freeshell_fab.flatten.initial import area_ratios, boundary_loops
 from freeshell_fab.flatten.metrics import edge_clearances, gaps
-from freeshell_fab.flatten.seams import SeamLevel, seam_levels, trial_order
+from freeshell_fab.flatten.seams import SeamLevel, preferred_area_ratio, seam_levels, trial_order
 from freeshell_fab.flatten.targets import joinable_groups
 from freeshell_fab.flatten.tiles import build_tile_graph
 from freeshell_fab.mesh import MeshOptions, prepare_mesh, remesh
@@ -114,3 +114,7 @@ def test_half_tunnel_at_150_mm_cannot_be_joined_within_pla_rate(shared_meshes):
     graph = build_tile_graph(prepared.vertices, prepared.faces)
     assert joinable_groups(graph, 0.14, 2.4)[0] > 10
     assert joinable_groups(graph, 0.14, 1.2)[0] > 1
+
+
+def test_large_meshes_start_closer_to_their_area():
+    assert preferred_area_ratio(250) == 0.7 and preferred_area_ratio(16000) > 0.9

@@ -30,7 +30,7 @@ from scipy.optimize import minimize
 from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
-from freeshell_fab.flatten.seams import SeamLevel, seam_levels, trial_order
+from freeshell_fab.flatten.seams import SeamLevel, preferred_area_ratio, seam_levels, trial_order
 from freeshell_fab.flatten.metrics import bevel_gap_mm, centroid_distances, edge_clearances, gaps, layout_metrics, overlapping_pairs, required_shrink
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
@@ -234,16 +234,18 @@ def flatten(
     report(0.0, "initial map")
     # L-BFGS-B's small vector operations run 6x slower with threaded BLAS on this size of problem
     with _threadpools().limit(limits=1, user_api="blas"):
-        levels = seam_levels(V, F)
+        preferred = preferred_area_ratio(len(F))
+        levels = seam_levels(V, F, stop_ratio=min(preferred + 0.1, 0.95))
         best = None
-        for trial in trial_order(levels):
+        order = trial_order(levels, preferred)
+        for trial in order:
             layout = _flatten(V, F, levels[trial], shrink_rate, cutting_rate, target_gap_mm, report, tile_thickness_mm,
                               design_fraction, max_iterations, solver_iterations, rigid)
             if best is None or _defects(layout) < _defects(best):
                 best = layout
             if _defects(best) == (0, 0):
                 break
-    best.metrics["seam_trials"] = trial_order(levels).index(trial) + 1
+    best.metrics["seam_trials"] = order.index(trial) + 1
     best.metrics["seconds"] = time.perf_counter() - start
     # CPU time of this process: what the wall time would be on an otherwise idle core
     best.metrics["cpu_seconds"] = time.process_time() - cpu_start

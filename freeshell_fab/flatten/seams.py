@@ -98,6 +98,17 @@ def seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float = 0.8, max_seams
     return levels
 
 
+def preferred_area_ratio(faces: int) -> float:
+    """The least area ratio a start map should keep, by mesh size: 0.7 below 1000 faces, 0.93 from
+    there. The solver can spread a squeezed region over a small mesh, but the outward push has to
+    cross the whole mesh, and on a large one the squeezed tiles end up lying on each other.
+    Measured on the hemisphere at 12 mm edges, 4k faces: from the uncut map (ratio 0.72) 35 s,
+    581 cuts and 10 overlapping pairs; from 4 seams (0.94) 9.4 s, 212 cuts, none; at 1k faces
+    1.4 s and 89 cuts against 0.8 s and 74. Below 1000 faces 0.7 keeps the paper's models as they
+    were (the face scan needs exactly that level; the hyperboloid would gain 3 cuts at 0.93)."""
+    return 0.7 if faces < 1000 else 0.93
+
+
 def trial_order(levels: list[SeamLevel], preferred_ratio: float = 0.7, trials: int = 4) -> list[int]:
     """Which levels to flatten, in order: first the fewest seams that keep ``preferred_ratio`` of
     every triangle's area (else the last level), then its neighbours, one more seam before one
