@@ -4,8 +4,8 @@ Part 1: the paper's four models at the paper's face counts; solver seconds (the 
 ``seconds``: flattening wall time without start-up and file I/O) against the paper's Table 1.
 Both the wall time and the process CPU time are printed: on a shared, overloaded machine the CPU
 time (one BLAS thread) is what an idle core would take; the speed-up is given for both.
-Part 2: cost growth on the hemisphere remeshed to about 250, 1k, 4k and 16k faces, as ratios
-to the 250-face run measured in the same run.
+Part 2: cost growth on the hemisphere grown to about 250, 1k, 4k and 16k faces at the paper's
+12 mm edges (larger domes, the same tiles), as ratios to the 250-face run measured in the same run.
 
 Run: .venv/bin/python bench/flatten.py [--quick]   (--quick stops the growth at 4k faces)
 """
@@ -29,12 +29,17 @@ def _load_average() -> str:
 
 
 def _hemisphere(faces: int):
-    """The hemisphere example remeshed to about ``faces`` faces."""
-    from freeshell_fab.examples import make_example
+    """The hemisphere example grown to about ``faces`` faces at the paper's edge length (its 147
+    faces at 80 mm are 12 mm edges): a dome of 80 sqrt(faces / 147) mm. Remeshing the 80 mm
+    hemisphere itself to 16k faces gives 1.2 mm tiles, thinner across than they are thick: no
+    connector within 14 % can join them (7184 joinable groups), so that is no printable job."""
+    import numpy as np
+
+    from freeshell_fab.examples import PAPER_FACES, make_example
     from freeshell_fab.mesh import remesh
 
     V, F = make_example("hemisphere")
-    return remesh(V, F, faces=faces)
+    return remesh(V * np.sqrt(faces / PAPER_FACES["hemisphere"]), F, faces=faces)
 
 
 def _row(name: str, faces: int, layout, extra: str = "") -> None:
@@ -70,7 +75,7 @@ def main(quick: bool = False) -> None:
     print(f"smallest speed-up over the paper: {min(s[0] for s in speedups):.0f}x wall, "
           f"{min(s[1] for s in speedups):.0f}x cpu (goal >= 200x)")
 
-    print("\n2. cost growth (hemisphere remeshed), ratio to the first row")
+    print("\n2. cost growth (hemisphere grown at 12 mm edges), ratio to the first row")
     print(f"{'model':<12}{'faces':>7}{'seconds':>10}{'cpu s':>8}{'x cpu':>8}{'x faces':>9}")
     base = None
     for target_faces in GROWTH_FACES[: 3 if quick else 4]:

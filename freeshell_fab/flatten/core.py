@@ -209,9 +209,7 @@ def flatten(
     ``cutting_rate`` c of eq. 6; ``target_gap_mm`` a uniform gap (mm; default: per linkage from
     ``design_fraction x shrink_rate``); ``tile_thickness_mm`` t for the bevel bound
     t tan(phi/2) + clearance; ``max_iterations`` outer iterations; ``solver_iterations``
-    L-BFGS-B iterations per solve (default 60 sqrt(faces / 250), 60..240: measured, 60 meets
-    the acceptance on the paper models with 40% less time than 120, while at 1k faces 120
-    cuts 153 linkages against 254); ``rigid`` optimise rigid tile poses in the alignment and
+    L-BFGS-B iterations per solve (default: :func:`default_solver_iterations`); ``rigid`` optimise rigid tile poses in the alignment and
     contraction too (default False: the paper's free corners held by E_rigid, then a rigid snap).
     Measured on the four paper models: both meet the acceptance; rigid poses cut 1-2 fewer
     linkages (24/11/0/14 against 25/13/0/15) at 0.85-2.1x the time. The final polish always
@@ -238,6 +236,8 @@ def flatten(
         levels = seam_levels(V, F, stop_ratio=min(preferred + 0.1, 0.95))
         best = None
         order = trial_order(levels, preferred)
+        if solver_iterations is None:
+            solver_iterations = default_solver_iterations(len(F), preferred)
         for trial in order:
             layout = _flatten(V, F, levels[trial], shrink_rate, cutting_rate, target_gap_mm, report, tile_thickness_mm,
                               design_fraction, max_iterations, solver_iterations, rigid)
@@ -251,6 +251,18 @@ def flatten(
     best.metrics["cpu_seconds"] = time.process_time() - cpu_start
     report(1.0, f"{best.metrics['cut']} cut")
     return best
+
+
+def default_solver_iterations(faces: int, preferred_ratio: float) -> int:
+    """L-BFGS-B iterations per solve: 60 sqrt(faces / 250) within 60..240 from a start that may
+    squeeze triangles to 0.7 of their area, 60 from one that keeps 0.93 (large meshes, see
+    :func:`~freeshell_fab.flatten.seams.preferred_area_ratio`). Measured: 60 meets the acceptance
+    on the paper models in 40 % less time than 120, while at 1k faces from the uncut start 120
+    cut 153 linkages against 254; from seams the hemisphere at 12 mm edges needs no more, 16k
+    faces: 60 iterations 16.8 s / 861 cuts, 120 30.3 s / 873, 240 58 s / 784, none overlapping."""
+    if preferred_ratio >= 0.9:
+        return 60
+    return int(np.clip(60.0 * np.sqrt(faces / 250.0), 60, 240))
 
 
 def _defects(layout: Layout) -> tuple[int, int]:
@@ -302,8 +314,6 @@ def _flatten(V: np.ndarray, F: np.ndarray, level: SeamLevel, shrink_rate, cuttin
              tile_thickness_mm, design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
     """One flattening from the initial map ``level`` (its seam linkages start cut)."""
     design_rate = design_fraction * shrink_rate
-    if solver_iterations is None:
-        solver_iterations = int(np.clip(60.0 * np.sqrt(len(F) / 250.0), 60, 240))
 
     graph = build_tile_graph(V, F)
     gap_mm = linkage_gaps_mm(graph, design_rate, tile_thickness_mm, target_gap_mm)
