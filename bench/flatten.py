@@ -1,7 +1,8 @@
 """Benchmark of the discrete flattening (issue 3).
 
 Part 1: the paper's four models at the paper's face counts; solver seconds (the layout's own
-``seconds``: flattening wall time without start-up and file I/O) against the paper's Table 1.
+``seconds``: flattening wall time without start-up and file I/O, the run of median CPU time of
+five) against the paper's Table 1.
 Both the wall time and the process CPU time are printed: on a shared, overloaded machine the CPU
 time (one BLAS thread) is what an idle core would take; the speed-up is given for both.
 Part 2: cost growth on the hemisphere grown to about 250, 1k, 4k and 16k faces at the paper's
@@ -19,6 +20,7 @@ import time
 
 PAPER_SECONDS = {"hemisphere": 64.05, "hyperboloid": 17.02, "car": 36.24, "mask": 49.36}
 GROWTH_FACES = [250, 1000, 4000, 16000]
+REPEATS = 5
 
 
 def _load_average() -> str:
@@ -67,7 +69,9 @@ def main(quick: bool = False) -> None:
     speedups = []
     for name, target_faces in PAPER_FACES.items():
         V, F = remesh(*make_example(name), faces=target_faces)
-        layout = flatten(V, F, shrink_rate=rate, tile_thickness_mm=profile.process.tile_thickness_mm)
+        # the median of REPEATS runs: one run of 0.1 s swings by 30 % with the machine's state
+        runs = [flatten(V, F, shrink_rate=rate, tile_thickness_mm=profile.process.tile_thickness_mm) for _ in range(REPEATS)]
+        layout = sorted(runs, key=lambda run: run.metrics["cpu_seconds"])[REPEATS // 2]
         speedup = PAPER_SECONDS[name] / layout.metrics["seconds"]
         cpu_speedup = PAPER_SECONDS[name] / layout.metrics["cpu_seconds"]
         speedups.append((speedup, cpu_speedup))

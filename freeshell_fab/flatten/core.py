@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from freeshell_fab.profiles import Profile
 
 W_RIGID = 100.0
-#: after its first round the polish moves only the tiles this many linkages from a problem
+#: the polish moves only the tiles this many linkages from a problem while that helps
 MEND_RINGS = 3
 #: E_bevel aims this far (mm) beyond the bevel gap, so the solver's residual stays on the safe side.
 BEVEL_MARGIN_MM = 0.02
@@ -136,12 +136,14 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
            bevel_gap: np.ndarray, margin: float = 0.005, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Final rounds on rigid tile poses (congruence stays exact). Each round cuts the linkages
     beyond the rate (:func:`cut_beyond_rate`), then, if some retained linkage is still outside
-    [0, rate] or closer than its bevels allow (``bevel_flat`` (L,) mm, centroid distance), or
-    some tiles overlap, solves the contraction terms at full weight plus E_window (every retained
-    connector's required shrink held inside [margin, rate - margin], its length at least
-    ``bevel_flat``), E_collide
-    on every non-neighbour pair seen overlapping and a 10x one-sided E_cross on every neighbour
-    pair seen overlapping. Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
+    [0, rate] or closer than its bevels allow (``bevel_flat`` (L,) mm centroid distance,
+    ``bevel_gap`` (L,) mm edge clearance), or some tiles overlap, solves the contraction terms at
+    full weight plus E_window (every retained connector's required shrink held inside
+    [margin, rate - margin], its length at least ``bevel_flat``), E_bevel (edge corners beyond
+    ``bevel_gap``), E_collide on every non-neighbour pair seen overlapping and a 10x one-sided
+    E_cross on every neighbour pair seen overlapping. A round moves only the tiles within
+    ``MEND_RINGS`` linkages of a problem, unless the last local round did not reduce the problem
+    tiles: then all of them. Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
     solve = lbfgs_solver(solver_iterations, rigid=True)
     pressed = np.zeros(graph.n_links, dtype=bool)
     keys = np.sort(graph.link_faces, axis=1) @ [graph.n_tiles, 1]
@@ -167,9 +169,10 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
         trouble = np.zeros(graph.n_tiles, dtype=bool)
         trouble[graph.link_faces[retained][(shrink < 0) | (shrink > shrink_rate) | too_close].ravel()] = True
         trouble[overlaps.ravel()] = True
-        # mend locally while that helps; a problem that moves whole branches needs a global round
+        # mend locally while that helps (the first round too: after refinement the problems are a
+        # few places); a problem that moves whole branches needs a global round
         count = int(trouble.sum())
-        local = previous is not None and (not local or count < previous)
+        local = previous is None or not local or count < previous
         X = solve(Energy(pairs + (centroids, bevels)), X, graph.canonical, _rings(graph, trouble, MEND_RINGS) if local else None)
         previous = count
     return X, cut_beyond_rate(X, graph, retained, shrink_rate)
