@@ -81,4 +81,4 @@ def test_a_four_times_larger_hemisphere_meets_the_acceptance(profile):
     layout = flatten(V, F, shrink_rate=profile.shrink_rate(), tile_thickness_mm=profile.process.tile_thickness_mm)
     _report("hemisphere-1k", layout)
     _check_acceptance(layout, profile.shrink_rate())
-    assert layout.metrics["seam_cuts"] > 0 and layout.metrics["seam_trials"] == 1
+    assert layout.metrics["seam_cuts"] > 0 and layout.metrics["trials"] == 1

@@ -59,6 +59,7 @@ _ROWS = [
     ("bevel_violations", "bevel clearance violations", "{}"),
     ("seam_cuts", "linkages cut as seams", "{}"),
     ("joinable_groups", "tile groups joinable within the rate", "{}"),
+    ("trials", "flattenings tried (seam levels x cutting rates)", "{}"),
     ("seconds", "flattening time (s)", "{:.3f}"),
     ("cpu_seconds", "flattening CPU time (s)", "{:.3f}"),
 ]

@@ -84,12 +84,12 @@ class PairTerms:
         """Sparse (P, corners) operator with +1 at a and -1 at b: d = D X, grad = D^T g."""
         from scipy.sparse import csr_matrix
 
+        # built from its CSR arrays (two entries a row), and D^T used as the CSC view it is:
+        # 4x cheaper to build than from coordinates, and the transposed product is faster too
         P = self.a.size
-        rows = np.repeat(np.arange(P), 2)
-        cols = np.column_stack([self.a, self.b]).reshape(-1)
-        signs = np.tile([1.0, -1.0], P)
-        D = csr_matrix((signs, (rows, cols)), shape=(P, self.n_corners))
-        return D, D.T.tocsr(), bool(self.one_sided.any())
+        D = csr_matrix((np.tile([1.0, -1.0], P), np.column_stack([self.a, self.b]).reshape(-1), np.arange(0, 2 * P + 1, 2)),
+                       shape=(P, self.n_corners))
+        return D, D.T, bool(self.one_sided.any())
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and gradient at x (flat corner vector, mm)."""
@@ -250,8 +250,8 @@ class CentroidDistance:
         K = len(self.pairs)
         corners = (3 * self.pairs[:, :, None] + np.arange(3)).reshape(-1)
         signs = np.tile(np.repeat([1.0, -1.0], 3) / 3.0, K)
-        C = csr_matrix((signs, (np.repeat(np.arange(K), 6), corners)), shape=(K, self.n_corners))
-        return C, C.T.tocsr()
+        C = csr_matrix((signs, corners, np.arange(0, 6 * K + 1, 6)), shape=(K, self.n_corners))
+        return C, C.T
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and gradient at corners x (6 m,) mm."""
