@@ -18,6 +18,8 @@ Fault kinds
                   (numbered or not, probes included) is discarded, while commands already queued
                   finish and ``wait`` (every ``wait`` s, 1 s if ``wait=0``) and auto-reported
                   temperatures keep coming; only a board reset (a reconnect) cures it
+``babble``        like ``stuck``, but instead of ``wait`` it prints an error without a ``Resend:``
+                  every ``wait`` s: answers that keep every timeout from firing
 
 Example
 -------
@@ -30,7 +32,7 @@ from __future__ import annotations
 
 import random
 
-KINDS = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "disconnect", "reset", "stuck")
+KINDS = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "disconnect", "reset", "stuck", "babble")
 # The kinds a job survives without the user: the default mix for rate faults.
 RECOVERABLE = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent")
 

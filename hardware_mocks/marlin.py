@@ -262,7 +262,7 @@ class MarlinDevice:
         self._next_autoreport = math.inf
         self._wait_s = self.config.wait_interval_s
         self._next_wait = self.now + self._wait_s if self._wait_s else math.inf
-        self._stuck = False
+        self._stuck = self._babbling = False
         self.relative = False
         self.relative_e = False
         self.feedrate_mm_min = 1500.0
@@ -395,7 +395,7 @@ class MarlinDevice:
             self._next_autoreport = now + self._autoreport_s
         if self._next_wait <= now:
             if not self._queue and not self._rx and not self._wire:
-                self._emit("wait")
+                self._emit(f"Error:checksum mismatch, Last Line: {self.last_n}" if self._babbling else "wait")
             self._next_wait = now + self._wait_s
         while True:
             while self._wire and self._wire[0][0] <= now:
@@ -445,9 +445,10 @@ class MarlinDevice:
             if fault == "reset":
                 self.reset()
                 return
-            if fault == "stuck":
-                # a hung firmware still prints its idle "wait": the host hears it but gets no line through
-                self._stuck = True
+            if fault in ("stuck", "babble"):
+                # a hung firmware still prints its idle "wait" (or, babbling, an error without a
+                # Resend): the host hears it but gets no line through
+                self._stuck, self._babbling = True, fault == "babble"
                 self._wait_s = self._wait_s or 1.0
                 self._next_wait = min(self._next_wait, self.now + self._wait_s)
                 return

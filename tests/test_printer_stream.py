@@ -385,3 +385,18 @@ def test_a_printer_that_answers_but_takes_no_line_stops_the_job_then_resume_comp
     second = stream_gcode(path, port, resume_from_line=resume)
     assert second.completed and second.lines_total == len(job) - len(done)
     assert executed(port) == job.commands
+
+
+def test_a_printer_that_keeps_answering_with_errors_stops_at_the_stall_guard():
+    # "babble": no line gets through, and an error (without Resend:) every second keeps every
+    # reply deadline fresh, so no timeout fires: only "no line acknowledged for 2 x 5 timeouts"
+    # stops the job, with the line to resume from.
+    lines = make_job(300, seed=7)
+    port = port_for("fault_at=200:babble")
+    with pytest.raises(PrinterError, match=r"no line was acknowledged for 1\d\d s although the printer keeps answering") as caught:
+        stream_gcode(lines, port)
+    report = caught.value.report
+    assert report.timeouts == 0 and report.errors > 50
+    done = executed(port)
+    assert len(done) < 200 and done == load_job(lines).commands[: len(done)]
+    assert "--resume-from-line" in str(caught.value)

@@ -33,7 +33,7 @@ import threading
 from collections import deque
 from contextlib import ExitStack
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 from pydantic import BaseModel
 
@@ -388,9 +388,9 @@ class _Session:
         for command in resume_prelude(modal_state(self.job.commands[: self.first - 1])) if self.first > 1 else ():
             self._command(command)
 
-    def _collect_until_ok(self) -> list[Reply] | None:
-        """Replies up to and including the next ok, or None after ``timeout_s`` of silence."""
-        replies = []
+    def _answers(self) -> Iterator[tuple[str, Reply]]:
+        """Replies as they arrive, until ``timeout_s`` pass without an answer: chatter
+        (temperature reports, wait) is no answer, so the deadline runs on through it."""
         last = self.clock()
         while True:
             text = self.link.readline()
@@ -398,9 +398,14 @@ class _Session:
             if reply is not None and reply.kind in _ANSWERS:
                 last = self.clock()
             elif self.clock() - last > self.timeout_s:
-                return None  # chatter (temperature reports, wait) is no answer: the deadline runs on
-            if reply is None:
-                continue
+                return
+            if reply is not None:
+                yield text, reply
+
+    def _collect_until_ok(self) -> list[Reply] | None:
+        """Replies up to and including the next ok, or None after ``timeout_s`` of silence."""
+        replies = []
+        for text, reply in self._answers():
             if reply.kind == "start":
                 continue
             if reply.kind == "error" and reply.error_class == "fatal":
@@ -408,6 +413,7 @@ class _Session:
             replies.append(reply)
             if reply.kind == "ok":
                 return replies
+        return None
 
     def _collect_quiet(self, quiet_s: float = 1.0) -> None:
         last = self.clock()
@@ -421,16 +427,7 @@ class _Session:
         returns (the counter is right, an ok follows Resend), or None if the answer was unclear."""
         self._write(frame(self.first + 1, "M105"))  # refused by the number check, see _probe
         resend, oks = None, 0
-        last = self.clock()
-        while True:
-            text = self.link.readline()
-            if text is None:
-                if self.clock() - last > self.timeout_s:
-                    return None
-                continue
-            reply = parse_reply(text)
-            if reply.kind in _ANSWERS:
-                last = self.clock()
+        for _, reply in self._answers():
             if reply.kind == "resend" and resend is None:
                 resend = reply.resend
                 self._write(b"M105\n")
@@ -439,6 +436,7 @@ class _Session:
                 return None if resend is None else (resend == self.first, oks > 0)
             elif reply.kind == "ok" and resend is not None:
                 oks += 1
+        return None
 
     def _command_replies(self, text: str) -> list[Reply]:
         self._write(text.encode("ascii") + b"\n")
