@@ -1,10 +1,12 @@
 """Discrete flattening (paper section 5, Algorithm 1): a curved mesh to rigid 2D tiles.
 
-Pipeline: initial map (harmonic + ARAP) -> split into tiles -> alignment (magnify by m, weld)
--> contraction with the dynamic weights and auto-cutting (scipy L-BFGS-B) -> rigid snap ->
-local refinement (two-step scaling) -> polish on rigid tile poses (shrink window, collisions),
-cutting the linkages whose connector would need more than the material's rate (never
-disconnecting the plate) -> metrics.
+Pipeline: initial map (harmonic + ARAP; seams cut from the boundary where it squeezes
+triangles, see :mod:`~freeshell_fab.flatten.seams`) -> split into tiles -> alignment (magnify by
+m, weld) -> contraction with the dynamic weights and auto-cutting (scipy L-BFGS-B) -> rigid snap
+-> local refinement (two-step scaling) -> polish on rigid tile poses (shrink window, bevel
+clearance, collisions), cutting the linkages whose connector would need more than the material's
+rate (never disconnecting the plate) -> metrics. A result that still overlaps or exceeds the
+rate is tried again from neighbouring seam levels and at twice the cutting rate; the best is kept.
 
 Gaps are designed from a design rate below the material's rate (``design_fraction`` x rate,
 0.8 by default): a linkage at its target gap then needs 0.8 r in chord form, which leaves room
