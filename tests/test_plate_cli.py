@@ -172,3 +172,13 @@ def test_plate_from_a_mesh_runs_mesh_and_flatten_first(cli, tmp_path):
     metrics = json.loads(result.stdout)
     assert 120 < metrics["tiles"] < 170 and metrics["valid"] and metrics["fits_bed"]
     assert metrics["bed_mm"] == [250.0, 210.0] and out.stat().st_size > 0
+
+
+def test_a_plate_too_large_for_the_bed_names_a_printer_it_fits(cli, tmp_path):
+    big = tmp_path / "big.json"
+    # about 330 x 330 mm: too large for the MK4, not for the CR-10 S5's 490 x 490 mm
+    save_layout(cylinder_layout(radius=100, angle_deg=180, nu=12, nv=6, length=300, spread=1.1), big)
+    result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.3mf")
+    assert result.exit_code == 2
+    assert "too large for printer 'mk4'" in result.stderr and "such as printer 'cr10-s5'" in result.stderr
+    assert "'x1'" not in result.stderr and not (tmp_path / "plate.3mf").exists()

@@ -357,4 +357,19 @@ def _misfit_message(size: np.ndarray, printer, usable: np.ndarray) -> str:
         f"plate is {size[0]:.1f} x {size[1]:.1f} mm, {over:.1f} mm too large for printer '{printer.name}' "
         f"(printable area {area}: bed {printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm less "
         f"{printer.bed_margin_mm:g} mm margins, any rotation); scale the mesh down (--size) or use a bigger printer"
+        f"{_printers_that_fit(size)}"
     )
+
+
+def _printers_that_fit(size: np.ndarray) -> str:
+    """', such as printer 'x'' for the rectangular printer profiles whose printable area holds a
+    ``size`` (2,) mm footprint (turned either way), or ''."""
+    from freeshell_fab.profiles.loader import list_profiles, load_printer
+
+    fitting = []
+    for name in sorted(list_profiles()["printer"]):
+        other = load_printer(name)
+        if other.bed_shape == "rectangular" and np.all(np.sort(size) <= np.sort(_usable_area(other))):
+            fitting.append(f"'{name}'")
+    return f", such as printer {' or '.join(fitting)} (--printer NAME --material NAME)" if fitting else ""
+
