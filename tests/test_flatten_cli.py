@@ -114,3 +114,13 @@ def test_mesh_input_writes_layout_and_svg(cli, strip_obj, tmp_path):
 def test_unknown_profile_is_reported(cli, strip_obj, tmp_path):
     result = cli("flatten", strip_obj, "-o", tmp_path / "x.json", "--profile", "no-such-preset")
     assert result.exit_code == 2 and "no-such-preset" in result.stderr
+
+
+def test_a_shell_too_tightly_curved_for_its_tiles_is_written_and_explained(cli, shared_meshes, tmp_path):
+    out = tmp_path / "tunnel.json"
+    result = cli("flatten", shared_meshes / "halftunnel.off", "--size", "150", "-o", out, "--json")
+    assert result.exit_code == 2
+    line = result.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: ") and "groups no connector within the rate can join" in line and "--size" in line
+    metrics = json.loads(result.stdout)["metrics"]
+    assert metrics["joinable_groups"] > 10 and metrics["trials"] == 1 and out.is_file()

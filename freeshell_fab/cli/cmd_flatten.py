@@ -162,4 +162,9 @@ def flatten_command(
         problems.append("the tile graph is disconnected")
     if problems:
         where = f"written to {output}" if output is not None and not is_layout else f"in {source}"
-        raise LayoutError(f"{'; '.join(problems)} (layout {where}); try a finer --edge, a higher --temperature or a larger --cutting-rate")
+        groups = int(metrics.get("joinable_groups", 1))
+        fix = ("try a finer --edge, a higher --temperature or a larger --cutting-rate" if groups == 1 else
+               f"no layout can do better: its folds split the tiles into {groups} groups no connector within the rate can "
+               f"join; make the shell larger (--size), the tiles thinner (--set process.tile_thickness_mm=...) or use a "
+               f"material that shrinks more")
+        raise LayoutError(f"{'; '.join(problems)} (layout {where}); {fix}")

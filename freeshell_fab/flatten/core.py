@@ -250,8 +250,12 @@ def flatten(
         # faces: 4 of them free of overlaps at the one rate, 6 with the second (the others need more)
         rates = tuple(dict.fromkeys((cutting_rate, min(2.0 * cutting_rate, 1.0))))
         trials = [(level, rate) for level in order for rate in rates]
+        graph = build_tile_graph(V, F)
+        groups = joinable_groups(graph, shrink_rate, tile_thickness_mm)[0]
+        if groups > 1:  # no trial can keep every connector within the rate: one is enough to show it
+            trials = trials[:1]
         for count, (trial, rate) in enumerate(trials, 1):
-            layout = _flatten(V, F, levels[trial], shrink_rate, rate, target_gap_mm, report, tile_thickness_mm,
+            layout = _flatten(V, F, graph, groups, levels[trial], shrink_rate, rate, target_gap_mm, report, tile_thickness_mm,
                               design_fraction, max_iterations, solver_iterations, rigid)
             if best is None or _defects(layout) < _defects(best):
                 best = layout
@@ -322,12 +326,12 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
     return X
 
 
-def _flatten(V: np.ndarray, F: np.ndarray, level: SeamLevel, shrink_rate, cutting_rate, target_gap_mm, report,
+def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level: SeamLevel, shrink_rate, cutting_rate, target_gap_mm, report,
              tile_thickness_mm, design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
-    """One flattening from the initial map ``level`` (its seam linkages start cut)."""
+    """One flattening of the tile ``graph`` from the initial map ``level`` (its seam linkages start
+    cut); ``groups`` its :func:`joinable_groups`."""
     design_rate = design_fraction * shrink_rate
 
-    graph = build_tile_graph(V, F)
     gap_mm = linkage_gaps_mm(graph, design_rate, tile_thickness_mm, target_gap_mm)
     # the gap at which a linkage needs the full rate: the tolerance eps_tor of eq. 6, per linkage
     limit_mm = np.maximum(linkage_gaps_mm(graph, shrink_rate, tile_thickness_mm), gap_mm)
@@ -375,7 +379,7 @@ def _flatten(V: np.ndarray, F: np.ndarray, level: SeamLevel, shrink_rate, cuttin
     metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
     metrics["outer_iterations"] = iterations + 1
     metrics["seam_cuts"] = int(on_seam.sum())
-    metrics["joinable_groups"] = joinable_groups(graph, shrink_rate, tile_thickness_mm)[0]
+    metrics["joinable_groups"] = groups
 
     params = {
         "shrink_rate": shrink_rate,
