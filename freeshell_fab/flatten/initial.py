@@ -18,29 +18,12 @@ from freeshell_fab.errors import LayoutError
 
 
 def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
-    """All boundary loops of a manifold triangle mesh, longest first (by vertex count).
+    """The boundary loops of a manifold mesh (:func:`freeshell_fab.mesh.boundary_loops`), longest
+    first (by vertex count), each starting at its smallest vertex index as libigl's do: the
+    longest is the outer one the harmonic map spreads around a circle from its first vertex."""
+    from freeshell_fab.mesh import boundary_loops as loops_in_face_order
 
-    Input: F (m, 3) int faces. Output: a list of int arrays of ordered vertex indices.
-    The loops are chained from libigl's oriented boundary edges (10x faster than
-    ``igl.boundary_loop_all`` on the paper's models, measured); a vertex where two loops touch
-    goes to libigl's version, which handles it.
-    """
-    import igl
-
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    edges = np.asarray(igl.boundary_facets(F)[0], dtype=np.int64).reshape(-1, 2)
-    if len(np.unique(edges[:, 0])) < len(edges):
-        loops = [np.asarray(loop, dtype=np.int64) for loop in igl.boundary_loop_all(F)]
-    else:
-        following = dict(zip(edges[:, 0].tolist(), edges[:, 1].tolist()))
-        loops = []
-        while following:
-            start = next(iter(following))
-            loop, vertex = [start], following.pop(start)
-            while vertex != start:
-                loop.append(vertex)
-                vertex = following.pop(vertex)
-            loops.append(np.array(loop, dtype=np.int64))
+    loops = [np.roll(loop, -int(np.argmin(loop))) for loop in loops_in_face_order(np.asarray(F, dtype=np.int64))]
     return sorted(loops, key=len, reverse=True)
 
 
