@@ -552,11 +552,26 @@ def _slice_stage(job: _Job, plate: Any, profile: "Profile", progress: ProgressCa
     return program, metrics
 
 
+def simulated_as(port: str, printer: Any) -> str:
+    """The port, with the simulated printer (``mock://``) given the profile printer's volume
+    when the URL sets none: the mock's soft endstops are a 256 mm cube by default, so a job for
+    a 500 mm bed streamed to it drew 310,791 'Move out of range' errors.
+
+    >>> simulated_as("mock://", resolve_profile("cr10-s5-pla").printer)
+    'mock://?bed=500x500x500'
+    """
+    if not port.startswith("mock://") or "bed=" in port:
+        return port
+    volume = f"bed={printer.bed_x_mm:g}x{printer.bed_y_mm:g}x{printer.max_z_mm:g}"
+    return f"{port}{'&' if '?' in port else '?'}{volume}"
+
+
 def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
                 progress: ProgressCallback) -> tuple[Any, dict]:
     from freeshell_fab.printer import stream_gcode
 
     baud = baud or profile.printer.baud_rate
+    port = simulated_as(port, profile.printer)
     gcode = job.path("gcode")
     session = PrinterSession(port=port, baud=baud, status="failed", log_file=JOB_FILES["printer_log"])
     job.report.printer = session

@@ -63,11 +63,14 @@ DEFAULT_CAPS = {
     "TOGGLE_LIGHTS": 0, "CASE_LIGHT_BRIGHTNESS": 0, "EMERGENCY_PARSER": 1, "HOST_ACTION_COMMANDS": 0,
     "PROMPT_SUPPORT": 0, "SDCARD": 0, "AUTOREPORT_SD_STATUS": 0, "THERMAL_PROTECTION": 1,
 }
-# Commands the model accepts without simulating them (they only set values Marlin would store).
+# Commands the model accepts without simulating them (they only set values Marlin would store),
+# with M593 (input shaping, Marlin 2.1) and what the shipped presets' Prusa firmware (Marlin-based
+# Buddy) also takes: M862.x printer and nozzle checks (passing), M555 print area, M572.
 _NO_OPS = {
     "G20", "G21", "G80", "M17", "M18", "M84", "M73", "M75", "M76", "M77", "M106", "M107", "M117",
     "M118", "M201", "M202", "M203", "M204", "M205", "M206", "M207", "M208", "M209", "M220", "M221",
     "M300", "M420", "M500", "M501", "M502", "M503", "M851", "M900", "M486", "M190.1", "M572",
+    "M593", "M555", "M862.1", "M862.3", "M862.5", "M862.6",
 }
 _EMERGENCY = re.compile(rb"(?:^|\n)(?:N-?\d+ +)?(M112|M108|M410)(?![0-9])")
 _LINE_NUMBER = re.compile(rb"N(-?\d+)")

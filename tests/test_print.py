@@ -337,8 +337,9 @@ def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(
     command = JobReport.model_validate_json((out / "job.json").read_text()).printer.resume_command
     assert command in error_line(result)
     argv = shlex.split(command)
-    assert argv[:6] == ["freeshell-fab", "send", str(out / "plate.gcode"), "--port", port, "--baud"]
-    argv[argv.index(port)] = "mock://?name=resumed"  # the same printer, reconnected without the fault
+    # the simulated printer keeps the MK4's volume in the command that continues on it
+    assert argv[:6] == ["freeshell-fab", "send", str(out / "plate.gcode"), "--port", port + "&bed=250x210x220", "--baud"]
+    argv[argv.index("--port") + 1] = "mock://?name=resumed&bed=250x210x220"  # the same printer, reconnected without the fault
     assert cli(*argv[1:]).exit_code == 0
 
     lines = (out / "plate.gcode").read_text().splitlines()
@@ -445,6 +446,11 @@ def test_job_meets_the_physical_limits(job):
     assert slicing["estimated_seconds"] > 0 and slicing["filament_g"] > 0
     # the extruded plastic is the plate's solid volume (the slicer's own 5 % contract)
     assert slicing["extruded_mm3"] == pytest.approx(slicing["solid_volume_mm3"], rel=0.05)
+    # the simulated printer is the profile's: every move inside its volume, every command known
+    printer = report["printer"]
+    bed = f"bed={profile.printer.bed_x_mm:g}x{profile.printer.bed_y_mm:g}x{profile.printer.max_z_mm:g}"
+    assert printer["port"].endswith(bed)
+    assert printer["summary"]["errors"] == 0 and printer["summary"]["warnings"] == [], printer["summary"]["warnings"][:3]
 
 
 def test_report_is_one_self_contained_page_with_every_section(job):
@@ -470,3 +476,14 @@ def test_report_is_one_self_contained_page_with_every_section(job):
     assert "completed" in printer and "mock://" in printer
     slicing = html[html.index('id="slicing"'):html.index('id="checks"')]
     assert "Estimated print time" in slicing and "Filament weight" in slicing
+
+
+def test_the_simulated_printer_takes_the_profile_printers_volume():
+    from freeshell_fab.job import simulated_as
+    from freeshell_fab.profiles import resolve_profile
+
+    printer = resolve_profile("cr10-s5-pla").printer
+    assert simulated_as("mock://", printer) == "mock://?bed=500x500x500"
+    assert simulated_as("mock://?name=a", printer) == "mock://?name=a&bed=500x500x500"
+    assert simulated_as("mock://?bed=100x100x100", printer) == "mock://?bed=100x100x100"
+    assert simulated_as("/dev/ttyACM0", printer) == "/dev/ttyACM0"

@@ -128,6 +128,11 @@ def _summary(report: "JobReport", console: "Console") -> None:
         "offline": f"[bold]Ready for offline printing[/]: {report.profile.printer} takes no serial stream.",
     }[report.status]
     console.print(headline, soft_wrap=True)
+    summary = report.printer.summary if report.printer is not None else {}
+    if summary.get("errors") or summary.get("warnings"):
+        first = (summary.get("warnings") or ["?"])[0]
+        console.print(f"  but the printer reported {summary.get('errors', 0)} errors, the first: {first} "
+                      f"(all in {report.files.get('printer_log', 'printer.log')})", highlight=False, markup=False, soft_wrap=True)
     facts = []
     if flatten:
         facts.append(f"{flatten.metrics.get('faces')} tiles, {flatten.metrics.get('cut')} cut edges")
