@@ -122,7 +122,7 @@ def test_canonical_triangles_are_congruent_and_dihedral_of_a_plane_is_zero(cap):
     assert np.all(graph.dihedral_deg > 0) and np.all(graph.dihedral_deg < 45)
 
 
-@pytest.mark.parametrize("name", ["rigid", "gap", "fair", "cross", "separation", "fan", "collide", "window", "bevel", "all"])
+@pytest.mark.parametrize("name", ["rigid", "gap", "fair", "cross", "separation", "fan", "collide", "window", "bevel", "apart", "all"])
 def test_energy_gradients_match_finite_differences(cap, name):
     V, F, graph = cap
     x = _perturbed_tiles(V, F, graph)
@@ -138,6 +138,7 @@ def test_energy_gradients_match_finite_differences(cap, name):
         "collide": CentroidDistance.between(graph, np.array([[0, 5], [1, 7], [2, 9]]), 40.0),
         "window": CentroidDistance.window(graph, np.arange(graph.n_links), 0.2, 0.3),
         "bevel": EdgeClearance.of(graph, np.arange(graph.n_links), np.full(graph.n_links, 1.0)),
+        "apart": EdgeClearance.apart(graph, np.array([[0, 1, 2], [9, 10, 11]]), np.array([[15, 16, 17], [21, 22, 23]]), 40.0),
         "all": PairTerms.rigid(graph) + PairTerms.gap(graph, gap, np.arange(graph.n_links)) + PairTerms.fan(graph, 3.0),
     }
     energy, _ = funs[name](x)

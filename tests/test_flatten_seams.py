@@ -118,3 +118,19 @@ def test_half_tunnel_at_150_mm_cannot_be_joined_within_pla_rate(shared_meshes):
 
 def test_large_meshes_start_closer_to_their_area():
     assert preferred_area_ratio(250) == 0.7 and preferred_area_ratio(16000) > 0.9
+
+
+def test_separating_edges_part_overlapping_tiles_the_short_way():
+    from freeshell_fab.flatten.metrics import overlapping_pairs, separating_edges
+
+    X, graph = _pair(-1.0)  # the right triangle pushed 1 mm into the left one
+    pairs = np.array([[0, 1]])
+    assert len(overlapping_pairs(X)) == 1
+    lines, points = separating_edges(X, pairs)
+    # the shared edge x = 0 of either tile: 1 mm apart, not the long way round
+    term = EdgeClearance.apart(graph, lines, points, 0.1)
+    energy, grad = term(X.ravel())
+    assert energy > 0
+    moved = X.copy()
+    moved[1] += [1.1, 0.0]
+    assert term(moved.ravel())[0] == pytest.approx(0.0, abs=1e-12) and len(overlapping_pairs(moved)) == 0

@@ -33,7 +33,8 @@ from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
 from freeshell_fab.flatten.seams import SeamLevel, preferred_area_ratio, seam_levels, trial_order
-from freeshell_fab.flatten.metrics import bevel_gap_mm, centroid_distances, edge_clearances, gaps, layout_metrics, overlapping_pairs, required_shrink
+from freeshell_fab.flatten.metrics import (BEVEL_CLEARANCE_MM, bevel_gap_mm, centroid_distances, edge_clearances, gaps, layout_metrics,
+                                          overlapping_pairs, required_shrink, separating_edges)
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
 from freeshell_fab.flatten.targets import bevel_flat_mm, joinable_groups, linkage_gaps_mm, paper_gap_mm
@@ -144,14 +145,15 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
     ``bevel_gap`` (L,) mm edge clearance), or some tiles overlap, solves the contraction terms at
     full weight plus E_window (every retained connector's required shrink held inside
     [margin, rate - margin], its length at least ``bevel_flat``), E_bevel (edge corners beyond
-    ``bevel_gap``), E_collide on every non-neighbour pair seen overlapping and a 10x one-sided
-    E_cross on every neighbour pair seen overlapping. A round moves only the tiles within
+    ``bevel_gap``), E_collide and E_apart (:meth:`EdgeClearance.apart`) on every non-neighbour
+    pair seen overlapping and a 10x one-sided E_cross on every neighbour pair seen overlapping. A round moves only the tiles within
     ``MEND_RINGS`` linkages of a problem, unless the last local round did not reduce the problem
     tiles: then all of them. Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
     solve = lbfgs_solver(solver_iterations, rigid=True)
     pressed = np.zeros(graph.n_links, dtype=bool)
     keys = np.sort(graph.link_faces, axis=1) @ [graph.n_tiles, 1]
     previous, local = None, False  # problem tiles before the last round, and whether it was local
+    parted = np.zeros((0, 2), dtype=np.int64)
     for _ in range(rounds):
         retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
@@ -170,6 +172,12 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
         if len(collisions):
             centroids += CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID)
         bevels = EdgeClearance.of(graph, np.flatnonzero(retained), bevel_gap + BEVEL_MARGIN_MM, 100.0 * W_RIGID)
+        # every pair seen overlapping is held apart along its current separating edge: a
+        # centroid distance cannot part tiles that share a vertex (measured on the face scan's
+        # seam levels: overlapping pairs 30/7/3/11/10/0/16/17/15 -> 14/1/0/5/5/0/3/3/4)
+        parted = np.unique(np.concatenate([parted, overlaps]), axis=0)
+        if len(parted):
+            bevels += EdgeClearance.apart(graph, *separating_edges(X, parted), BEVEL_CLEARANCE_MM, 100.0 * W_RIGID)
         trouble = np.zeros(graph.n_tiles, dtype=bool)
         trouble[graph.link_faces[retained][(shrink < 0) | (shrink > shrink_rate) | too_close].ravel()] = True
         trouble[overlaps.ravel()] = True

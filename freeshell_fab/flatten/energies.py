@@ -24,8 +24,9 @@ vertex. Two additions keep the layout overlap-free:
 
 :class:`CentroidDistance` adds two terms on tile centroids: E_collide (tiles seen overlapping
 kept apart) and E_window (a connector's required shrink held inside [0, rate]), used by the
-final polish. :class:`EdgeClearance` (E_bevel) keeps a retained neighbour's edge corners beyond
-the tile's edge line by the bevel gap.
+final polish. :class:`EdgeClearance` keeps corners beyond edge lines: E_bevel a retained
+neighbour's edge corners by the bevel gap, E_apart an overlapping tile's corners beyond the
+other's separating edge.
 
 The variable vector x is the flattened (m, 3, 2) array of tile corners, in mm; corner ``3 f + k``
 is vertex k of tile f. Every function returns (energy, gradient (6 m,)).
@@ -311,6 +312,17 @@ class EdgeClearance:
         lines, points = edge_lines(graph, links)
         target = np.tile(np.asarray(clearance_mm, dtype=float)[links], 4)
         return EdgeClearance(lines, points, target, np.full(len(points), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
+
+    @staticmethod
+    def apart(graph: TileGraph, lines: np.ndarray, points: np.ndarray, clearance_mm: float, weight: float = 1.0) -> "EdgeClearance":
+        """E_apart: for each pair, the three corners ``points`` (K, 3) of one tile at least
+        ``clearance_mm`` beyond the separating edge ``lines`` (K, 3) of the other."""
+        return EdgeClearance(np.repeat(lines, 3, axis=0), points.reshape(-1), np.full(points.size, float(clearance_mm)),
+                             np.full(points.size, weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
+
+    def __add__(self, other: "EdgeClearance") -> "EdgeClearance":
+        return EdgeClearance(*(np.concatenate([getattr(self, k), getattr(other, k)]) for k in ("lines", "points", "target", "weight")),
+                             n_corners=self.n_corners)
 
     def restricted(self, moving: np.ndarray) -> "EdgeClearance":
         """Only the entries with a corner on a ``moving`` (m,) bool tile."""

@@ -61,6 +61,26 @@ def edge_clearances(X: np.ndarray, graph: TileGraph) -> np.ndarray:
     return s.reshape(4, graph.n_links).min(axis=0)
 
 
+def separating_edges(X: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each tile pair (K, 2), the edge of either tile whose line, with the other tile moved
+    outside it, parts them with the least movement (two convex polygons that do not overlap are
+    always parted by the line of one of their edges), and the other tile's corners: lines (K, 3)
+    corner ids (a, b, apex of the edge's tile), points (K, 3) corner ids. X (m, 3, 2) mm."""
+    k = np.arange(3)
+    candidates = []  # (K, 6): how far the other tile reaches inside each of the six edge lines
+    for owner, other in ((0, 1), (1, 0)):
+        for e in range(3):
+            lines = np.stack([3 * pairs[:, owner] + e, 3 * pairs[:, owner] + (e + 1) % 3, 3 * pairs[:, owner] + (e + 2) % 3], axis=1)
+            inside = [-signed_edge_distances(X.reshape(-1, 2), lines, 3 * pairs[:, other] + c) for c in k]
+            candidates.append(np.max(inside, axis=0))
+    best = np.argmin(np.stack(candidates, axis=1), axis=1)
+    owner = np.where(best < 3, pairs[:, 0], pairs[:, 1])
+    other = np.where(best < 3, pairs[:, 1], pairs[:, 0])
+    e = best % 3
+    lines = np.stack([3 * owner + e, 3 * owner + (e + 1) % 3, 3 * owner + (e + 2) % 3], axis=1)
+    return lines, 3 * other[:, None] + k
+
+
 def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
     """Tile pairs (K, 2) whose interiors overlap by more than ``tolerance_mm``.
 
