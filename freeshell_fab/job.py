@@ -404,6 +404,7 @@ class _Job:
     def check_shrink(self, layout: "Layout", profile: "Profile") -> None:
         """Every retained connector's needed shrink in [0, the material's rate] (else LayoutError for a
         negative need, ProfileError for a material that shrinks too little)."""
+        from freeshell_fab.flatten.targets import unjoinable_advice
         from freeshell_fab.profiles.checks import check_material_shrink
 
         self.current = "check"
@@ -419,9 +420,7 @@ class _Job:
         except FreeshellError as error:
             groups = int(layout.metrics.get("joinable_groups", 1))
             if groups > 1:  # no gap fixes this: say what does
-                error = type(error)(f"{error}; no layout can do better at this size: its folds split the tiles into {groups} "
-                                    f"groups no connector within the rate can join ({profile.process.tile_thickness_mm:g} mm "
-                                    f"tiles); make the shell larger (--size) or the tiles thinner (--set process.tile_thickness_mm=...)")
+                error = type(error)(f"{error}; {unjoinable_advice(groups, profile.process.tile_thickness_mm)}")
             self.add_check("shrink", False, str(error))
             raise error
         self.add_check("shrink", True, f"connectors need at most {needed:.3f}; "

@@ -106,6 +106,7 @@ def flatten_command(
 ) -> None:
     """Flatten a curved mesh into rigid tiles joined by shrinking connectors: writes layout.json."""
     from freeshell_fab.errors import LayoutError, MeshError, ProfileError
+    from freeshell_fab.flatten.targets import unjoinable_advice
 
     is_layout = source.suffix.lower() == ".json"
     if not source.is_file():
@@ -164,7 +165,5 @@ def flatten_command(
         where = f"written to {output}" if output is not None and not is_layout else f"in {source}"
         groups = int(metrics.get("joinable_groups", 1))
         fix = ("try a finer --edge, a higher --temperature or a larger --cutting-rate" if groups == 1 else
-               f"no layout can do better: its folds split the tiles into {groups} groups no connector within the rate can "
-               f"join; make the shell larger (--size), the tiles thinner (--set process.tile_thickness_mm=...) or use a "
-               f"material that shrinks more")
+               unjoinable_advice(groups, layout.params.get("tile_thickness_mm", 0.0)))
         raise LayoutError(f"{'; '.join(problems)} (layout {where}); {fix}")

@@ -73,3 +73,15 @@ def joinable_groups(graph: TileGraph, shrink_rate: float, tile_thickness_mm: flo
     adjacency = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(graph.n_tiles, graph.n_tiles))
     count, labels = connected_components(adjacency, directed=False)
     return int(count), labels
+
+
+def unjoinable_advice(groups: int, tile_thickness_mm: float) -> str:
+    """What to tell a user whose layout has ``groups`` > 1 :func:`joinable_groups`: no gap fixes
+    it, and what does. One clause, for the flatten, plate and print messages.
+
+    >>> unjoinable_advice(4, 2.4)
+    'no layout can do better: the folds split the 2.4 mm tiles into 4 groups no connector ...'
+    """
+    return (f"no layout can do better: the folds split the {tile_thickness_mm:g} mm tiles into {groups} groups no "
+            f"connector within the rate can join; remesh to another --edge, make the shell larger (--size), the tiles "
+            f"thinner (--set process.tile_thickness_mm=...) or use a material that shrinks more")

@@ -329,13 +329,14 @@ def _place_on_bed(geom: TileGeometry, printer, strict: bool) -> tuple[float, Til
 
 
 def _overlap_message(gaps: np.ndarray, link_faces: np.ndarray, volume: float, thickness: float, groups: int = 1) -> str:
+    from freeshell_fab.flatten.targets import unjoinable_advice
+
     bad = gaps < -OVERLAP_TOLERANCE_MM
     if bad.any():
         worst = int(np.argmin(gaps))
         f, g = link_faces[worst]
         fix = ("flatten with larger gaps or use thinner tiles (process.tile_thickness_mm)" if groups == 1 else
-               f"at this edge length the folds split the tiles into {groups} groups no connector within the rate can "
-               f"join: remesh to another --edge, make the shell larger (--size) or the tiles thinner (process.tile_thickness_mm)")
+               unjoinable_advice(groups, thickness))
         return (
             f"tiles {f} and {g} overlap by {-gaps[worst]:.2f} mm in the flat plate ({int(bad.sum())} linkages "
             f"overlap, {volume:.1f} mm^3 in all): bevelled {thickness:g} mm tiles need a gap of at least t tan(phi/2) there; {fix}"
