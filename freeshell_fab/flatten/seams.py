@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freeshell_fab.flatten.initial import area_ratios, initial_map, arap_from, lscm_map
+from freeshell_fab.flatten.initial import arap_from, area_ratios, initial_map, lscm_map
+from freeshell_fab.mesh import boundary_edges
 
 
 def _edge_graph(V: np.ndarray, F: np.ndarray):
@@ -88,7 +89,7 @@ def seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float = 0.8, max_seams
             break
         log_ratio = np.log(np.clip(ratio, 1e-3, None))
         squeeze = np.bincount(F.ravel(), np.repeat(log_ratio, 3), len(V)) / np.maximum(np.bincount(F.ravel(), minlength=len(V)), 1)
-        boundary = np.unique(original[np.concatenate(igl.boundary_loop_all(Fc))])
+        boundary = np.unique(original[boundary_edges(Fc)])
         squeeze[boundary] = np.inf
         if not np.isfinite(squeeze).any():
             break
