@@ -72,6 +72,7 @@ _NO_OPS = {
     "M300", "M420", "M500", "M501", "M502", "M503", "M851", "M900", "M486", "M190.1", "M572",
     "M593", "M555", "M862.1", "M862.3", "M862.5", "M862.6",
 }
+_HEATER_CODES = frozenset({"M104", "M109", "M140", "M190"})
 _EMERGENCY = re.compile(rb"(?:^|\n)(?:N-?\d+ +)?(M112|M108|M410)(?![0-9])")
 _LINE_NUMBER = re.compile(rb"N(-?\d+)")
 _N_WORD = re.compile(r"N\s*(-?\d+)\s*")
@@ -616,22 +617,13 @@ class MarlinDevice:
                 if axis in words:
                     self.position[axis] = words[axis]
             return []
-        if code in ("M104", "M109"):
+        if code in _HEATER_CODES:  # set a target; M109 / M190 then wait until it is reached
+            heater = self.hotend if code in ("M104", "M109") else self.bed
             target = words.get("S", words.get("R"))
             if target is not None:
-                self.hotend.set_target(now, target)
-            if code == "M109":
-                until = self.hotend.reached_at(now, both_ways="R" in words)
-                if until > now:
-                    self._block("heat", until)
-                    return None
-            return []
-        if code in ("M140", "M190"):
-            target = words.get("S", words.get("R"))
-            if target is not None:
-                self.bed.set_target(now, target)
-            if code == "M190":
-                until = self.bed.reached_at(now, both_ways="R" in words)
+                heater.set_target(now, target)
+            if code in ("M109", "M190"):
+                until = heater.reached_at(now, both_ways="R" in words)
                 if until > now:
                     self._block("heat", until)
                     return None
