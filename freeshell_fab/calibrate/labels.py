@@ -1,8 +1,8 @@
 """Raised labels for calibration prints: a small stroke font thickened into printable solids.
 
 The font draws the digits, ``. - : /``, space and the capital letters A-Z. Each glyph is a few polylines on a 2 x 4 grid (x right, y up, baseline at y = 0). A text's strokes
-become hair-thin rectangles, united and then offset outward with round joins by half the stroke
-width (manifold3d ``CrossSection.offset``, Clipper2), so every stroke prints as a round-ended bar
+become hair-thin rectangles, each offset outward with round joins by half the stroke width
+(manifold3d ``CrossSection.offset``, Clipper2) and united, so every stroke prints as a round-ended bar
 at least two perimeters wide. ``label_tab`` puts lines of text on a thin base plate (a tab) whose
 characters rise to the top of the plate, to be printed with the tiles.
 
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from freeshell_fab.crosssection import cross_section, round_offset
 from freeshell_fab.errors import PlateError
 
 #: Glyph strokes on a 2-wide, 4-high grid; a glyph's advance is its width plus the letter gap.
@@ -107,12 +108,16 @@ def text_strokes(text: str, height_mm: float, stroke_mm: float = 0.8) -> tuple[l
     return strokes, x * unit
 
 
-def _segments_section(strokes: list[np.ndarray]):
-    """Every stroke segment as a hair-thin rectangle, united into one CrossSection (mm)."""
+def _strokes_section(strokes: list[np.ndarray], stroke_mm: float):
+    """Every stroke segment as a round-ended bar ``stroke_mm`` wide, united into one CrossSection (mm).
+
+    Each segment starts as a hair-thin rectangle, convex, so its round offset is an exact capsule;
+    offsetting the united hairs instead leaves slivers at sharp corners on manifold3d 4 (the 7).
+    """
     import manifold3d
 
     if not strokes:
-        return manifold3d.CrossSection()
+        return cross_section([])
     a = np.concatenate([s[:-1] for s in strokes])
     b = np.concatenate([s[1:] for s in strokes])
     d = b - a
@@ -122,7 +127,8 @@ def _segments_section(strokes: list[np.ndarray]):
     n = np.stack([-d[:, 1], d[:, 0]], axis=1) * _HAIR_MM
     ends = d * _HAIR_MM
     quads = np.stack([a - ends - n, b + ends - n, b + ends + n, a - ends + n], axis=1)
-    return manifold3d.CrossSection([q for q in quads], manifold3d.FillRule.NonZero)
+    bars = [round_offset(cross_section([q]), stroke_mm / 2.0 - _HAIR_MM, 16) for q in quads]
+    return manifold3d.CrossSection.batch_boolean(bars, manifold3d.OpType.Add)
 
 
 def text_section(text: str, height_mm: float = 3.2, stroke_mm: float = 0.8, origin_mm=(0.0, 0.0)):
@@ -133,14 +139,8 @@ def text_section(text: str, height_mm: float = 3.2, stroke_mm: float = 0.8, orig
     >>> text_section("8").area() > 0
     True
     """
-    import manifold3d
-
     strokes, _ = text_strokes(text, height_mm, stroke_mm)
-    hair = _segments_section(strokes)
-    if hair.is_empty():
-        return hair
-    grown = hair.offset(stroke_mm / 2.0 - _HAIR_MM, manifold3d.JoinType.Round, circular_segments=16)
-    return grown.translate(tuple(float(v) for v in origin_mm))
+    return _strokes_section(strokes, stroke_mm).translate(tuple(float(v) for v in origin_mm))
 
 
 @dataclass(frozen=True)

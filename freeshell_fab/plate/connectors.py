@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from freeshell_fab.crosssection import cross_section
 from freeshell_fab.errors import PlateError
 
 _EPS = 1e-9
@@ -165,9 +166,7 @@ def connector_geometry(
 
 def polygons_section(polygons: np.ndarray):
     """The union of polygons (K,n,2) mm as one ``manifold3d.CrossSection`` (counter-clockwise input)."""
-    import manifold3d
-
-    return manifold3d.CrossSection([np.ascontiguousarray(p, dtype=np.float64) for p in polygons], manifold3d.FillRule.Positive)
+    return cross_section(list(polygons), "positive")
 
 
 def extrude_between(section, z_low: float, z_high: float):
