@@ -53,7 +53,7 @@ def distances(V: np.ndarray, F: np.ndarray, P: np.ndarray, repeats: int = 5) -> 
 def registration(V: np.ndarray, F: np.ndarray) -> None:
     import trimesh
 
-    from freeshell_fab.evaluate import register
+    from freeshell_fab.fidelity.evaluate import register
 
     P = np.asarray(trimesh.sample.sample_surface(trimesh.Trimesh(V, F, process=False), 20000, seed=1)[0])
     R, t = _rotation([1.0, 2.0, -0.5], 120.0), np.array([40.0, -25.0, 10.0])
@@ -71,11 +71,11 @@ def prediction() -> None:
     from freeshell_fab.examples import PAPER_FACES, make_example
     from freeshell_fab.flatten import flatten
     from freeshell_fab.mesh import remesh
-    from freeshell_fab.predict import predict_layout
+    from freeshell_fab.fidelity.predict import predict_layout
     from freeshell_fab.profiles import resolve_profile
 
     pla, weak = resolve_profile("x1-pla"), resolve_profile("x1-polyterra")
-    from freeshell_fab.predict import _build_terms
+    from freeshell_fab.fidelity.predict import _build_terms
 
     print(f"{'model':<12}{'faces':>6}{'kept':>6}{'shear mm':>9}  {'PLA mean/max mm':>18}{'open':>5}{'it':>5}{'s':>6}  {'PolyTerra mean/max mm':>22}{'open':>5}{'it':>5}{'s':>6}")
     for name, faces in PAPER_FACES.items():

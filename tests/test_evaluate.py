@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from freeshell_fab.errors import MeshError
-from freeshell_fab.evaluate import (
+from freeshell_fab.fidelity.evaluate import (
     Scan,
     error_colors,
     evaluate_scan,

@@ -11,7 +11,7 @@ import trimesh
 
 from freeshell_fab.errors import LayoutError, MeshError
 from freeshell_fab.layout import Layout, Linkage, TargetMesh, save_layout
-from freeshell_fab.predict import _build_terms, _Residuals, predict_layout, save_folded
+from freeshell_fab.fidelity.predict import _build_terms, _Residuals, predict_layout, save_folded
 from freeshell_fab.profiles import resolve_profile
 
 

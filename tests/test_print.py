@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from freeshell_fab.job import JOB_FILES, JobReport
-from freeshell_fab.report import SECTIONS
+from freeshell_fab.job.report import SECTIONS
 
 PAPER_MODELS = ("hemisphere", "hyperboloid", "car", "mask")
 # The face scan is a whole head open at the neck: at 200 mm its 597 cm^2 flatten (with seams) to
@@ -105,7 +105,7 @@ def test_dry_run_sends_nothing_and_replaces_stale_files(small_mesh, tmp_path, mo
     assert (out / "plate.gcode").stat().st_size > 0 and (out / "report.html").is_file()
     # the map of cut edges: every tile once, each cut edge drawn on both of its tiles
     from freeshell_fab.layout import load_layout
-    from freeshell_fab.report import assembly_svg
+    from freeshell_fab.job.report import assembly_svg
 
     layout = load_layout(out / "layout.json")
     _, _, kept = layout.linkage_arrays()

@@ -64,7 +64,7 @@ def evaluate_command(
 
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import MeshError
-    from freeshell_fab.evaluate import check_registrable, evaluate_scan, load_scan, load_target, save_error_ply
+    from freeshell_fab.fidelity.evaluate import check_registrable, evaluate_scan, load_scan, load_target, save_error_ply
 
     if not clamp > 0:
         raise MeshError(f"--clamp must be a positive distance in mm, got {clamp:g}")
@@ -137,7 +137,7 @@ def predict_command(
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import LayoutError, MeshError
     from freeshell_fab.layout import load_layout
-    from freeshell_fab.predict import FOLDED_FORMATS, check_orientation, predict_layout, save_folded
+    from freeshell_fab.fidelity.predict import FOLDED_FORMATS, check_orientation, predict_layout, save_folded
 
     if output is not None and output.suffix.lower().lstrip(".") not in FOLDED_FORMATS:
         raise MeshError(f"{output}: unsupported output format {output.suffix!r}; use one of {', '.join('.' + f for f in FOLDED_FORMATS)}")

@@ -115,7 +115,7 @@ def print_job(
 
 def _summary(report: "JobReport", console: "Console") -> None:
     """A few lines: what happened, where the folder and the report are, what to do next."""
-    from freeshell_fab.report import duration_text
+    from freeshell_fab.job.report import duration_text
 
     out = Path(report.out_dir)
     slicing = report.stage("slice")

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from freeshell_fab.job import JobReport
+    from freeshell_fab.job.model import JobReport
     from freeshell_fab.layout import Layout
 
 #: Section ids, in page order (tests and readers rely on them).

@@ -37,150 +37,32 @@ import dataclasses
 import os
 import shlex
 import time
-from contextlib import AbstractContextManager, nullcontext
+from contextlib import nullcontext
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Literal
+from typing import TYPE_CHECKING, Any, Callable
 
-from pydantic import BaseModel, Field
-
-from freeshell_fab import __version__
 from freeshell_fab.errors import FreeshellError, LayoutError, PlateError, PrinterError
 from freeshell_fab.fileio import write_text_atomic
+from freeshell_fab.job.instructions import heating_instructions, offline_instructions
+from freeshell_fab.job.model import (
+    JOB_FILES,
+    STAGE_TITLES,
+    Check,
+    JobError,
+    JobReport,
+    OfflinePrint,
+    PrinterSession,
+    ProfileSummary,
+    ProgressFactory,
+    StageReport,
+)
 from freeshell_fab.progress import ProgressCallback, no_progress
 
 if TYPE_CHECKING:
     from freeshell_fab.layout import Layout
     from freeshell_fab.mesh import MeshOptions
     from freeshell_fab.profiles import Profile
-
-JOB_FORMAT = "freeshell-job/1"
-
-#: The job folder's files, by role. Earlier jobs' files under these names are removed at the start,
-#: so the folder only ever describes one job.
-JOB_FILES = {
-    "target": "target.obj",
-    "layout": "layout.json",
-    "layout_svg": "layout.svg",
-    "plate": "plate.3mf",
-    "gcode": "plate.gcode",
-    "gcode_3mf": "plate.gcode.3mf",
-    "printer_log": "printer.log",
-    "report": "report.html",
-    "job": "job.json",
-}
-
-#: Stage titles, in order, as shown by the progress display.
-STAGE_TITLES = {
-    "mesh": "Mesh",
-    "flatten": "Flattening",
-    "plate": "Plate",
-    "slice": "Slicing",
-    "send": "Printing",
-}
-
-ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
-
-
-class StageReport(BaseModel):
-    """One finished stage: its wall time (s, file writing included), its files and metrics."""
-
-    name: Literal["mesh", "flatten", "plate", "slice", "send"]
-    seconds: float
-    files: list[str] = Field(default_factory=list)
-    metrics: dict[str, Any] = Field(default_factory=dict)
-
-
-class Check(BaseModel):
-    """A check made before anything is sent to the printer."""
-
-    name: Literal["fits_bed", "shrink", "can_stream"]
-    passed: bool
-    message: str
-
-
-class ProfileSummary(BaseModel):
-    """The resolved profile the job used (units in field names)."""
-
-    name: str
-    printer: str
-    printer_flavor: str
-    can_stream: bool
-    material: str
-    material_vendor: str
-    bath_temperature_c: float
-    material_shrink_rate: float = Field(description="the material's rate at the bath temperature")
-    usable_shrink_rate: float = Field(description="less the process's safety margin: what flattening used")
-
-
-class CutLinkage(BaseModel):
-    """A cut (connector-less) linkage: tiles ``tiles`` meet along target edge ``vertices``."""
-
-    tiles: tuple[int, int]
-    vertices: tuple[int, int]
-
-
-class HeatingInstructions(BaseModel):
-    """How to turn the printed plate into the shell (the paper, sections 6-7)."""
-
-    bath_temperature_c: float
-    minimum_minutes: float
-    steps: list[str]
-    cut_linkages: list[CutLinkage]
-
-
-class PrinterSession(BaseModel):
-    """What happened on the serial link (from the streamer's StreamReport)."""
-
-    port: str
-    baud: int | None
-    status: Literal["completed", "failed"]
-    summary: dict[str, Any] = Field(default_factory=dict)
-    error: str | None = None
-    resume_command: str | None = Field(default=None, description="how to continue a stopped job")
-    log_file: str | None = None
-
-
-class OfflinePrint(BaseModel):
-    """The file to print when nothing is streamed (a printer that cannot stream, or --dry-run)."""
-
-    file: str
-    reason: str
-    instructions: list[str]
-
-
-class JobError(BaseModel):
-    """Where and why the job stopped."""
-
-    stage: str
-    kind: str
-    message: str
-
-
-class JobReport(BaseModel):
-    """``job.json``: everything the job did, in order (format ``freeshell-job/1``)."""
-
-    format: Literal["freeshell-job/1"] = JOB_FORMAT
-    version: str = __version__
-    started_utc: str
-    mesh: str
-    out_dir: str
-    profile: ProfileSummary
-    mesh_options: dict[str, Any]
-    dry_run: bool
-    status: Literal["running", "printed", "dry-run", "offline", "failed"] = "running"
-    stages: list[StageReport] = Field(default_factory=list)
-    files: dict[str, str] = Field(default_factory=dict, description="role -> file name in out_dir")
-    checks: list[Check] = Field(default_factory=list)
-    heating: HeatingInstructions | None = None
-    printer: PrinterSession | None = None
-    offline: OfflinePrint | None = None
-    error: JobError | None = None
-    seconds: float = 0.0
-
-    def stage(self, name: str) -> StageReport | None:
-        """The report of stage ``name`` if it finished, else None."""
-        return next((s for s in self.stages if s.name == name), None)
 
 
 def run_job(
@@ -278,85 +160,6 @@ def run_job(
     return report
 
 
-def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstructions:
-    """What to do with the printed plate: bath temperature (degrees C), time (min), cut edges.
-
-    The paper heats the plate in water for more than one minute (at 75 C in its experiments, 85 C
-    for the showcased shells); the cut linkages have interlocks that do not close by themselves
-    and are snapped together by hand before the PLA hardens again.
-
-    Example
-    -------
-    >>> heating_instructions(layout, resolve_profile("x1-pla")).cut_linkages[0]
-    CutLinkage(tiles=(12, 40), vertices=(31, 77))
-    """
-    faces, verts, kept = layout.linkage_arrays()
-    cut = [CutLinkage(tiles=(int(f), int(g)), vertices=(int(i), int(j)))
-           for (f, g), (i, j) in zip(faces[~kept], verts[~kept])]
-    temp = profile.process.bath_temperature_c
-    steps = [
-        f"Heat water to {temp:g} C and keep it there (a sous-vide stick, or a pot with a thermometer).",
-        "Put the plate in, fully submerged, and leave it for at least 1 minute, until the tiles "
-        "have stopped moving and every connector has pulled its two tiles edge to edge "
-        "(the paper heats for more than 1 minute at 75 C; its showcase shells went into 85 C water).",
-    ]
-    if cut:
-        steps.append(f"While it is still soft, snap the {len(cut)} cut edges listed below together "
-                     "by hand (their interlocks do not close by themselves), then hold the shell "
-                     "until it cools.")
-    else:
-        steps.append("Take the shell out and let it cool; there are no cut edges to join.")
-    hottest = max(profile.material.shrink_rate)
-    steps.append(f"If a gap stays open, reheat it in a hotter bath: {profile.material.name} shrinks more "
-                 f"when hotter (its rate is measured up to {hottest:g} C).")
-    return HeatingInstructions(bath_temperature_c=temp, minimum_minutes=1.0, steps=steps, cut_linkages=cut)
-
-
-def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str) -> OfflinePrint:
-    """How to print the G-code file when the job did not stream it.
-
-    ``gcode`` is the G-code file's path; ``reason`` is ``can_stream`` (the printer takes files
-    only, e.g. a Bambu X1) or ``dry_run``.
-
-    Example
-    -------
-    >>> offline_instructions(resolve_profile("x1-pla"), Path("job/plate.gcode.3mf"), "mock://", "can_stream").instructions[0]
-    'Copy plate.gcode.3mf to the printer's microSD card (FAT32), e.g. with a card reader.'
-    """
-    gcode_name = gcode.name
-    if reason == "dry_run":
-        return OfflinePrint(
-            file=gcode_name,
-            reason="a dry run (--dry-run) sends nothing",
-            instructions=[
-                "Send it when ready: " + shlex.join(["freeshell-fab", "send", str(gcode), "--port", port]),
-                f"or copy {gcode_name} to the printer's SD card and print it from the printer's menu.",
-            ],
-        )
-    if profile.printer.flavor == "bambu":
-        return OfflinePrint(
-            file=gcode_name,
-            reason=f"{profile.printer.name} does not take a serial stream",
-            instructions=[
-                f"Copy {gcode_name} to the printer's microSD card (FAT32), e.g. with a card reader.",
-                "Insert the card into the printer; on its touchscreen open Files (SD card), choose "
-                f"{gcode_name} and start the print.",
-                f"Or open {gcode_name} in Bambu Studio (File > Open), check the preview, and press "
-                "'Print plate' to send it to the printer over LAN or the cloud.",
-                f"Load {profile.material.name} first: the G-code heats the nozzle to "
-                f"{profile.material.nozzle_temp_c:g} C and the bed to {profile.material.bed_temp_c:g} C.",
-            ],
-        )
-    return OfflinePrint(
-        file=gcode_name,
-        reason=f"{profile.printer.name} does not take a serial stream",
-        instructions=[
-            f"Copy {gcode_name} to the printer's SD card or USB stick.",
-            f"On the printer, choose {gcode_name} from the card and start the print.",
-        ],
-    )
-
-
 # --- internals -------------------------------------------------------------------------------
 
 
@@ -447,7 +250,7 @@ class _Job:
 
     def finish(self, started: float, with_html: bool) -> None:
         """Write report.html (when the geometry is complete) and job.json."""
-        from freeshell_fab.report import render_report
+        from freeshell_fab.job.report import render_report
 
         self.report.seconds = round(time.perf_counter() - started, 3)
         if with_html:

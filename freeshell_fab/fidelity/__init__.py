@@ -1,0 +1,2 @@
+"""Shape fidelity: :mod:`~freeshell_fab.fidelity.predict` simulates the hot bath before printing,
+:mod:`~freeshell_fab.fidelity.evaluate` measures a scan of the heated shell against its target."""

@@ -1,0 +1,98 @@
+"""What the user does by hand: heat the plate into its shell, or print the file offline.
+
+Example
+-------
+>>> heating_instructions(layout, resolve_profile("x1-pla")).bath_temperature_c
+75.0
+"""
+
+from __future__ import annotations
+
+import shlex
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from freeshell_fab.job.model import CutLinkage, HeatingInstructions, OfflinePrint
+
+if TYPE_CHECKING:
+    from freeshell_fab.layout import Layout
+    from freeshell_fab.profiles import Profile
+
+
+def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstructions:
+    """What to do with the printed plate: bath temperature (degrees C), time (min), cut edges.
+
+    The paper heats the plate in water for more than one minute (at 75 C in its experiments, 85 C
+    for the showcased shells); the cut linkages have interlocks that do not close by themselves
+    and are snapped together by hand before the PLA hardens again.
+
+    Example
+    -------
+    >>> heating_instructions(layout, resolve_profile("x1-pla")).cut_linkages[0]
+    CutLinkage(tiles=(12, 40), vertices=(31, 77))
+    """
+    faces, verts, kept = layout.linkage_arrays()
+    cut = [CutLinkage(tiles=(int(f), int(g)), vertices=(int(i), int(j)))
+           for (f, g), (i, j) in zip(faces[~kept], verts[~kept])]
+    temp = profile.process.bath_temperature_c
+    steps = [
+        f"Heat water to {temp:g} C and keep it there (a sous-vide stick, or a pot with a thermometer).",
+        "Put the plate in, fully submerged, and leave it for at least 1 minute, until the tiles "
+        "have stopped moving and every connector has pulled its two tiles edge to edge "
+        "(the paper heats for more than 1 minute at 75 C; its showcase shells went into 85 C water).",
+    ]
+    if cut:
+        steps.append(f"While it is still soft, snap the {len(cut)} cut edges listed below together "
+                     "by hand (their interlocks do not close by themselves), then hold the shell "
+                     "until it cools.")
+    else:
+        steps.append("Take the shell out and let it cool; there are no cut edges to join.")
+    hottest = max(profile.material.shrink_rate)
+    steps.append(f"If a gap stays open, reheat it in a hotter bath: {profile.material.name} shrinks more "
+                 f"when hotter (its rate is measured up to {hottest:g} C).")
+    return HeatingInstructions(bath_temperature_c=temp, minimum_minutes=1.0, steps=steps, cut_linkages=cut)
+
+
+def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str) -> OfflinePrint:
+    """How to print the G-code file when the job did not stream it.
+
+    ``gcode`` is the G-code file's path; ``reason`` is ``can_stream`` (the printer takes files
+    only, e.g. a Bambu X1) or ``dry_run``.
+
+    Example
+    -------
+    >>> offline_instructions(resolve_profile("x1-pla"), Path("job/plate.gcode.3mf"), "mock://", "can_stream").instructions[0]
+    'Copy plate.gcode.3mf to the printer's microSD card (FAT32), e.g. with a card reader.'
+    """
+    gcode_name = gcode.name
+    if reason == "dry_run":
+        return OfflinePrint(
+            file=gcode_name,
+            reason="a dry run (--dry-run) sends nothing",
+            instructions=[
+                "Send it when ready: " + shlex.join(["freeshell-fab", "send", str(gcode), "--port", port]),
+                f"or copy {gcode_name} to the printer's SD card and print it from the printer's menu.",
+            ],
+        )
+    if profile.printer.flavor == "bambu":
+        return OfflinePrint(
+            file=gcode_name,
+            reason=f"{profile.printer.name} does not take a serial stream",
+            instructions=[
+                f"Copy {gcode_name} to the printer's microSD card (FAT32), e.g. with a card reader.",
+                "Insert the card into the printer; on its touchscreen open Files (SD card), choose "
+                f"{gcode_name} and start the print.",
+                f"Or open {gcode_name} in Bambu Studio (File > Open), check the preview, and press "
+                "'Print plate' to send it to the printer over LAN or the cloud.",
+                f"Load {profile.material.name} first: the G-code heats the nozzle to "
+                f"{profile.material.nozzle_temp_c:g} C and the bed to {profile.material.bed_temp_c:g} C.",
+            ],
+        )
+    return OfflinePrint(
+        file=gcode_name,
+        reason=f"{profile.printer.name} does not take a serial stream",
+        instructions=[
+            f"Copy {gcode_name} to the printer's SD card or USB stick.",
+            f"On the printer, choose {gcode_name} from the card and start the print.",
+        ],
+    )

@@ -1,0 +1,148 @@
+"""The job's typed record: ``job.json`` (:class:`JobReport`) and the job folder's file names.
+
+Both the orchestration (:mod:`freeshell_fab.job.run`) and the page (:mod:`freeshell_fab.job.report`)
+read these models; neither imports the other's internals.
+
+Example
+-------
+>>> JobReport.model_validate_json(Path("mask-job/job.json").read_text()).status
+'printed'
+"""
+
+from __future__ import annotations
+
+from contextlib import AbstractContextManager
+from typing import Any, Callable, Literal
+
+from pydantic import BaseModel, Field
+
+from freeshell_fab import __version__
+from freeshell_fab.progress import ProgressCallback
+
+JOB_FORMAT = "freeshell-job/1"
+
+#: The job folder's files, by role. Earlier jobs' files under these names are removed at the start,
+#: so the folder only ever describes one job.
+JOB_FILES = {
+    "target": "target.obj",
+    "layout": "layout.json",
+    "layout_svg": "layout.svg",
+    "plate": "plate.3mf",
+    "gcode": "plate.gcode",
+    "gcode_3mf": "plate.gcode.3mf",
+    "printer_log": "printer.log",
+    "report": "report.html",
+    "job": "job.json",
+}
+
+#: Stage titles, in order, as shown by the progress display.
+STAGE_TITLES = {
+    "mesh": "Mesh",
+    "flatten": "Flattening",
+    "plate": "Plate",
+    "slice": "Slicing",
+    "send": "Printing",
+}
+
+ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
+
+
+class StageReport(BaseModel):
+    """One finished stage: its wall time (s, file writing included), its files and metrics."""
+
+    name: Literal["mesh", "flatten", "plate", "slice", "send"]
+    seconds: float
+    files: list[str] = Field(default_factory=list)
+    metrics: dict[str, Any] = Field(default_factory=dict)
+
+
+class Check(BaseModel):
+    """A check made before anything is sent to the printer."""
+
+    name: Literal["fits_bed", "shrink", "can_stream"]
+    passed: bool
+    message: str
+
+
+class ProfileSummary(BaseModel):
+    """The resolved profile the job used (units in field names)."""
+
+    name: str
+    printer: str
+    printer_flavor: str
+    can_stream: bool
+    material: str
+    material_vendor: str
+    bath_temperature_c: float
+    material_shrink_rate: float = Field(description="the material's rate at the bath temperature")
+    usable_shrink_rate: float = Field(description="less the process's safety margin: what flattening used")
+
+
+class CutLinkage(BaseModel):
+    """A cut (connector-less) linkage: tiles ``tiles`` meet along target edge ``vertices``."""
+
+    tiles: tuple[int, int]
+    vertices: tuple[int, int]
+
+
+class HeatingInstructions(BaseModel):
+    """How to turn the printed plate into the shell (the paper, sections 6-7)."""
+
+    bath_temperature_c: float
+    minimum_minutes: float
+    steps: list[str]
+    cut_linkages: list[CutLinkage]
+
+
+class PrinterSession(BaseModel):
+    """What happened on the serial link (from the streamer's StreamReport)."""
+
+    port: str
+    baud: int | None
+    status: Literal["completed", "failed"]
+    summary: dict[str, Any] = Field(default_factory=dict)
+    error: str | None = None
+    resume_command: str | None = Field(default=None, description="how to continue a stopped job")
+    log_file: str | None = None
+
+
+class OfflinePrint(BaseModel):
+    """The file to print when nothing is streamed (a printer that cannot stream, or --dry-run)."""
+
+    file: str
+    reason: str
+    instructions: list[str]
+
+
+class JobError(BaseModel):
+    """Where and why the job stopped."""
+
+    stage: str
+    kind: str
+    message: str
+
+
+class JobReport(BaseModel):
+    """``job.json``: everything the job did, in order (format ``freeshell-job/1``)."""
+
+    format: Literal["freeshell-job/1"] = JOB_FORMAT
+    version: str = __version__
+    started_utc: str
+    mesh: str
+    out_dir: str
+    profile: ProfileSummary
+    mesh_options: dict[str, Any]
+    dry_run: bool
+    status: Literal["running", "printed", "dry-run", "offline", "failed"] = "running"
+    stages: list[StageReport] = Field(default_factory=list)
+    files: dict[str, str] = Field(default_factory=dict, description="role -> file name in out_dir")
+    checks: list[Check] = Field(default_factory=list)
+    heating: HeatingInstructions | None = None
+    printer: PrinterSession | None = None
+    offline: OfflinePrint | None = None
+    error: JobError | None = None
+    seconds: float = 0.0
+
+    def stage(self, name: str) -> StageReport | None:
+        """The report of stage ``name`` if it finished, else None."""
+        return next((s for s in self.stages if s.name == name), None)
