@@ -1,17 +1,23 @@
 # Two entry points: `make demo` runs the main job on the embedded defaults, `make test` runs
-# the whole suite. Both create or update the local virtual environment first.
+# the whole suite. Both create or update the local virtual environment first, with the exact
+# versions in requirements.lock (the set the suite passed with). `make test-latest` runs the
+# suite on today's newest releases instead, in .venv-latest, so drift shows before users see it;
+# `make lock` refreshes the lock from pyproject.toml.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+LOCK := requirements.lock
+LATEST := .venv-latest
+TOOLS := .venv-tools
 DEMO_DIR ?= demo-job
 
-.PHONY: demo test clean
+.PHONY: demo test test-latest lock clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -c $(LOCK) -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,5 +27,19 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e '.[test]'
+	$(LATEST)/bin/python -m pip freeze --exclude-editable
+	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
+
+lock:
+	$(PYTHON) -m venv $(TOOLS)
+	$(TOOLS)/bin/python -m pip install --quiet uv
+	$(TOOLS)/bin/uv pip compile pyproject.toml --extra test --universal --python-version 3.11 \
+		--custom-compile-command "make lock" --quiet -o $(LOCK)
+
 clean:
-	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache
+	rm -rf $(VENV) $(LATEST) $(TOOLS) $(DEMO_DIR) .pytest_cache
