@@ -46,11 +46,12 @@ from freeshell_fab.progress import ProgressCallback, no_progress
 PAPER_RATES = "0.08:0.20:0.02"
 #: Table 2's bath temperatures, degrees C.
 PAPER_TEMPERATURES = (70.0, 75.0, 80.0)
-#: Tile speeds swept for the tile-speed test, mm/s (the paper finds no tile shrink from 80 mm/s).
-PAPER_TILE_SPEEDS = "40:160:20"
 #: Tile layer heights of G4-G8, mm: increasing to the paper's G8 = 0.30 mm, each a multiple of the
 #: 0.06 mm connector layer so the winner stacks with the connector band (the paper gives only G8's).
 PAPER_TILE_GROUPS = {"G4": 0.06, "G5": 0.12, "G6": 0.18, "G7": 0.24, "G8": 0.30}
+#: The largest layer height a nozzle prints well, as a share of its diameter (PrusaSlicer's default
+#: maximum is the same 75 %).
+MAX_LAYER_SHARE = 0.75
 #: How far a label tab reaches over the apex of the tile it hangs from, mm (the joint).
 TAB_OVERLAP_MM = 2.0
 #: The bridge from a test sheet to its tab: width and length, mm.
@@ -491,6 +492,11 @@ def shrink_print(profile, temperatures=PAPER_TEMPERATURES, sheet_mm: float = 20.
 # ----------------------------------------------------------------------------- tile-speed tiles
 
 
+def max_layer_height_mm(profile) -> float:
+    """The thickest layer the printer's nozzle prints well (mm): 75 % of its diameter."""
+    return MAX_LAYER_SHARE * float(profile.printer.nozzle_diameter_mm)
+
+
 def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float | None = None,
                      progress: ProgressCallback | None = None) -> CalibrationPrint:
     """The tile-speed calibration print: one equilateral tile (edge ``edge_mm``, default
@@ -516,6 +522,11 @@ def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float |
     slow = speeds[speeds < 5.0]
     if len(slow):
         raise ProfileError(f"--speeds: {slow[0]:g} mm/s is below 5 mm/s")
+    thick = {name: layer for name, layer in groups.items() if layer > max_layer_height_mm(profile) + 1e-9}
+    if thick:
+        name, layer = next(iter(thick.items()))
+        raise ProfileError(f"--groups: {name} ({layer:g} mm layers) is above {max_layer_height_mm(profile):g} mm, "
+                           f"75 % of printer '{printer.name}' nozzle_diameter_mm {printer.nozzle_diameter_mm:g}")
     style = _style(profile)
     h = edge * math.sqrt(3.0) / 2.0
     specs = []
@@ -552,7 +563,7 @@ def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float |
         "Measure again: the same edge after heating; a tile that kept its length does not shrink at that "
         "setting (labels: H = tile layer height in mm, F = tile speed in mm/s).",
         f"Record: freeshell-fab calibrate record --material {profile.material.name} --test tile-speed "
-        f"--profile {profile.name} -m SPEED:LAYER:AFTER ... (or SPEED:LAYER:BEFORE:AFTER); the fastest "
+        f"--printer {profile.printer.name} -m SPEED:LAYER:AFTER ... (or SPEED:LAYER:BEFORE:AFTER); the fastest "
         "setting that did not shrink becomes the preset's tile speed and layer height.",
     ]
     return CalibrationPrint(

@@ -118,7 +118,7 @@ def _finish(calibration, output: Path, json_: bool) -> None:
 @calibrate_app.command("gap-rate")
 def gap_rate_command(
     output: OutputOpt,
-    rates: Annotated[str, typer.Option("--rates", metavar="START:STOP:STEP|LIST", help="Gap rates r = a/b to print, e.g. 0.08:0.20:0.02 or 0.1,0.14.")] = "0.08:0.20:0.02",
+    rates: Annotated[Optional[str], typer.Option("--rates", metavar="START:STOP:STEP|LIST", help="Gap rates r = a/b to print, e.g. 0.08:0.20:0.02 or 0.1,0.14 (default: the material's rate at the bath temperature +-0.06 in steps of 0.02; 0.08:0.20:0.02 for PLA at 75 C).")] = None,
     groups: Annotated[str, typer.Option("--groups", metavar="LIST", help="Parameter sets: G1 (connector layer 0.06 mm, s 0.36 mm), G2 (0.06, 0.30), G3 (0.08, 0.30), or NAME=LAYER/S.")] = "G1,G2,G3",
     tile_edge: TileEdgeOpt = None,
     profile: ProfileOpt = DEFAULT_PRESET,
@@ -132,11 +132,13 @@ def gap_rate_command(
     """Gap-rate units: two tiles and one connector each, one unit per rate and group, labelled
     with group and rate, printed exactly as a real plate's linkage."""
     from freeshell_fab.calibrate import gap_rate_print, parse_gap_groups, parse_rates
+    from freeshell_fab.calibrate.sweeps import default_rates
     from freeshell_fab.cli.progress import stage_progress
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     _check_output(output, resolved)
-    rate_values, group_list = parse_rates(rates), parse_gap_groups(groups)
+    rate_values = parse_rates(rates) if rates is not None else default_rates(resolved)
+    group_list = parse_gap_groups(groups)
     with stage_progress("Calibration") as report:
         calibration = gap_rate_print(resolved, rate_values, group_list, tile_edge, progress=report)
         report(1.0, f"{len(calibration.units)} units")
@@ -146,7 +148,7 @@ def gap_rate_command(
 @calibrate_app.command("shrink")
 def shrink_command(
     output: OutputOpt,
-    temperatures: Annotated[str, typer.Option("--temperatures", metavar="LIST", help="Bath temperatures to test, degrees C, one sheet each (Table 2: 70,75,80).")] = "70,75,80",
+    temperatures: Annotated[Optional[str], typer.Option("--temperatures", metavar="LIST", help="Bath temperatures to test, degrees C, one sheet each (default: Table 2's 70,75,80 and the process's bath temperature).")] = None,
     sheet: Annotated[float, typer.Option("--sheet", metavar="MM", help="Side of the square test sheets, mm (Table 2: 20).")] = 20.0,
     profile: ProfileOpt = DEFAULT_PRESET,
     printer: PrinterOpt = None,
@@ -159,11 +161,13 @@ def shrink_command(
     """Table 2's shrink test sheets: connector layers (0.06 mm at 100 mm/s) with every bead along
     x, one sheet per bath temperature, each on a labelled tab."""
     from freeshell_fab.calibrate import parse_numbers, shrink_print
+    from freeshell_fab.calibrate.sweeps import default_temperatures
     from freeshell_fab.cli.progress import stage_progress
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     _check_output(output, resolved)
-    temps = parse_numbers(temperatures, "--temperatures", limit=12)
+    temps = (parse_numbers(temperatures, "--temperatures", limit=12) if temperatures is not None
+             else default_temperatures(resolved))
     with stage_progress("Calibration") as report:
         calibration = shrink_print(resolved, temps, sheet, progress=report)
         report(1.0, f"{len(calibration.units)} sheets")
@@ -173,8 +177,8 @@ def shrink_command(
 @calibrate_app.command("tile-speed")
 def tile_speed_command(
     output: OutputOpt,
-    speeds: Annotated[str, typer.Option("--speeds", metavar="START:STOP:STEP|LIST", help="Tile speeds to print, mm/s.")] = "40:160:20",
-    groups: Annotated[str, typer.Option("--groups", metavar="LIST", help="Tile layer heights: G4-G8 (0.06, 0.12, 0.18, 0.24, 0.30 mm) or NAME=LAYER.")] = "G4,G5,G6,G7,G8",
+    speeds: Annotated[Optional[str], typer.Option("--speeds", metavar="START:STOP:STEP|LIST", help="Tile speeds to print, mm/s (default: 40 in steps of 20 up to 160 or the printer's max_print_speed_mm_s, whichever is lower).")] = None,
+    groups: Annotated[Optional[str], typer.Option("--groups", metavar="LIST", help="Tile layer heights: G4-G8 (0.06, 0.12, 0.18, 0.24, 0.30 mm) or NAME=LAYER (default: the G4-G8 layers up to 75 % of the nozzle diameter).")] = None,
     tile_edge: TileEdgeOpt = None,
     profile: ProfileOpt = DEFAULT_PRESET,
     printer: PrinterOpt = None,
@@ -187,11 +191,13 @@ def tile_speed_command(
     """Tile-speed tiles: one tile per speed and layer height (the paper's G4-G8), labelled H (layer
     mm) and F (speed mm/s), to find the fastest setting whose tiles do not shrink."""
     from freeshell_fab.calibrate import parse_numbers, parse_tile_groups, tile_speed_print
+    from freeshell_fab.calibrate.sweeps import default_tile_groups, default_tile_speeds
     from freeshell_fab.cli.progress import stage_progress
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     _check_output(output, resolved)
-    speed_values, group_map = parse_numbers(speeds, "--speeds"), parse_tile_groups(groups)
+    speed_values = parse_numbers(speeds, "--speeds") if speeds is not None else default_tile_speeds(resolved)
+    group_map = parse_tile_groups(groups) if groups is not None else default_tile_groups(resolved)
     with stage_progress("Calibration") as report:
         calibration = tile_speed_print(resolved, speed_values, group_map, tile_edge, progress=report)
         report(1.0, f"{len(calibration.units)} tiles")
