@@ -36,6 +36,10 @@ class SliceError(FreeshellError):
     """Toolpaths or G-code cannot be produced, or a G-code file is invalid."""
 
 
+class OutputError(FreeshellError):
+    """An output file or folder cannot be written: the message names the path and the OS's reason."""
+
+
 class PrinterError(FreeshellError):
     """The printer link failed; the message says where the job stopped and how to resume."""
 

@@ -36,6 +36,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from freeshell_fab.errors import ProfileError
+from freeshell_fab.fileio import make_folder
 from freeshell_fab.profiles import loader
 
 #: The syntax of one ``-m`` measurement per test.
@@ -67,12 +68,7 @@ def user_profiles_dir(profiles_dir: str | os.PathLike | None = None) -> Path:
     'profiles'
     """
     chosen = profiles_dir or os.environ.get("FREESHELL_PROFILES") or loader.DEFAULT_USER_DIR
-    path = Path(chosen).expanduser()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ProfileError(f"{path}: cannot create the profiles directory ({error.strerror})") from None
-    return path
+    return make_folder(Path(chosen).expanduser())
 
 
 def parse_measurement(text: str, fields: int | tuple[int, ...], test: str) -> tuple[float, ...]:

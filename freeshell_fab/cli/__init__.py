@@ -6,7 +6,8 @@ that defines ``register(app)``, so a stage's CLI lives beside nothing but itself
 (mesh scaling and remeshing, profile selection) are spelled once, in :mod:`freeshell_fab.cli.options`.
 
 A :class:`~freeshell_fab.errors.FreeshellError` raised anywhere below a command becomes one line on
-stderr, ``error: <message>``, and the error's exit code; no traceback.
+stderr, ``error: <message>``, and the error's exit code; no traceback. An ``OSError`` that reaches
+the top (a path the operating system refused) is one line too, ``error: <path>: <reason>``, exit 2.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ class _FriendlyErrors(TyperGroup):
         except FreeshellError as error:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(error.exit_code) from None
+        except OSError as error:  # a file the OS refused that no writer named: still one line
+            where = f"{error.filename}: " if error.filename else ""
+            typer.echo(f"error: {where}{error.strerror or error}", err=True)
+            raise typer.Exit(2) from None
 
 
 app = typer.Typer(

@@ -42,8 +42,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-from freeshell_fab.errors import FreeshellError, LayoutError, PlateError, PrinterError
-from freeshell_fab.fileio import write_text_atomic
+from freeshell_fab.errors import FreeshellError, LayoutError, OutputError, PlateError, PrinterError
+from freeshell_fab.fileio import check_writable, make_folder, write_text_atomic
 from freeshell_fab.job.instructions import heating_instructions, offline_instructions
 from freeshell_fab.job.model import (
     JOB_FILES,
@@ -154,7 +154,10 @@ def run_job(
         report.error = JobError(stage=job.current, kind=type(error).__name__, message=str(error))
         error.job_report = report  # the caller's view of the stopped job (e.g. the resume command)
         if job.folder_open:  # a mesh that cannot be used leaves no folder behind
-            job.finish(started, with_html=report.stage("slice") is not None)
+            try:
+                job.finish(started, with_html=report.stage("slice") is not None)
+            except OutputError:  # the disk that refused the stage's file refuses the report too
+                pass
         raise
     job.finish(started, with_html=True)
     return report
@@ -174,9 +177,14 @@ class _Job:
 
     def open_folder(self) -> None:
         """Create the job folder and remove an earlier job's files from it."""
-        self.out.mkdir(parents=True, exist_ok=True)
+        make_folder(self.out)
         for name in JOB_FILES.values():
-            (self.out / name).unlink(missing_ok=True)
+            check_writable(self.out / name)  # a folder or a read-only file in the way: say so, keep it
+        for name in JOB_FILES.values():
+            try:
+                (self.out / name).unlink(missing_ok=True)
+            except OSError as error:
+                raise OutputError(f"{self.out / name}: cannot remove an earlier job's file: {error.strerror}") from None
         self.folder_open = True
 
     def path(self, role: str) -> Path:
