@@ -2,17 +2,19 @@
 # the whole suite. Both create or update the local virtual environment first, with the exact
 # versions in requirements.lock (the set the suite passed with). `make test-latest` runs the
 # suite on today's newest releases instead, in .venv-latest, so drift shows before users see it;
-# `make lock` refreshes the lock from pyproject.toml.
+# `make test-oldest` on the lower bounds pyproject.toml declares, in .venv-oldest, so they stay
+# honest; `make lock` refreshes the lock from pyproject.toml.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LOCK := requirements.lock
 LATEST := .venv-latest
+OLDEST := .venv-oldest
 TOOLS := .venv-tools
 DEMO_DIR ?= demo-job
 
-.PHONY: demo test test-latest lock clean
+.PHONY: demo test test-latest test-oldest lock clean
 
 $(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
@@ -35,11 +37,22 @@ test-latest:
 	$(LATEST)/bin/python -m pip freeze --exclude-editable
 	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
 
-lock:
+test-oldest: $(TOOLS)/bin/uv
+	rm -rf $(OLDEST)
+	$(PYTHON) -m venv $(OLDEST)
+	$(TOOLS)/bin/uv pip compile pyproject.toml --extra test --python-version 3.11 --resolution lowest-direct \
+		--quiet -o $(OLDEST)/requirements.txt
+	$(OLDEST)/bin/python -m pip install --quiet -r $(OLDEST)/requirements.txt
+	$(OLDEST)/bin/python -m pip install --quiet --no-deps -e .
+	$(OLDEST)/bin/python -m pytest -q -p no:cacheprovider
+
+$(TOOLS)/bin/uv:
 	$(PYTHON) -m venv $(TOOLS)
 	$(TOOLS)/bin/python -m pip install --quiet uv
+
+lock: $(TOOLS)/bin/uv
 	$(TOOLS)/bin/uv pip compile pyproject.toml --extra test --universal --python-version 3.11 \
 		--custom-compile-command "make lock" --quiet -o $(LOCK)
 
 clean:
-	rm -rf $(VENV) $(LATEST) $(TOOLS) $(DEMO_DIR) .pytest_cache
+	rm -rf $(VENV) $(LATEST) $(OLDEST) $(TOOLS) $(DEMO_DIR) .pytest_cache
