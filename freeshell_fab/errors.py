@@ -40,3 +40,8 @@ class PrinterError(FreeshellError):
     """The printer link failed; the message says where the job stopped and how to resume."""
 
     exit_code = 1
+
+
+class DestinationError(FreeshellError):
+    """A printer destination is malformed: a ``--port`` URL, a ``--fleet`` file, a missing
+    credential, or a file the destination cannot print (bad input: exit 2)."""

@@ -1,4 +1,5 @@
-"""``freeshell-fab send FILE.gcode --port URL``: stream a G-code file to a Marlin printer.
+"""``freeshell-fab send FILE.gcode --port URL``: stream a G-code file to a Marlin printer, or
+upload it to a network printer (OctoPrint, Moonraker, Bambu LAN: see :mod:`freeshell_fab.cli.network`).
 
 Shows a live display (lines, percent, layer, ETA, temperatures) on stderr and exits 0 only when
 every line was acknowledged. A stopped job prints where it stopped and the
@@ -12,6 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt
 from freeshell_fab.cli.options import JsonOpt
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 250000, 500000, 1000000)
@@ -38,20 +40,30 @@ def register(app: typer.Typer) -> None:
     @app.command("send")
     def send(
         file: Annotated[Path, typer.Argument(metavar="FILE.gcode", help="The G-code file to print.")],
-        port: Annotated[str, typer.Option("--port", metavar="URL", help="Serial device or pyserial URL; mock:// is the simulated Marlin.")] = "mock://",
+        port: Annotated[Optional[list[str]], typer.Option("--port", metavar="URL", help="Serial device or pyserial URL (mock:// is the simulated Marlin), or octoprint://, moonraker://, bambu://; repeat for several printers.")] = None,
         baud: Annotated[Optional[int], typer.Option("--baud", help="Baud rate of a real port: 115200 or 250000 (default 115200).")] = None,
         resume_from_line: Annotated[Optional[int], typer.Option("--resume-from-line", metavar="N", help="Start at line N of the file (from a stopped job's message).")] = None,
         log: Annotated[Optional[Path], typer.Option("--log", metavar="FILE", help="Write the session log (every line sent and received, timed) here.")] = None,
         window: Annotated[Optional[int], typer.Option("--window", metavar="K", help="At most K lines in flight (1 = ping-pong; default: the printer's reported buffer).")] = None,
         json: JsonOpt = False,
+        api_key: ApiKeyOpt = None,
+        access_code: AccessCodeOpt = None,
+        fleet: FleetOpt = None,
     ) -> None:
-        """Stream FILE.gcode to a Marlin printer and wait until every line is acknowledged."""
+        """Stream FILE.gcode to a Marlin printer and wait until every line is acknowledged, or
+        upload it to a network printer and follow the job to its end."""
         from rich.progress import BarColumn, Progress, TextColumn
 
         from freeshell_fab.cli.progress import stderr_console
         from freeshell_fab.errors import PrinterError, SliceError
         from freeshell_fab.printer import load_job, stream_gcode
 
+        from freeshell_fab.cli.network import open_fleet, send_network, uses_network
+
+        ports = port or ["mock://"]
+        if uses_network(ports, fleet):  # the one dispatch point: network printers, else the serial streamer
+            return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json)
+        port = ports[0]
         if baud is not None and baud not in BAUD_RATES:
             raise PrinterError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")
         if window is not None and window < 1:

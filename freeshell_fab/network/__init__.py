@@ -1,0 +1,20 @@
+"""Network printers: OctoPrint, Moonraker (Klipper) and Bambu Lab LAN mode, one or a fleet.
+
+The data flow ends here for printers reached over the network: a plate file (``.gcode``, or a
+Bambu ``.gcode.3mf``) is uploaded, started and followed to its end. ``--port`` URLs are parsed by
+:mod:`~freeshell_fab.network.destination`; each kind has its client module; :mod:`~freeshell_fab.network.fleet`
+sends plates to the next idle printer. The MQTT client (Bambu) is the ``network`` extra.
+
+Example
+-------
+>>> fleet = Fleet.from_options(["octoprint://octopi.local"], api_key=key)
+>>> fleet.print_plates([Plate(Path("plate.gcode"))], progress=print, log=SessionLog())[0].status
+'completed'
+"""
+
+from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
+from freeshell_fab.network.fleet import Fleet, load_fleet
+from freeshell_fab.network.remote import BedSize, Plate, PlateResult, RemoteStatus, SessionLog
+
+__all__ = ["BedSize", "Destination", "Fleet", "Plate", "PlateResult", "RemoteStatus", "SessionLog",
+           "is_network_port", "load_fleet", "parse_destination"]

@@ -1,0 +1,262 @@
+"""Several printers at once: each plate to the next idle printer, all followed together.
+
+A fleet comes from ``--port`` given more than once, or from ``--fleet fleet.toml``::
+
+    [[printer]]
+    name = "left"                       # shown in messages (default: the port)
+    port = "octoprint://192.168.1.20"
+    api_key_env = "LEFT_OCTOPRINT_KEY"  # the environment variable holding its key
+
+    [[printer]]
+    port = "bambu://192.168.1.40?serial=00M09A350100123"
+    access_code_env = "X1_ACCESS_CODE"
+
+A printer's credential is ``api_key_env`` / ``access_code_env`` (an environment variable), else
+``--api-key`` / ``--access-code``, else the kind's ``FREESHELL_*`` variable. The file holds no
+secret itself.
+
+:meth:`Fleet.print_plates` checks every printer (reachable, authenticated, idle, bed), gives
+each idle one a plate, and when one finishes it takes the next plate; printers that are busy,
+down or refuse the key are left out with a warning. Each printer runs in its own thread; the
+caller's thread only waits, so Ctrl-C reaches it: ``ask_cancel()`` decides whether the remote
+jobs are cancelled or left running.
+
+Example
+-------
+>>> fleet = Fleet.from_options(["octoprint://a.local", "moonraker://b.local"], api_key=key)
+>>> results = fleet.print_plates([Plate(Path("plate1.gcode")), Plate(Path("plate2.gcode"))], progress, log)
+>>> [(r.plate, r.destination, r.status) for r in results]
+[('plate1.gcode', 'octoprint://a.local', 'completed'), ('plate2.gcode', 'moonraker://b.local', 'completed')]
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import tomllib
+from pathlib import Path
+from typing import Callable, Sequence
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from freeshell_fab.errors import DestinationError, PrinterError
+from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
+from freeshell_fab.network.remote import BedSize, Plate, PlateResult, RemotePrinter, RemoteStatus, SessionLog, print_plate
+
+#: what each kind of destination prints, and the printer profiles that make it
+FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf"}
+
+
+class FleetPrinter(BaseModel):
+    """One ``[[printer]]`` table of a fleet file."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str | None = None
+    port: str
+    api_key_env: str | None = None
+    access_code_env: str | None = None
+
+
+class FleetFile(BaseModel):
+    """A fleet file: at least one ``[[printer]]``."""
+
+    model_config = ConfigDict(extra="forbid")
+    printer: list[FleetPrinter] = Field(min_length=1)
+
+
+def open_printer(destination: Destination) -> RemotePrinter:
+    """The client for ``destination``'s kind."""
+    if destination.kind == "octoprint":
+        from freeshell_fab.network.octoprint import OctoPrint
+        return OctoPrint(destination)
+    if destination.kind == "moonraker":
+        from freeshell_fab.network.moonraker import Moonraker
+        return Moonraker(destination)
+    from freeshell_fab.network.bambu import Bambu
+    return Bambu(destination)
+
+
+class Fleet:
+    """The destinations of one job, in the order given (the first idle one gets the first plate)."""
+
+    def __init__(self, destinations: Sequence[Destination], names: Sequence[str] | None = None,
+                 ask_cancel: Callable[[], bool] = lambda: False, warn: Callable[[str], None] = lambda message: None):
+        """``ask_cancel()`` (after Ctrl-C): True cancels the remote jobs, False leaves them
+        running; ``warn(line)``: a printer left out of the job."""
+        self.destinations = list(destinations)
+        self.names = list(names) if names else [d.label for d in self.destinations]
+        self.ask_cancel, self.warn = ask_cancel, warn
+
+    @classmethod
+    def from_options(cls, ports: Sequence[str], fleet_file: Path | None = None, api_key: str | None = None,
+                     access_code: str | None = None, env: dict[str, str] | None = None, **callbacks) -> "Fleet":
+        """The fleet named by ``--port`` (repeated) and ``--fleet FILE``; every port must be a
+        network printer (DestinationError otherwise, exit 2)."""
+        env = dict(os.environ) if env is None else env
+        destinations, names = [], []
+        for port in ports:
+            if not is_network_port(port):
+                raise DestinationError(f"--port {port}: several printers must all be network printers "
+                                       "(octoprint://, moonraker://, bambu://); send to a serial port on its own")
+            destinations.append(parse_destination(port, api_key, access_code, env))
+            names.append(destinations[-1].label)
+        for entry in load_fleet(fleet_file).printer if fleet_file is not None else []:
+            if not is_network_port(entry.port):
+                raise DestinationError(f"{fleet_file}: printer {entry.name or entry.port}: port {entry.port!r} "
+                                       "is not a network printer (octoprint://, moonraker://, bambu://)")
+            key = _from_env(fleet_file, entry, "api_key_env", env) or api_key
+            code = _from_env(fleet_file, entry, "access_code_env", env) or access_code
+            destinations.append(parse_destination(entry.port, key, code, env))
+            names.append(entry.name or destinations[-1].label)
+        return cls(destinations, names, **callbacks)
+
+    @property
+    def label(self) -> str:
+        """The destinations' labels, comma separated (no credential)."""
+        return ", ".join(d.label for d in self.destinations)
+
+    def check_file_kind(self, file_name: str, printer_name: str | None = None) -> None:
+        """DestinationError (exit 2) unless every destination prints ``file_name``'s kind:
+        ``.gcode.3mf`` for bambu://, plain ``.gcode`` for OctoPrint and Moonraker.
+        ``printer_name`` (the profile's printer) makes the message say what to change."""
+        is_3mf = file_name.lower().endswith(".3mf")
+        for destination in self.destinations:
+            wants = FILE_KINDS[destination.kind]
+            if is_3mf != (wants == ".gcode.3mf"):
+                fix = (f"the {printer_name} profile writes {file_name}; " if printer_name else f"{file_name}: ")
+                fix += ("use a Bambu profile (e.g. --profile x1-pla)" if wants == ".gcode.3mf"
+                        else "use a Marlin/Klipper printer profile (e.g. --profile mk4-pla)")
+                raise DestinationError(f"{destination.label} prints {wants} files but {fix}")
+
+    def check(self, bed: BedSize | None = None) -> list[tuple[str, str | None]]:
+        """Check every printer (nothing is uploaded); returns (name, None when ready or the
+        one-line cause). Raises the first PrinterError when none is ready."""
+        found = []
+        for name, destination in zip(self.names, self.destinations):
+            printer = open_printer(destination)
+            try:
+                printer.check(bed)
+                found.append((name, None))
+            except PrinterError as error:
+                found.append((name, str(error)))
+            finally:
+                printer.close()
+        if all(cause is not None for _, cause in found):
+            raise PrinterError(found[0][1] if len(found) == 1 else
+                               "no printer is ready: " + "; ".join(cause for _, cause in found))
+        return found
+
+    def print_plates(self, plates: Sequence[Plate], progress: Callable[[RemoteStatus], None], log: SessionLog,
+                     bed: BedSize | None = None) -> list[PlateResult]:
+        """Print every plate, each on the next idle printer; returns one PlateResult per plate, in
+        order. ``progress`` gets the fleet's status (percent over all plates). Raises PrinterError
+        (``.results`` holds them all) when a plate fails, is cancelled, or no printer is idle."""
+        for plate in plates:
+            self.check_file_kind(plate.path.name)
+        ready = []
+        for (name, cause), destination in zip(self.check(bed), self.destinations):
+            if cause is None:
+                ready.append(destination)
+            else:
+                self.warn(f"left out: {cause}")
+                log(destination.label, f"left out: {cause}")
+        todo: queue.Queue[int] = queue.Queue()
+        for index in range(len(plates)):
+            todo.put(index)
+        results = [PlateResult(plate=p.name, destination="") for p in plates]
+        statuses = [RemoteStatus(state="waiting") for _ in plates]
+        stop, detach = threading.Event(), threading.Event()  # cancel the remote jobs / stop following them
+        lock = threading.Lock()
+
+        def report() -> None:
+            with lock:
+                running = [s for s in statuses if s.state != "waiting"]
+                etas = [s.eta_s for s in running if s.eta_s is not None]
+                first = running[0] if running else statuses[0]
+                progress(RemoteStatus(
+                    state=", ".join(sorted({s.state for s in running})) or "waiting",
+                    percent=sum(s.percent for s in statuses) / len(statuses),
+                    eta_s=max(etas) if etas else None, layer=first.layer if len(plates) == 1 else None,
+                    layers=first.layers if len(plates) == 1 else None))
+
+        def work(destination: Destination) -> None:
+            while not (stop.is_set() or detach.is_set()):
+                try:
+                    index = todo.get_nowait()
+                except queue.Empty:
+                    return
+                results[index].destination = destination.label
+
+                def on_status(status: RemoteStatus, index=index) -> None:
+                    statuses[index] = status
+                    report()
+
+                try:
+                    results[index] = print_plate(open_printer(destination), plates[index], on_status, log, bed,
+                                                 stop=stop, detach=detach)
+                    statuses[index].percent = 100.0
+                except PrinterError as error:
+                    results[index] = error.result
+                    return  # this printer stops taking plates; the others go on
+                except Exception as error:  # a client bug must not hang the fleet: report it as the cause
+                    results[index].status, results[index].error = "failed", f"{destination.label}: {error!r}"
+                    return
+
+        threads = [threading.Thread(target=work, args=(d,), daemon=True) for d in ready]
+        for thread in threads:
+            thread.start()
+        try:
+            while any(thread.is_alive() for thread in threads):
+                for thread in threads:
+                    thread.join(0.2)
+        except KeyboardInterrupt:
+            try:
+                cancel = self.ask_cancel()
+            except KeyboardInterrupt:  # a second Ctrl-C while asked: cancel
+                cancel = True
+            (stop if cancel else detach).set()
+            for thread in threads:
+                thread.join()
+            if not cancel:
+                raise PrinterError("stopped following (Ctrl-C); the printers go on with their jobs: "
+                                   + ", ".join(f"{r.plate} on {r.destination}" for r in results if r.destination)) from None
+        failed = [r for r in results if r.status != "completed"]
+        if failed:
+            for result in failed:
+                if result.status == "not sent" and result.error is None:
+                    result.error = "no idle printer was left for it"
+            error = PrinterError(failed[0].error if len(results) == 1 else
+                                 f"{len(failed)} of {len(results)} plates not printed: "
+                                 + "; ".join(f"{r.plate}: {r.error}" for r in failed))
+            error.results = results
+            raise error
+        return results
+
+
+def load_fleet(path: Path) -> FleetFile:
+    """Read and validate a fleet file (DestinationError naming the file and field, exit 2)."""
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DestinationError(f"{path}: no such fleet file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise DestinationError(f"{path}: cannot read the fleet file ({error})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise DestinationError(f"{path}: not valid TOML ({error})") from None
+    try:
+        return FleetFile.model_validate(data)
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        raise DestinationError(f"{path}: {where}: {first['msg']}") from None
+
+
+def _from_env(path: Path, entry: FleetPrinter, field: str, env: dict[str, str]) -> str | None:
+    variable = getattr(entry, field)
+    if variable is None:
+        return None
+    if not env.get(variable):
+        raise DestinationError(f"{path}: printer {entry.name or entry.port}: {field} names {variable}, "
+                               "which is not set in the environment")
+    return env[variable]

@@ -1,0 +1,191 @@
+"""What every network printer does, and the loop that prints one plate on one of them.
+
+A client (:mod:`~freeshell_fab.network.octoprint`, :mod:`~freeshell_fab.network.moonraker`,
+:mod:`~freeshell_fab.network.bambu`) is a small state machine behind :class:`RemotePrinter`:
+
+``check(bed)``      reachable, authenticated, idle, bed as the profile's (where reported)
+``start(plate)``    upload the file and start it; returns the name it has on the printer
+``poll()``          one :class:`RemoteStatus` (state, percent, time left, layer)
+``outcome(s)``      None while the job runs; ``completed``, ``failed: <cause>`` or ``cancelled``
+``cancel()``        ask the printer to cancel the job it runs
+
+:func:`print_plate` runs check -> start -> poll until an outcome, and logs each step in a
+:class:`SessionLog` (never a credential). Every failure is a PrinterError whose one line starts
+with the destination's label.
+
+Example
+-------
+>>> result = print_plate(open_printer(parse_destination("octoprint://octopi.local", api_key=key)),
+...                      Plate(Path("plate.gcode")), progress=print, log=SessionLog())
+>>> result.status
+'completed'
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from pydantic import BaseModel
+
+from freeshell_fab.errors import PrinterError
+
+POLL_S = 1.0
+#: seconds a printer may take to show a job it accepted as running
+START_GRACE_S = 30.0
+
+
+@dataclass(frozen=True)
+class Plate:
+    """One plate to print: a ``.gcode`` file, or plate ``index`` of a Bambu ``.gcode.3mf``
+    (``Metadata/plate_<index>.gcode``)."""
+
+    path: Path
+    index: int = 1
+
+    @property
+    def name(self) -> str:
+        return self.path.name if self.index == 1 else f"{self.path.name} plate {self.index}"
+
+
+@dataclass(frozen=True)
+class BedSize:
+    """The bed the G-code was made for (mm), from the printer profile."""
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+
+
+@dataclass
+class RemoteStatus:
+    """A printer's report on the job: its own state word, percent done (0..100), seconds left,
+    layer and layers when reported."""
+
+    state: str
+    percent: float = 0.0
+    eta_s: float | None = None
+    layer: int | None = None
+    layers: int | None = None
+
+
+class PlateResult(BaseModel):
+    """How one plate went: where, under which name, how many bytes (SHA-256), the outcome."""
+
+    plate: str
+    destination: str
+    status: str = "not sent"
+    remote_file: str | None = None
+    bytes: int = 0
+    sha256: str | None = None
+    seconds: float = 0.0
+    error: str | None = None
+
+
+class SessionLog:
+    """Timed lines of what was said to the printers (thread-safe); ``text()`` for printer.log."""
+
+    def __init__(self) -> None:
+        self._lines: list[str] = []
+        self._lock = threading.Lock()
+        self._t0 = time.monotonic()
+
+    def __call__(self, label: str, message: str) -> None:
+        with self._lock:
+            self._lines.append(f"{time.monotonic() - self._t0:9.3f} {label} {message}")
+
+    def text(self) -> str:
+        with self._lock:
+            return "".join(line + "\n" for line in self._lines)
+
+
+class RemotePrinter(ABC):
+    """A network printer (see the module docstring for the protocol)."""
+
+    label: str
+    #: file names the printer takes
+    suffixes: tuple[str, ...] = (".gcode",)
+
+    @abstractmethod
+    def check(self, bed: BedSize | None) -> str:
+        """Raise PrinterError unless reachable, authenticated, idle (and the bed fits ``bed``);
+        returns what was found, one line."""
+
+    @abstractmethod
+    def start(self, plate: Plate, data: bytes) -> str:
+        """Upload ``data`` (the plate's file) and start it; returns its name on the printer."""
+
+    @abstractmethod
+    def poll(self) -> RemoteStatus:
+        """The printer's current report on the job."""
+
+    @abstractmethod
+    def outcome(self, status: RemoteStatus) -> str | None:
+        """None while the job started by :meth:`start` runs (or has yet to show), else
+        ``completed``, ``cancelled`` or ``failed: <cause>``."""
+
+    @abstractmethod
+    def cancel(self) -> None:
+        """Ask the printer to cancel the job it runs."""
+
+    def close(self) -> None:
+        """Release connections (MQTT sessions); nothing for HTTP clients."""
+
+
+def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[RemoteStatus], None],
+                log: SessionLog, bed: BedSize | None = None, stop: threading.Event | None = None,
+                detach: threading.Event | None = None, poll_s: float = POLL_S) -> PlateResult:
+    """Check the printer, upload and start ``plate``, follow it until it ends.
+
+    ``progress`` gets every :class:`RemoteStatus`; ``stop`` set by another thread cancels the
+    remote job (a Ctrl-C the user confirmed). Returns the PlateResult of a completed job; raises
+    PrinterError (``.result`` carries the PlateResult) when the check, the upload or the job fails
+    or is cancelled; ``detach`` set stops following and leaves the job running (PrinterError)."""
+    result = PlateResult(plate=plate.name, destination=printer.label)
+    started = time.monotonic()
+    try:
+        found = printer.check(bed)
+        log(printer.label, f"check: {found}")
+        data = plate.path.read_bytes()
+        result.bytes, result.sha256 = len(data), hashlib.sha256(data).hexdigest()
+        result.remote_file = printer.start(plate, data)
+        log(printer.label, f"started {result.remote_file} ({result.bytes} bytes, sha256 {result.sha256[:16]}...)")
+        last = None
+        while True:
+            if stop is not None and stop.is_set():
+                printer.cancel()
+                log(printer.label, "cancel requested by the user")
+                raise PrinterError(f"{printer.label}: the print of {plate.name} was cancelled on request")
+            if detach is not None and detach.is_set():
+                log(printer.label, "stopped following; the job goes on")
+                raise PrinterError(f"{printer.label}: stopped following {plate.name}; the printer goes on with it")
+            status = printer.poll()
+            if (status.state, round(status.percent)) != last:
+                log(printer.label, f"{status.state} {status.percent:.1f}%"
+                    + (f" layer {status.layer}/{status.layers}" if status.layers else "")
+                    + (f" {status.eta_s:.0f} s left" if status.eta_s is not None else ""))
+                last = (status.state, round(status.percent))
+            progress(status)
+            outcome = printer.outcome(status)
+            if outcome == "completed":
+                result.status = "completed"
+                log(printer.label, f"{plate.name}: completed")
+                return result
+            if outcome is not None:
+                raise PrinterError(f"{printer.label}: the print of {plate.name} {outcome}"
+                                   if outcome == "cancelled" else f"{printer.label}: {outcome}")
+            time.sleep(poll_s)
+    except PrinterError as error:
+        result.status = "cancelled" if "cancelled" in str(error) else ("failed" if result.remote_file else "not sent")
+        result.error = str(error)
+        log(printer.label, f"stopped: {error}")
+        error.result = result
+        raise
+    finally:
+        result.seconds = round(time.monotonic() - started, 3)
+        printer.close()
