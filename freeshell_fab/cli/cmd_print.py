@@ -4,6 +4,7 @@ Example
 -------
 $ freeshell-fab print mask.obj --profile mk4-pla --port mock:// --out mask-job
 $ freeshell-fab print mask.obj --profile x1-pla        # writes mask-job/plate.gcode.3mf for the SD card
+$ freeshell-fab print mask.obj --profile x1-pla --port "bambu://192.168.1.40?serial=00M09A350100123" --access-code 12345678
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
+from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt
 from freeshell_fab.cli.options import (
     DEFAULT_PRESET,
     EdgeOpt,
@@ -39,8 +41,9 @@ if TYPE_CHECKING:
 _LINK = "Printer link"
 
 PortOpt = Annotated[
-    str,
-    typer.Option("--port", metavar="URL", help="Device path (/dev/ttyACM0), pyserial URL, or mock:// (the embedded mock Marlin).", rich_help_panel=_LINK),
+    Optional[list[str]],
+    typer.Option("--port", metavar="URL", help="Device path (/dev/ttyACM0), pyserial URL, mock:// (the embedded mock Marlin, the default), "
+                 "or a network printer: octoprint://, moonraker://, bambu://; repeat for several printers.", rich_help_panel=_LINK),
 ]
 BaudOpt = Annotated[
     Optional[int],
@@ -74,22 +77,27 @@ def print_job(
     set_: SetOpt = None,
     profiles_dir: ProfilesDirOpt = None,
     temperature: TemperatureOpt = None,
-    port: PortOpt = "mock://",
+    port: PortOpt = None,
     baud: BaudOpt = None,
     dry_run: DryRunOpt = False,
     out: OutOpt = None,
     json_: JsonOpt = False,
+    api_key: ApiKeyOpt = None,
+    access_code: AccessCodeOpt = None,
+    fleet: FleetOpt = None,
 ) -> None:
     """Run the whole job: mesh -> layout -> plate -> G-code -> printer, with a report.
 
     Before a line is sent: the plate must fit the bed, the material must shrink enough for every connector.
 
-    A printer that cannot stream (a Bambu X1) gets a .gcode.3mf to print from its SD card or Bambu Studio.
+    A printer that cannot stream (a Bambu X1) gets a .gcode.3mf to print from its SD card or Bambu Studio,
+    or uploaded and started with --port bambu://HOST?serial=SERIAL --access-code CODE.
 
     The job folder holds target.obj, layout.json, layout.svg, plate.3mf, the G-code, printer.log, report.html, job.json.
     """
     from rich.console import Console
 
+    from freeshell_fab.cli.network import open_fleet, uses_network
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import PrinterError
     from freeshell_fab.job import run_job
@@ -97,9 +105,11 @@ def print_job(
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     options = mesh_options(size, scale, edge, faces, no_remesh)
     out_dir = out if out is not None else Path(f"{mesh.stem}-job")
+    ports = port or ["mock://"]
+    printers = open_fleet(ports, fleet, api_key, access_code) if uses_network(ports, fleet) else None
     try:
-        report = run_job(mesh, resolved, out_dir, port=port, baud=baud, dry_run=dry_run,
-                         mesh_options=options, progress_factory=stage_progress)
+        report = run_job(mesh, resolved, out_dir, port=ports[0], baud=baud, dry_run=dry_run,
+                         mesh_options=options, progress_factory=stage_progress, fleet=printers)
     except PrinterError as error:
         session = error.job_report.printer if hasattr(error, "job_report") else None
         if session is None or session.resume_command is None:
@@ -123,7 +133,8 @@ def _summary(report: "JobReport", console: "Console") -> None:
     print_s, grams = stats.get("estimated_seconds"), stats.get("filament_g")
     flatten = report.stage("flatten")
     headline = {
-        "printed": "[bold green]Printed[/]: every line was acknowledged by the printer.",
+        "printed": ("[bold green]Printed[/]: every line was acknowledged by the printer." if report.printer.baud is not None
+                    else f"[bold green]Printed[/] on {report.printer.port}: the printer reported the job finished."),
         "dry-run": "[bold]Dry run[/]: nothing was sent.",
         "offline": f"[bold]Ready for offline printing[/]: {report.profile.printer} takes no serial stream.",
     }[report.status]

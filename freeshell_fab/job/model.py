@@ -59,7 +59,7 @@ class StageReport(BaseModel):
 class Check(BaseModel):
     """A check made before anything is sent to the printer."""
 
-    name: Literal["fits_bed", "shrink", "can_stream"]
+    name: Literal["fits_bed", "shrink", "can_stream", "destination"]
     passed: bool
     message: str
 
@@ -95,7 +95,8 @@ class HeatingInstructions(BaseModel):
 
 
 class PrinterSession(BaseModel):
-    """What happened on the serial link (from the streamer's StreamReport)."""
+    """What happened on the printer link: the streamer's StreamReport, or the network printers'
+    plate results (``baud`` None)."""
 
     port: str
     baud: int | None

@@ -259,7 +259,7 @@ def _checks_section(report: "JobReport") -> str:
 
 
 _CHECK_NAMES = {"fits_bed": "Plate fits the bed", "shrink": "Material shrinks enough",
-                "can_stream": "Printer link"}
+                "can_stream": "Printer link", "destination": "Network printer ready"}
 
 
 def assembly_svg(layout: "Layout") -> str:

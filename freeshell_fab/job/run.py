@@ -62,6 +62,7 @@ from freeshell_fab.progress import ProgressCallback, no_progress
 if TYPE_CHECKING:
     from freeshell_fab.layout import Layout
     from freeshell_fab.mesh import MeshOptions
+    from freeshell_fab.network import Fleet
     from freeshell_fab.profiles import Profile
 
 
@@ -74,6 +75,7 @@ def run_job(
     dry_run: bool = False,
     mesh_options: "MeshOptions | None" = None,
     progress_factory: ProgressFactory | None = None,
+    fleet: "Fleet | None" = None,
 ) -> JobReport:
     """Run the whole FreeShell job on one mesh and write the job folder.
 
@@ -87,6 +89,9 @@ def run_job(
     dry_run : do everything except sending to the printer.
     mesh_options : scaling and remeshing; its edge length defaults to ``process.edge_length_mm``.
     progress_factory : ``factory(stage_title)`` -> context manager yielding a progress callback.
+    fleet : network printers (OctoPrint, Moonraker, Bambu) instead of ``port``: checked before
+        the first stage (the file kind, exit 2; reachable, key accepted, one idle, exit 1), then
+        each plate goes to the next idle one (:mod:`freeshell_fab.network`).
 
     Returns
     -------
@@ -115,6 +120,7 @@ def run_job(
     options = _with_profile_edge(options, profile)
     factory = progress_factory or (lambda title: nullcontext(no_progress))
     _refuse_overwriting_input(mesh_path, out)
+    ready = _check_fleet(fleet, profile) if fleet is not None else None  # before minutes of flattening
 
     report = JobReport(
         started_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -134,7 +140,16 @@ def run_job(
         job.check_fits_bed(plate, profile)
         job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
         gcode_name = report.files["gcode"]
-        if not profile.printer.can_stream:
+        if fleet is not None:
+            job.add_check("destination", True, ready)
+            if dry_run:
+                report.offline = offline_instructions(profile, job.out / gcode_name, fleet.destinations[0].label, reason="dry_run")
+                _write_log(job, f"# checked, nothing sent: {ready}\n" + _offline_log(report.offline))
+                report.status = "dry-run"
+            else:
+                job.run("send", lambda p: _network_send_stage(job, fleet, profile, p))
+                report.status = "printed"
+        elif not profile.printer.can_stream:
             job.add_check("can_stream", False, f"{profile.printer.name} takes no serial stream: "
                           f"{gcode_name} is written for offline printing instead")
             report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="can_stream")
@@ -402,6 +417,51 @@ def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
     session.status = "completed"
     session.summary = _model_dict(result)
     return result, session.summary
+
+
+def _bed(profile: "Profile") -> Any:
+    from freeshell_fab.network import BedSize
+
+    return BedSize(profile.printer.bed_x_mm, profile.printer.bed_y_mm, profile.printer.max_z_mm)
+
+
+def _check_fleet(fleet: "Fleet", profile: "Profile") -> str:
+    """The destinations take this profile's file (else DestinationError) and one is ready (else
+    PrinterError); returns what was found, one line."""
+    fleet.check_file_kind(JOB_FILES["gcode" if profile.printer.can_stream else "gcode_3mf"], profile.printer.name)
+    found = fleet.check(_bed(profile))
+    return "; ".join(f"{name}: {cause or 'ready'}" for name, cause in found)
+
+
+def _network_send_stage(job: _Job, fleet: "Fleet", profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
+    """Each plate to the next idle network printer, followed to its end; printer.log is the session."""
+    from freeshell_fab.network import Plate, SessionLog
+
+    gcode = job.out / job.report.files["gcode"]
+    session = PrinterSession(port=fleet.label, baud=None, status="failed", log_file=JOB_FILES["printer_log"])
+    job.report.printer = session
+    log = SessionLog()
+
+    def on_status(status: Any) -> None:
+        layer = f" layer {status.layer}/{status.layers}" if status.layers else ""
+        eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
+        progress(status.percent / 100.0, f"{status.state}{layer}{eta}")
+
+    try:
+        results = fleet.print_plates([Plate(gcode)], on_status, log, bed=_bed(profile))
+    except PrinterError as error:
+        session.error = str(error)
+        plates = getattr(error, "results", [])
+        session.summary = {"plates_printed": sum(r.status == "completed" for r in plates),
+                           "plates": [r.model_dump() for r in plates]}
+        session.resume_command = shlex.join(["freeshell-fab", "send", str(gcode),
+                                             *[arg for d in fleet.destinations for arg in ("--port", d.label)]])
+        _write_log(job, log.text() + f"# stopped: {error}\n")
+        raise
+    _write_log(job, log.text())
+    session.status = "completed"
+    session.summary = {"plates_printed": len(results), "plates": [r.model_dump() for r in results]}
+    return results, session.summary
 
 
 def _write_log(job: _Job, text: str) -> None:
