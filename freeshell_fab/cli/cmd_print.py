@@ -132,8 +132,9 @@ def _summary(report: "JobReport", console: "Console") -> None:
     stats = slicing.metrics if slicing else {}
     print_s, grams = stats.get("estimated_seconds"), stats.get("filament_g")
     flatten = report.stage("flatten")
+    networked = report.printer is not None and report.printer.baud is None
     headline = {
-        "printed": ("[bold green]Printed[/]: every line was acknowledged by the printer." if report.printer.baud is not None
+        "printed": ("[bold green]Printed[/]: every line was acknowledged by the printer." if not networked
                     else f"[bold green]Printed[/] on {report.printer.port}: the printer reported the job finished."),
         "dry-run": "[bold]Dry run[/]: nothing was sent.",
         "offline": f"[bold]Ready for offline printing[/]: {report.profile.printer} takes no serial stream.",

@@ -136,6 +136,7 @@ class Bambu(RemotePrinter):
             "vibration_cali": self.destination.flag("vibration_cali"),
             "layer_inspect": self.destination.flag("layer_inspect"),
         }})
+        self._started_at = time.monotonic()
         reply = self._wait(lambda: self.replies.get(sequence), TIMEOUT_S)
         if reply is None:
             raise PrinterError(f"{self.label}: the printer did not answer the print command within {TIMEOUT_S:g} s; "
@@ -143,7 +144,6 @@ class Bambu(RemotePrinter):
         if str(reply.get("result", "")).lower() != "success":
             reason = reply.get("reason") or reply.get("err_code") or reply.get("result")
             raise PrinterError(f"{self.label}: the printer refused the print command ({reason}); {DEVELOPER_MODE_HINT}")
-        self._started_at = time.monotonic()
         return name
 
     def poll(self) -> RemoteStatus:
@@ -159,7 +159,6 @@ class Bambu(RemotePrinter):
             ours = self.report.get("subtask_name") == self.subtask
             error = self.report.get("print_error") or 0
         if status.state in _RUNNING and ours:
-            self._seen_running = True
             return None
         if self._seen_running and status.state == "FINISH":
             return "completed"
@@ -265,6 +264,9 @@ class Bambu(RemotePrinter):
             command = section.get("command")
             if command in (None, "push_status"):
                 self.report.update(section)  # P1 printers report only what changed
+                if self._started_at and self.report.get("gcode_state") in _RUNNING \
+                        and self.report.get("subtask_name") == self.subtask:
+                    self._seen_running = True  # also between two polls: a job may fail before the next one
             elif "result" in section:
                 self.replies[str(section.get("sequence_id"))] = section
             self.updated.notify_all()

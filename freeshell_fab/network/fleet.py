@@ -203,21 +203,35 @@ class Fleet:
                     results[index].status, results[index].error = "failed", f"{destination.label}: {error!r}"
                     return
 
-        threads = [threading.Thread(target=work, args=(d,), daemon=True) for d in ready]
-        for thread in threads:
-            thread.start()
+        # the caller's thread waits in time.sleep, not Thread.join: a Ctrl-C inside join() can leave
+        # the thread marked as ended (CPython 3.11), and its cancel would go unwaited for
+        running = threading.Semaphore(0)
+
+        def run(destination: Destination) -> None:
+            try:
+                work(destination)
+            finally:
+                running.release()
+
+        for destination in ready:
+            threading.Thread(target=run, args=(destination,), daemon=True).start()
+
+        remaining = [len(ready)]
+
+        def wait_all() -> None:
+            while remaining[0]:
+                if running.acquire(timeout=0.2):
+                    remaining[0] -= 1
+
         try:
-            while any(thread.is_alive() for thread in threads):
-                for thread in threads:
-                    thread.join(0.2)
+            wait_all()
         except KeyboardInterrupt:
             try:
                 cancel = self.ask_cancel()
             except KeyboardInterrupt:  # a second Ctrl-C while asked: cancel
                 cancel = True
             (stop if cancel else detach).set()
-            for thread in threads:
-                thread.join()
+            wait_all()
             if not cancel:
                 raise PrinterError("stopped following (Ctrl-C); the printers go on with their jobs: "
                                    + ", ".join(f"{r.plate} on {r.destination}" for r in results if r.destination)) from None
