@@ -105,10 +105,10 @@ def print_job(
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     options = mesh_options(size, scale, edge, faces, no_remesh)
     out_dir = out if out is not None else Path(f"{mesh.stem}-job")
-    ports = port or ["mock://"]
+    ports = port or ([] if fleet is not None else ["mock://"])
     printers = open_fleet(ports, fleet, api_key, access_code) if uses_network(ports, fleet) else None
     try:
-        report = run_job(mesh, resolved, out_dir, port=ports[0], baud=baud, dry_run=dry_run,
+        report = run_job(mesh, resolved, out_dir, port=(port or ["mock://"])[0], baud=baud, dry_run=dry_run,
                          mesh_options=options, progress_factory=stage_progress, fleet=printers)
     except PrinterError as error:
         session = error.job_report.printer if hasattr(error, "job_report") else None

@@ -60,7 +60,7 @@ def register(app: typer.Typer) -> None:
 
         from freeshell_fab.cli.network import open_fleet, send_network, uses_network
 
-        ports = port or ["mock://"]
+        ports = port or ([] if fleet is not None else ["mock://"])
         if uses_network(ports, fleet):  # the one dispatch point: network printers, else the serial streamer
             return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json)
         port = ports[0]
