@@ -84,6 +84,8 @@ def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str
                 f"{gcode_name} and start the print.",
                 f"Or open {gcode_name} in Bambu Studio (File > Open), check the preview, and press "
                 "'Print plate' to send it to the printer over LAN or the cloud.",
+                "Or send it over the LAN yourself: " + shlex.join(["freeshell-fab", "send", str(gcode), "--port",
+                                                                   "bambu://PRINTER_IP?serial=SERIAL", "--access-code", "CODE"]),
                 f"Load {profile.material.name} first: the G-code heats the nozzle to "
                 f"{profile.material.nozzle_temp_c:g} C and the bed to {profile.material.bed_temp_c:g} C.",
             ],
