@@ -139,6 +139,7 @@ class MockBambu:
     def _start_ftps(self) -> None:
         from pyftpdlib.authorizers import DummyAuthorizer
         from pyftpdlib.handlers import TLS_FTPHandler
+        from pyftpdlib.ioloop import IOLoop
         from pyftpdlib.servers import ThreadedFTPServer
 
         mock = self
@@ -168,7 +169,8 @@ class MockBambu:
         ImplicitTLSHandler.authorizer = authorizer
         ImplicitTLSHandler.passive_ports = None
         logging.getLogger("pyftpdlib").setLevel(logging.WARNING)
-        self._ftp = ThreadedFTPServer(("127.0.0.1", self.ftp_port), ImplicitTLSHandler)
+        # its own IOLoop: pyftpdlib's default is one per process, shared by every mock printer
+        self._ftp = ThreadedFTPServer(("127.0.0.1", self.ftp_port), ImplicitTLSHandler, ioloop=IOLoop())
         threading.Thread(target=self._ftp.serve_forever, kwargs={"timeout": 0.2, "handle_exit": False},
                          daemon=True, name="bambu-ftps").start()
 

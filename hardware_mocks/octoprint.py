@@ -3,8 +3,8 @@
 Not a mock: it runs the ``octoprint`` package from PyPI (version :data:`OCTOPRINT_VERSION`) in
 its own virtual environment, because OctoPrint pins its own versions of libraries the project
 also uses (pydantic, among others) and must not change the project's tested set. The environment
-is made once, under ``$FREESHELL_CACHE`` (default ``~/.cache/freeshell-fab``), by
-:func:`octoprint_executable`; later starts reuse it.
+is made once, under ``$FREESHELL_CACHE`` (default ``~/.cache/freeshell-fab``, see
+:mod:`hardware_mocks.venvs`); later starts reuse it.
 
 :func:`start_octoprint` writes a fresh base folder (first-run wizard off, online checks off, the
 virtual printer enabled and auto-connected, a user whose API key is ``api_key``, a printer profile
@@ -23,14 +23,14 @@ import argparse
 import http.client
 import json
 import os
-import socket
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
+
+from hardware_mocks.venvs import free_port, tool_bin
 
 OCTOPRINT_VERSION = "1.11.8"
 START_TIMEOUT_S = 180.0
@@ -38,38 +38,9 @@ OFFLINE_PLUGINS = ("achievements", "announcements", "tracking", "backup", "disco
                    "pluginmanager", "softwareupdate", "health_check", "file_check", "firmware_check")
 
 
-def cache_dir() -> Path:
-    """Where the OctoPrint environment lives: ``$FREESHELL_CACHE`` or ``~/.cache/freeshell-fab``."""
-    return Path(os.environ.get("FREESHELL_CACHE", Path.home() / ".cache" / "freeshell-fab"))
-
-
 def octoprint_executable() -> Path:
-    """The ``octoprint`` command of a virtual environment holding OctoPrint ``OCTOPRINT_VERSION``;
-    created (``python -m venv`` + ``pip install``, a few minutes) when missing."""
-    venv = cache_dir() / f"octoprint-{OCTOPRINT_VERSION}"
-    exe, complete = venv / "bin" / "octoprint", venv / ".installed"
-    if complete.exists():
-        return exe
-    # --clear: an install killed half-way is started over, never used (complete marks a whole one)
-    subprocess.run([sys.executable, "-m", "venv", "--clear", str(venv)], check=True)
-    subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet",
-                    f"octoprint=={OCTOPRINT_VERSION}"], check=True)
-    complete.touch()
-    return exe
-    building = venv.with_name(venv.name + ".partial")  # a killed install never looks complete
-    subprocess.run([sys.executable, "-m", "venv", "--clear", str(building)], check=True)
-    subprocess.run([str(building / "bin" / "python"), "-m", "pip", "install", "--quiet",
-                    f"octoprint=={OCTOPRINT_VERSION}"], check=True)
-    building.rename(venv)  # the scripts' shebangs name the final path only through `python -m`
-    subprocess.run([str(venv / "bin" / "python"), "-m", "venv", "--upgrade", str(venv)], check=True)
-    return exe
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on (now)."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+    """The ``octoprint`` command of its own environment (made on first use, see :mod:`hardware_mocks.venvs`)."""
+    return tool_bin("octoprint", OCTOPRINT_VERSION) / "octoprint"
 
 
 def write_basedir(basedir: Path, api_key: str, bed_mm: tuple[float, float, float]) -> None:

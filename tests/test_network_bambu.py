@@ -104,3 +104,15 @@ def test_a_marlin_profile_cannot_go_to_a_bambu_printer(small_plates, tmp_path):
     assert error_lines(result) == [f"error: {url} prints .gcode.3mf files but the mk4 profile writes plate.gcode; "
                                    "use a Bambu profile (e.g. --profile x1-pla)"]
     assert not (tmp_path / "job").exists()  # refused before any work
+
+
+def test_repeated_port_sends_to_the_first_idle_printer(small_plates):
+    from hardware_mocks.bambu import MockBambu
+
+    with MockBambu(serial="01S00A1", access_code=CODE, busy=True) as busy, \
+            MockBambu(serial="01S00A2", access_code=CODE, print_seconds=0.5) as idle:
+        result = run_cli("send", small_plates.gcode_3mf, "--port", busy.url, "--port", idle.url, "--access-code", CODE)
+        assert result.exit_code == 0, result.output
+        assert busy.uploads == [] and idle.uploads == ["plate.gcode.3mf"]
+        assert f"warning: left out: {busy.url}: printer busy" in result.output
+        assert f"printed plate.gcode.3mf on {idle.url}" in result.output

@@ -1,33 +1,58 @@
-"""Moonraker (a mock of its endpoints, see hardware_mocks/moonraker.py), destination URLs, and fleets:
-each plate to the next idle printer."""
+"""Moonraker (the real server from PyPI with a simulated Klipper behind it, hardware_mocks/moonraker.py),
+destination URLs, and fleets: each plate to the next idle printer.
+
+Three Moonraker servers for the module (each starts in a few seconds; the environment is made
+once under ~/.cache/freeshell-fab). Tests that change a server's Klipper put it back.
+"""
 
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 
 from network_fixtures import assert_no_secret, error_lines, run_cli, small_plates  # noqa: F401 (fixture)
 
-KEY = "moonKey-93b1e0"
+
+@pytest.fixture(scope="module")
+def servers():
+    from hardware_mocks.moonraker import start_moonraker
+
+    started = []
+    try:
+        for _ in range(3):
+            started.append(start_moonraker(print_seconds=1.0))
+        yield started
+    finally:
+        for server in started:
+            server.stop()
 
 
 @pytest.fixture()
-def moonraker(request):
-    from hardware_mocks.moonraker import MockMoonraker
+def moonraker(servers):
+    """An idle Moonraker (its Klipper as configured at start)."""
+    server = servers[0]
+    wait_idle(server)
+    return server
 
-    with MockMoonraker(api_key=KEY, print_seconds=1.0, **getattr(request, "param", {})) as server:
-        yield server
+
+def wait_idle(server, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while server.get("/printer/objects/query?print_stats")["status"]["print_stats"]["state"] in ("printing", "paused"):
+        assert time.monotonic() < deadline, "the printer stayed busy"
+        time.sleep(0.2)
 
 
 def test_send_to_moonraker_uploads_starts_and_follows(moonraker, small_plates, tmp_path):
     log = tmp_path / "session.log"
-    result = run_cli("send", small_plates.gcode, "--port", moonraker.url, "--api-key", KEY, "--log", log)
+    result = run_cli("send", small_plates.gcode, "--port", moonraker.url, "--api-key", moonraker.api_key, "--log", log)
     assert result.exit_code == 0, result.output
     assert (moonraker.gcodes_dir / "plate.gcode").read_bytes() == small_plates.gcode.read_bytes()
+    assert 'SDCARD_PRINT_FILE FILENAME="plate.gcode"' in moonraker.klippy.scripts  # Moonraker started it on Klipper
     layers = small_plates.gcode.read_bytes().count(b";LAYER_CHANGE")
     assert f"complete 100.0% layer {layers}/{layers}" in log.read_text()
-    assert_no_secret(KEY, result, [tmp_path])
+    assert_no_secret(moonraker.api_key, result, [tmp_path])
 
 
 def test_moonraker_wrong_key(moonraker, small_plates):
@@ -36,26 +61,39 @@ def test_moonraker_wrong_key(moonraker, small_plates):
     assert error_lines(result) == [f"error: {moonraker.url}: the API key was refused (HTTP 401); check --api-key"]
 
 
-@pytest.mark.parametrize("moonraker", [{"klippy_state": "shutdown"}], indirect=True)
-def test_klipper_down_is_a_printer_error(moonraker, small_plates):
-    result = run_cli("send", small_plates.gcode, "--port", moonraker.url, "--api-key", KEY)
-    assert result.exit_code == 1
-    [line] = error_lines(result)
-    assert line.startswith(f"error: {moonraker.url}: printer error: Klipper is shutdown")
-    assert moonraker.uploads == []
+def test_klipper_down_is_a_printer_error(small_plates):
+    from hardware_mocks.moonraker import start_moonraker
+
+    server = start_moonraker(klippy_state="shutdown")
+    try:
+        result = run_cli("send", small_plates.gcode, "--port", server.url, "--api-key", server.api_key)
+        assert result.exit_code == 1
+        assert error_lines(result) == [f"error: {server.url}: printer error: Klipper is shutdown "
+                                       "(Moonraker answers, Klipper does not: check the printer and klippy.log)"]
+        assert not (server.gcodes_dir / "plate.gcode").exists()
+    finally:
+        server.stop()
 
 
-@pytest.mark.parametrize("moonraker", [{"fail_at": 50.0}], indirect=True)
 def test_klipper_error_mid_print(moonraker, small_plates):
-    result = run_cli("send", small_plates.gcode, "--port", moonraker.url, "--api-key", KEY)
+    moonraker.klippy.fail_at = 50.0
+    try:
+        result = run_cli("send", small_plates.gcode, "--port", moonraker.url, "--api-key", moonraker.api_key)
+    finally:
+        moonraker.klippy.fail_at = None
     assert result.exit_code == 1
-    assert error_lines(result) == [f"error: {moonraker.url}: printer error: MCU 'mcu' shutdown: Timer too close"]
+    assert error_lines(result) == [f"error: {moonraker.url}: printer error: Move out of range: 300.000 10.000 0.300 [0.000]"]
 
 
-@pytest.mark.parametrize("moonraker", [{"axis_maximum": (180.0, 180.0, 180.0)}], indirect=True)
 def test_a_bed_smaller_than_the_profile_is_refused_before_any_work(moonraker, small_plates, tmp_path):
-    result = run_cli("print", small_plates.mesh, "--profile", "mk4-pla", "--port", moonraker.url, "--api-key", KEY,
-                     "--out", tmp_path / "job")
+    toolhead = moonraker.klippy.objects["toolhead"]
+    before = toolhead["axis_maximum"]
+    toolhead["axis_maximum"] = [180.0, 180.0, 180.0, 0.0]
+    try:
+        result = run_cli("print", small_plates.mesh, "--profile", "mk4-pla", "--port", moonraker.url,
+                         "--api-key", moonraker.api_key, "--out", tmp_path / "job")
+    finally:
+        toolhead["axis_maximum"] = before
     assert result.exit_code == 1
     assert error_lines(result) == [f"error: {moonraker.url}: Klipper's axes end at 180 x 180 mm, short of the "
                                    "250 x 210 mm bed the G-code was made for; choose the matching --profile"]
@@ -64,69 +102,79 @@ def test_a_bed_smaller_than_the_profile_is_refused_before_any_work(moonraker, sm
 
 def test_dry_run_checks_the_printer_and_sends_nothing(moonraker, small_plates, tmp_path):
     out = tmp_path / "job"
+    scripts = len(moonraker.klippy.scripts)
     result = run_cli("print", small_plates.mesh, "--size", "60", "--faces", "30", "--profile", "mk4-pla",
-                     "--port", moonraker.url, "--api-key", KEY, "--dry-run", "--out", out)
+                     "--port", moonraker.url, "--api-key", moonraker.api_key, "--dry-run", "--out", out)
     assert result.exit_code == 0, result.output
     job = json.loads((out / "job.json").read_text())
-    assert job["status"] == "dry-run" and moonraker.uploads == []
+    assert job["status"] == "dry-run" and len(moonraker.klippy.scripts) == scripts
     [check] = [c for c in job["checks"] if c["name"] == "destination"]
     assert check["message"] == f"{moonraker.url}: ready"
 
 
-def test_fleet_gives_each_plate_to_the_next_idle_printer(small_plates, tmp_path):
-    from hardware_mocks.moonraker import MockMoonraker
+def test_fleet_gives_each_plate_to_the_next_idle_printer(servers, small_plates, tmp_path):
     from freeshell_fab.network import Fleet, Plate, SessionLog, parse_destination
 
+    a, b, busy = servers
+    for server in servers:
+        wait_idle(server)
+    busy.klippy.start_print("other.gcode", b"G28\n", seconds=60.0)
     plates = []
     for k in range(1, 4):  # three plates, as a multi-plate job has
         path = tmp_path / f"plate{k}.gcode"
         path.write_bytes(small_plates.gcode.read_bytes() + f"; plate {k}\n".encode())
         plates.append(Plate(path))
     warnings = []
-    with MockMoonraker(print_seconds=0.5) as a, MockMoonraker(print_seconds=0.5) as b, \
-            MockMoonraker(busy=True) as busy:
-        fleet = Fleet([parse_destination(s.url, env={}) for s in (busy, a, b)], warn=warnings.append)
+    try:
+        fleet = Fleet([parse_destination(s.url, api_key=s.api_key) for s in (busy, a, b)], warn=warnings.append)
         results = fleet.print_plates(plates, lambda status: None, SessionLog())
-        assert [r.status for r in results] == ["completed"] * 3
-        assert {r.destination for r in results} == {a.url, b.url}  # both idle printers worked, the busy one got none
-        assert busy.uploads == [] and sorted(a.uploads + b.uploads) == ["plate1.gcode", "plate2.gcode", "plate3.gcode"]
-        for result, plate in zip(results, plates):
-            server = a if result.destination == a.url else b
-            assert (server.gcodes_dir / plate.path.name).read_bytes() == plate.path.read_bytes()
-    assert warnings == [f"left out: {busy.url}: printer busy: printing other.gcode (37 % done)"]
+    finally:
+        busy.klippy.cancel_print()
+    assert [r.status for r in results] == ["completed"] * 3
+    assert {r.destination for r in results} == {a.url, b.url}  # both idle printers worked, the busy one got none
+    for result, plate in zip(results, plates):
+        server = a if result.destination == a.url else b
+        assert (server.gcodes_dir / plate.path.name).read_bytes() == plate.path.read_bytes()
+        assert f'SDCARD_PRINT_FILE FILENAME="{plate.path.name}"' in server.klippy.scripts
+    assert not any(p.path.name in s for p in plates for s in busy.klippy.scripts)
+    [warning] = warnings
+    assert warning.startswith(f"left out: {busy.url}: printer busy: printing other.gcode")
 
 
-def test_repeated_port_sends_to_the_first_idle_printer(small_plates):
-    from hardware_mocks.moonraker import MockMoonraker
-
-    with MockMoonraker(busy=True) as busy, MockMoonraker(print_seconds=0.3) as idle:
-        result = run_cli("send", small_plates.gcode, "--port", busy.url, "--port", idle.url)
-        assert result.exit_code == 0, result.output
-        assert busy.uploads == [] and idle.uploads == ["plate.gcode"]
-        assert "warning: left out: " in result.output
-
-
-def test_no_idle_printer_is_one_line(small_plates):
-    from hardware_mocks.moonraker import MockMoonraker
-
-    with MockMoonraker(busy=True) as one, MockMoonraker(klippy_state="error") as two:
-        result = run_cli("send", small_plates.gcode, "--port", one.url, "--port", two.url)
+def test_no_ready_printer_is_one_line(servers, small_plates):
+    a, b, _ = servers
+    for server in servers:
+        wait_idle(server)
+    a.klippy.start_print("other.gcode", b"G28\n", seconds=60.0)
+    try:  # --api-key goes to every --port: a's key is not b's
+        result = run_cli("send", small_plates.gcode, "--port", a.url, "--port", b.url, "--api-key", a.api_key)
+    finally:
+        a.klippy.cancel_print()
     assert result.exit_code == 1
     [line] = error_lines(result)
-    assert line.startswith(f"error: no printer is ready: {one.url}: printer busy") and f"{two.url}: printer error" in line
+    assert line.startswith(f"error: no printer is ready: {a.url}: printer busy: printing other.gcode")
+    assert line.endswith(f"; {b.url}: the API key was refused (HTTP 401); check --api-key")
 
 
-def test_fleet_file_names_printers_and_their_credentials(small_plates, tmp_path, monkeypatch):
-    from hardware_mocks.moonraker import MockMoonraker
-
-    with MockMoonraker(api_key=KEY, print_seconds=0.3) as server:
-        fleet = tmp_path / "fleet.toml"
-        fleet.write_text(f'[[printer]]\nname = "voron"\nport = "{server.url}"\napi_key_env = "VORON_KEY"\n')
-        monkeypatch.setenv("VORON_KEY", KEY)
+def test_fleet_file_names_printers_and_their_credentials(servers, small_plates, tmp_path, monkeypatch):
+    a, b, _ = servers
+    for server in servers:
+        wait_idle(server)
+    a.klippy.start_print("other.gcode", b"G28\n", seconds=60.0)
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text(f'[[printer]]\nname = "left"\nport = "{a.url}"\napi_key_env = "LEFT_KEY"\n\n'
+                     f'[[printer]]\nname = "right"\nport = "{b.url}"\napi_key_env = "RIGHT_KEY"\n')
+    monkeypatch.setenv("LEFT_KEY", a.api_key)
+    monkeypatch.setenv("RIGHT_KEY", b.api_key)
+    try:
         result = run_cli("send", small_plates.gcode, "--fleet", fleet)
-        assert result.exit_code == 0, result.output
-        assert server.uploads == ["plate.gcode"]
-        assert_no_secret(KEY, result)
+    finally:
+        a.klippy.cancel_print()
+    assert result.exit_code == 0, result.output
+    assert "warning: left out: " in result.output and f"printed plate.gcode on {b.url}" in result.output
+    assert (b.gcodes_dir / "plate.gcode").read_bytes() == small_plates.gcode.read_bytes()
+    assert_no_secret(a.api_key, result)
+    assert_no_secret(b.api_key, result)
 
 
 @pytest.mark.parametrize("text, message", [

@@ -59,9 +59,9 @@ class Moonraker(RemotePrinter):
         if state in ("printing", "paused"):
             done = 100.0 * float(status.get("virtual_sdcard", {}).get("progress") or 0.0)
             raise PrinterError(f"{self.label}: printer busy: {state} {stats.get('filename') or 'a job'} ({done:.0f} % done)")
-        if state == "error":
-            raise PrinterError(f"{self.label}: printer error: {stats.get('message') or 'Klipper reports an error'}")
         found = f"Klipper ready, {state}"
+        if state == "error":  # the last print ended in an error; Klipper itself is ready for the next
+            found += f" (the last print stopped: {stats.get('message') or 'error'})"
         maximum = status.get("toolhead", {}).get("axis_maximum")
         if maximum:
             found += f", bed {maximum[0]:g} x {maximum[1]:g} x {maximum[2]:g} mm"
