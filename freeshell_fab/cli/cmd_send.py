@@ -62,7 +62,8 @@ def register(app: typer.Typer) -> None:
 
         ports = port or ([] if fleet is not None else ["mock://"])
         if uses_network(ports, fleet):  # the one dispatch point: network printers, else the serial streamer
-            return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json)
+            serial_only = {"--baud": baud, "--resume-from-line": resume_from_line, "--window": window}
+            return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json, serial_only)
         port = ports[0]
         if baud is not None and baud not in BAUD_RATES:
             raise PrinterError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")

@@ -36,7 +36,7 @@ AccessCodeOpt = Annotated[
 FleetOpt = Annotated[
     Optional[Path],
     typer.Option("--fleet", metavar="FILE", rich_help_panel=_NET,
-                 help="A TOML file of [[printer]] tables (port, name, api_key_env / access_code_env): each plate goes to the next idle one."),
+                 help="A TOML file of \\[[printer]] tables (port, name, api_key_env / access_code_env): each plate goes to the next idle one."),
 ]
 
 
@@ -62,16 +62,20 @@ def open_fleet(ports: list[str], fleet_file: Path | None, api_key: str | None, a
                               warn=lambda line: typer.echo(f"warning: {line}", err=True))
 
 
-def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool) -> None:
-    """``send FILE`` to the fleet: one bar (percent, the printer's state, layer, time left)."""
+def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, serial_only: dict) -> None:
+    """``send FILE`` to the fleet: one bar (percent, the printer's state, layer, time left).
+    ``serial_only``: the serial link's options as given (refused here when set)."""
     from rich.progress import BarColumn, Progress, TextColumn
 
     from freeshell_fab.cli.progress import stderr_console
     from freeshell_fab.cli.cmd_send import _format_s
-    from freeshell_fab.errors import SliceError
+    from freeshell_fab.errors import DestinationError, SliceError
     from freeshell_fab.fileio import write_text_atomic
     from freeshell_fab.network import Plate, SessionLog
 
+    given = [name for name, value in serial_only.items() if value is not None]
+    if given:
+        raise DestinationError(f"{given[0]} is for a serial port; {fleet.label} takes the whole file")
     if not file.is_file():
         raise SliceError(f"{file}: no such G-code file")
     fleet.check_file_kind(file.name)
