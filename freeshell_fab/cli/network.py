@@ -36,7 +36,7 @@ AccessCodeOpt = Annotated[
 FleetOpt = Annotated[
     Optional[Path],
     typer.Option("--fleet", metavar="FILE", rich_help_panel=_NET,
-                 help="A TOML file of \\[[printer]] tables (port, name, api_key_env / access_code_env): each plate goes to the next idle one."),
+                 help="A TOML file of \\[\\[printer]] tables (port, name, api_key_env / access_code_env): each plate goes to the next idle one."),
 ]
 
 
