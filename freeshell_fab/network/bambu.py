@@ -108,7 +108,9 @@ class Bambu(RemotePrinter):
         self.subtask: str | None = None
         self._sequence = int(time.time()) % 100000
         self._started_at = 0.0
-        self._seen_running = False
+        self._seen_running = False  # a report since the start showed our job running
+        self._seen_at_poll = False
+        self._error_at_poll = 0
 
     # --- RemotePrinter ---------------------------------------------------------------------
 
@@ -147,24 +149,25 @@ class Bambu(RemotePrinter):
         return name
 
     def poll(self) -> RemoteStatus:
-        with self.updated:
+        with self.updated:  # one view: the report and whether it has shown our job running
             report = dict(self.report)
+            self._seen_at_poll = self._seen_running
         minutes = report.get("mc_remaining_time")
+        self._error_at_poll = int(report.get("print_error") or 0)
         return RemoteStatus(state=report.get("gcode_state", "?"), percent=float(report.get("mc_percent") or 0),
                             eta_s=60.0 * minutes if minutes is not None else None,
                             layer=report.get("layer_num"), layers=report.get("total_layer_num") or None)
 
     def outcome(self, status: RemoteStatus) -> str | None:
-        with self.updated:
-            ours = self.report.get("subtask_name") == self.subtask
-            error = self.report.get("print_error") or 0
-        if status.state in _RUNNING and ours:
+        seen = self._seen_at_poll  # of the same report as status: a newer one may have come since
+        if status.state in _RUNNING and (seen or time.monotonic() - self._started_at <= START_GRACE_S):
             return None
-        if self._seen_running and status.state == "FINISH":
+        if seen and status.state == "FINISH":
             return "completed"
-        if self._seen_running and status.state == "FAILED":
-            return f"printer error: the print failed (print_error {int(error):#010x})" if error else "printer error: the print failed"
-        if self._seen_running and status.state == "IDLE":
+        if seen and status.state == "FAILED":
+            error = self._error_at_poll
+            return f"printer error: the print failed (print_error {error:#010x})" if error else "printer error: the print failed"
+        if seen and status.state == "IDLE":
             return "cancelled"
         if time.monotonic() - self._started_at > START_GRACE_S:
             return f"the printer accepted the print command but did not start it (state {status.state})"

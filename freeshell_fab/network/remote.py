@@ -75,7 +75,8 @@ class RemoteStatus:
 
 
 class PlateResult(BaseModel):
-    """How one plate went: where, under which name, how many bytes (SHA-256), the outcome."""
+    """How one plate went: where, under which name, how many bytes (SHA-256), the outcome:
+    ``completed``, ``failed``, ``cancelled``, ``running`` (no longer followed) or ``not sent``."""
 
     plate: str
     destination: str
@@ -148,6 +149,7 @@ def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[Remote
     or is cancelled; ``detach`` set stops following and leaves the job running (PrinterError)."""
     result = PlateResult(plate=plate.name, destination=printer.label)
     started = time.monotonic()
+    ended = "failed"  # how the job ended when an error stops following it
     try:
         found = printer.check(bed)
         log(printer.label, f"check: {found}")
@@ -158,10 +160,12 @@ def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[Remote
         last = None
         while True:
             if stop is not None and stop.is_set():
+                ended = "cancelled"
                 printer.cancel()
                 log(printer.label, "cancel requested by the user")
                 raise PrinterError(f"{printer.label}: the print of {plate.name} was cancelled on request")
             if detach is not None and detach.is_set():
+                ended = "running"
                 log(printer.label, "stopped following; the job goes on")
                 raise PrinterError(f"{printer.label}: stopped following {plate.name}; the printer goes on with it")
             status = printer.poll()
@@ -177,11 +181,12 @@ def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[Remote
                 log(printer.label, f"{plate.name}: completed")
                 return result
             if outcome is not None:
+                ended = "cancelled" if outcome == "cancelled" else "failed"
                 raise PrinterError(f"{printer.label}: the print of {plate.name} {outcome}"
                                    if outcome == "cancelled" else f"{printer.label}: {outcome}")
             time.sleep(poll_s)
     except PrinterError as error:
-        result.status = "cancelled" if "cancelled" in str(error) else ("failed" if result.remote_file else "not sent")
+        result.status = ended if result.remote_file else "not sent"
         result.error = str(error)
         log(printer.label, f"stopped: {error}")
         error.result = result
