@@ -35,7 +35,12 @@ def shrink_colour(shrink: np.ndarray, rate: float) -> list[str]:
 
 
 def layout_svg(layout: Layout) -> str:
-    """SVG text (mm units) of a layout; see the module docstring for the drawing."""
+    """SVG text (mm units) of a layout; see the module docstring for the drawing. A layout split
+    into parts is drawn by :func:`~freeshell_fab.flatten.parts_svg.parts_svg` instead."""
+    if layout.split is not None:
+        from freeshell_fab.flatten.parts_svg import parts_svg
+
+        return parts_svg(layout)
     X = layout.tile_array()
     V, F = layout.vertex_array(), layout.face_array()
     link_faces, link_vertices, retained = layout.linkage_arrays()
