@@ -16,6 +16,7 @@ Example
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from pathlib import Path
@@ -25,13 +26,14 @@ import numpy as np
 from freeshell_fab.errors import PlateError
 from freeshell_fab.fileio import atomic_path
 from freeshell_fab.plate.connectors import (
+    ConnectorGeometry,
     connector_band,
     connector_geometry,
     extrude_between,
     polygons_section,
     rectangles,
 )
-from freeshell_fab.plate.interlocks import FULL, SHORTENED, SKIPPED, interlock_geometry
+from freeshell_fab.plate.interlocks import FULL, SHORTENED, SKIPPED, Interlocks, interlock_geometry
 from freeshell_fab.plate.model import Plate, PlateMetrics
 from freeshell_fab.plate.tiles import TileGeometry, prism_faces, prism_volumes, tile_geometry
 from freeshell_fab.progress import ProgressCallback, no_progress
@@ -61,8 +63,6 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
 
     Example: ``build_plate(layout, resolve_profile("x1-pla")).metrics.fits_bed`` is True.
     """
-    import manifold3d
-
     report = progress or no_progress
     started = time.perf_counter()
     process, printer = profile.process, profile.printer
@@ -84,6 +84,113 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     locks = interlock_geometry(geom, link_faces[~retained], band, process)
 
     report(0.45, "solids")
+    plate = _assemble(geom, conns, locks, band, link_faces, retained, profile, strict, report,
+                      int(layout.metrics.get("joinable_groups", 1)))
+    plate.metrics.rotation_deg = rotation_deg
+    plate.metrics.seconds = round(time.perf_counter() - started, 3)
+    report(1.0, f"{plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors")
+    return plate
+
+
+def build_plates(layout, profile, progress: ProgressCallback | None = None, strict: bool = True) -> list[Plate]:
+    """The printable plates of ``layout``: one :class:`Plate` (``build_plate``) for a layout in one
+    piece, else one per bed load of its parts (``layout.split``), in bed coordinates each.
+
+    The parts are turned and packed onto plates by :func:`~freeshell_fab.plate.packing.pack_parts`
+    (several small parts may share one); every join between parts gets its snap interlock (the
+    tab on one plate, the notch on the other), measured with the parts where they are printed.
+    Each plate's metrics and checks are its own; the folded checks are of the whole shell. A
+    plate's ``index`` (1..) and ``parts`` (1-based) say what it holds.
+
+    Example: ``[p.parts for p in build_plates(split, resolve_profile("ender3-pla"))]`` is [(1,), (2,)]."""
+    if layout.split is None:
+        return [build_plate(layout, profile, progress, strict)]
+    from freeshell_fab.plate.packing import pack_parts
+    from freeshell_fab.plate.split import PartArea
+
+    report = progress or no_progress
+    started = time.perf_counter()
+    process, printer = profile.process, profile.printer
+    link_faces, link_verts, retained = layout.linkage_arrays()
+    report(0.05, "tiles")
+    geom = tile_geometry(
+        layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts, process.tile_thickness_mm
+    )
+    folded = folded_checks(geom, link_faces)  # the whole shell, wherever the parts are printed
+    part = layout.part_array()
+    split = layout.split
+    area = PartArea(*split.area_mm, diameter=(printer.bed_x_mm - 2 * printer.bed_margin_mm)
+                    if printer.bed_shape == "circular" else None)
+    points = geom.flat_vertices[..., :2]
+    placements = pack_parts([points[tiles].reshape(-1, 2) for tiles in split.parts], printer, area)
+    # every plate in one frame, side by side, so the interlocks see only their own plate's tiles
+    pitch = np.array([printer.bed_x_mm + 100.0, 0.0])
+    rotations = np.stack([placements[k].rotation() for k in part])
+    offsets = np.array([np.add(placements[k].offset_mm, placements[k].plate * pitch) for k in part])
+    placed = geom.moved_each(rotations, offsets)
+    band = connector_band(process)
+    report(0.2, "connectors")
+    conns = connector_geometry(placed.mid_triangles.mean(axis=1), link_faces[retained], process.connector_width_mm,
+                               process.anchor_length_mm, process.slot_clearance_mm)
+    report(0.3, "interlocks")
+    locks = interlock_geometry(placed, link_faces[~retained], band, process)
+    plate_of_tile = np.array([placements[k].plate for k in part])
+    plates = []
+    count = 1 + max(p.plate for p in placements)
+    for index in range(count):
+        report(0.35 + 0.6 * index / count, f"plate {index + 1} of {count}")
+        tiles = np.flatnonzero(plate_of_tile == index)
+        local = np.full(len(part), -1, dtype=np.int64)
+        local[tiles] = np.arange(len(tiles))
+        back = -index * pitch
+        sub_geom = placed.subset(tiles).moved(np.eye(2), back)
+        inside = np.all(local[link_faces] >= 0, axis=1)
+        plate = _assemble(sub_geom, _connectors_on(conns, local, back), _interlocks_on(locks, local, back), band,
+                          local[link_faces[inside]], retained[inside], profile, strict, no_progress,
+                          int(layout.metrics.get("joinable_groups", 1)), folded)
+        plate.index = index + 1
+        plate.parts = tuple(sorted(p.part + 1 for p in placements if p.plate == index))
+        plate.metrics.seconds = round(time.perf_counter() - started, 3)
+        plates.append(plate)
+    report(1.0, f"{len(plates)} plates, {len(split.parts)} parts")
+    return plates
+
+
+def _connectors_on(conns: ConnectorGeometry, local: np.ndarray, shift: np.ndarray) -> ConnectorGeometry:
+    """The connectors whose tiles are both on one plate (``local`` (m,) tile -> plate index, -1 off
+    it), renumbered and moved by ``shift`` (mm)."""
+    rows = np.all(local[conns.faces] >= 0, axis=1)
+    return dataclasses.replace(
+        conns, faces=local[conns.faces[rows]], axes=conns.axes[rows] + shift, strips=conns.strips[rows] + shift,
+        free=conns.free[rows] + shift, slots=conns.slots[rows] + shift, anchors_mm=conns.anchors_mm[rows])
+
+
+def _interlocks_on(locks: Interlocks, local: np.ndarray, shift: np.ndarray) -> Interlocks:
+    """The interlocks with a tile on one plate: the tabs of its male tiles and the notches of its
+    female tiles, moved by ``shift`` (mm); ``faces`` renumbered, -1 for a tile on another plate."""
+    faces = local[locks.faces]
+    rows = np.flatnonzero(np.any(faces >= 0, axis=1))
+    row_of = np.full(len(faces), -1, dtype=np.int64)
+    row_of[rows] = np.arange(len(rows))
+    tabs = [k for k, j in enumerate(locks.tab_of) if faces[j, 0] >= 0]
+    notches = [k for k, j in enumerate(locks.notch_of) if faces[j, 1] >= 0]
+    return dataclasses.replace(
+        locks, faces=faces[rows], status=locks.status[rows], lengths_mm=locks.lengths_mm[rows],
+        tabs=[locks.tabs[k] + shift for k in tabs], notches=[locks.notches[k] + shift for k in notches],
+        notch_mm=[locks.notch_mm[k] for k in notches],
+        tab_of=row_of[locks.tab_of[tabs]] if tabs else np.zeros(0, dtype=np.int64),
+        notch_of=row_of[locks.notch_of[notches]] if notches else np.zeros(0, dtype=np.int64))
+
+
+def _assemble(geom: TileGeometry, conns: ConnectorGeometry, locks: Interlocks, band, link_faces: np.ndarray,
+              retained: np.ndarray, profile, strict: bool, report: ProgressCallback, groups: int,
+              folded: tuple[float, float, float] | None = None) -> Plate:
+    """The solids and checks of one plate whose tiles, connectors and interlocks are placed (bed
+    coordinates, mm); ``link_faces`` (L,2) the linkages among its tiles, ``folded`` the folded
+    checks when they are of a larger shell than this plate's tiles."""
+    import manifold3d
+
+    printer = profile.printer
     # each tile its own solid, so the union resolves (and measures) any overlap in the layout
     prisms = [manifold3d.Manifold.hull_points(corners) for corners in geom.flat_vertices]
     bare = manifold3d.Manifold.batch_boolean(prisms, manifold3d.OpType.Add)
@@ -91,8 +198,7 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     flat_overlap = max(prism_total - bare.volume(), 0.0)
     gaps = flat_gaps(geom, link_faces[retained])  # connected neighbours face each other across a gap
     if strict and (flat_overlap > OVERLAP_TOLERANCE_MM3 or gaps.min(initial=0.0) < -OVERLAP_TOLERANCE_MM):
-        raise PlateError(_overlap_message(gaps, link_faces[retained], flat_overlap, geom.thickness_mm,
-                                          int(layout.metrics.get("joinable_groups", 1))))
+        raise PlateError(_overlap_message(gaps, link_faces[retained], flat_overlap, geom.thickness_mm, groups))
     has_connectors = len(conns.faces) > 0
     strips = extrude_between(polygons_section(conns.strips), *band.connector_mm) if has_connectors else manifold3d.Manifold()
     slots = extrude_between(polygons_section(conns.slots), *band.slot_mm) if has_connectors else manifold3d.Manifold()
@@ -101,7 +207,7 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
 
     report(0.7, "checks")
     clearance = _clearance_violation(tiles, conns, band) if has_connectors else 0.0
-    face_error, penetration, folded_overlap = folded_checks(geom, link_faces)
+    face_error, penetration, folded_overlap = folded if folded is not None else folded_checks(geom, link_faces)
     valid = all(
         solid.status() == manifold3d.Error.NoError for solid in (tiles, strips)
     ) and not tiles.is_empty()
@@ -110,20 +216,20 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     fits = _fits(lo, hi, printer)
     if strict and not fits:
         raise PlateError(_misfit_message(hi - lo, printer, usable))
-
+    placed = np.isin(locks.status, (FULL, SHORTENED)) & (locks.faces[:, 0] >= 0)  # counted on the male tile's plate
     metrics = PlateMetrics(
         tiles=len(geom.flat_vertices),
         connectors=len(conns.faces),
-        interlocks=int(np.isin(locks.status, (FULL, SHORTENED)).sum()),
-        interlocks_shortened=int((locks.status == SHORTENED).sum()),
-        interlocks_skipped=int((locks.status == SKIPPED).sum()),
+        interlocks=int(placed.sum()),
+        interlocks_shortened=int(((locks.status == SHORTENED) & (locks.faces[:, 0] >= 0)).sum()),
+        interlocks_skipped=int(((locks.status == SKIPPED) & (locks.faces[:, 0] >= 0)).sum()),
         tile_volume_mm3=round(tiles.volume(), 3),
         connector_volume_mm3=round(strips.volume(), 3),
         bbox_mm=[round(float(v), 3) for v in (*lo, *hi)],
         size_mm=[round(float(v), 3) for v in hi - lo],
         bed_mm=[printer.bed_x_mm, printer.bed_y_mm],
         fits_bed=fits,
-        rotation_deg=rotation_deg,
+        rotation_deg=0.0,
         thickness_mm=geom.thickness_mm,
         connector_band_mm=list(band.connector_mm),
         slot_mm=list(band.slot_mm),
@@ -137,9 +243,8 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
         folded_penetration_mm=penetration,
         folded_overlap_mm3=round(folded_overlap, 6),
         valid=valid,
-        seconds=round(time.perf_counter() - started, 3),
+        seconds=0.0,
     )
-    report(1.0, f"{metrics.tiles} tiles, {metrics.connectors} connectors")
     return Plate(
         tiles=tiles,
         connectors=strips,
@@ -264,6 +369,38 @@ def save_plate(plate: Plate, path: str | os.PathLike) -> None:
         else:
             data = trimesh.util.concatenate(list(meshes.values())).export(file_type="stl")
         tmp.write_bytes(data)
+
+
+#: Distance (mm) between neighbouring plates in a multi-plate 3MF, beyond the bed width.
+PLATE_PITCH_GAP_MM = 20.0
+
+
+def save_plates(plates: list[Plate], path: str | os.PathLike) -> None:
+    """Write the plates of a layout: one plate as :func:`save_plate` does; several into one
+    ``.3mf`` with one build item per plate, object ``plate<k>`` made of the components
+    ``plate<k>-tiles`` and ``plate<k>-connectors`` (bed coordinates), the items side by side
+    along x (bed width + ``PLATE_PITCH_GAP_MM`` apart), atomically.
+
+    Raises PlateError for another extension. Example: ``save_plates(build_plates(split, profile), "plate.3mf")``."""
+    import trimesh
+
+    if len(plates) == 1:
+        save_plate(plates[0], path)
+        return
+    target = Path(path)
+    if target.suffix.lower() != ".3mf":
+        raise PlateError(f"{target}: a layout split over {len(plates)} plates is written as .3mf (one build item per plate)")
+    scene = trimesh.Scene()
+    for plate in plates:
+        name = f"plate{plate.index}"
+        pitch = (plate.index - 1) * (plate.metrics.bed_mm[0] + PLATE_PITCH_GAP_MM)
+        scene.graph.update(frame_to=name, frame_from=scene.graph.base_frame,
+                           matrix=trimesh.transformations.translation_matrix([pitch, 0.0, 0.0]))
+        for kind, solid in (("tiles", plate.tiles), ("connectors", plate.connectors)):
+            if not solid.is_empty():
+                scene.add_geometry(_to_trimesh(solid), geom_name=f"{name}-{kind}", node_name=f"{name}-{kind}", parent_node_name=name)
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(scene.export(file_type="3mf"))
 
 
 def _to_trimesh(solid):

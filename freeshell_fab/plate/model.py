@@ -74,7 +74,8 @@ class Plate:
     each connector joins (its pull direction); ``connector_band_mm``: (z_bottom, z_top);
     ``geometry``: the analytic tiles (bed coordinates; see :class:`TileGeometry`);
     ``connector_geometry``, ``interlocks``, ``band``: the analytic connectors, interlocks and
-    layer heights they were built from; ``metrics``: :class:`PlateMetrics`.
+    layer heights they were built from; ``metrics``: :class:`PlateMetrics`; ``index``: the plate's
+    number (1..) and ``parts``: the parts of a split layout on it (1-based; empty for one piece).
     """
 
     tiles: Any
@@ -87,6 +88,8 @@ class Plate:
     connector_geometry: ConnectorGeometry
     interlocks: Interlocks
     band: LayerBand
+    index: int = 1
+    parts: tuple[int, ...] = ()
 
     def tile_section(self, z_mm: float):
         """The exact tile outline at height ``z_mm`` (mm above the bed), a ``manifold3d.CrossSection``.

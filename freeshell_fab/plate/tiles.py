@@ -29,6 +29,7 @@ Example
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,26 @@ class TileGeometry:
             neighbours=self.neighbours,
             congruence_error_mm=self.congruence_error_mm,
         )
+
+    def moved_each(self, rotations: np.ndarray, offsets: np.ndarray) -> "TileGeometry":
+        """The tiles after a rigid motion each, ``x -> rotations[f] @ x + offsets[f]`` (m,2,2), (m,2) mm:
+        the parts of a split layout placed on their plates."""
+        mid = np.einsum("fij,fkj->fki", rotations, self.mid_triangles) + offsets[:, None]
+        flat = self.flat_vertices.copy()
+        flat[..., :2] = np.einsum("fij,fkj->fki", rotations, flat[..., :2]) + offsets[:, None]
+        return dataclasses.replace(self, mid_triangles=mid, flat_vertices=flat, rotations=rotations @ self.rotations,
+                                   translations=np.einsum("fij,fj->fi", rotations, self.translations) + offsets)
+
+    def subset(self, tiles: np.ndarray) -> "TileGeometry":
+        """The tiles ``tiles`` (k,) alone, renumbered 0..k-1; neighbours outside them become -1 (boundary)."""
+        tiles = np.asarray(tiles, dtype=np.int64)
+        local = np.full(len(self.mid_triangles) + 1, -1, dtype=np.int64)  # index -1 (boundary) maps to -1
+        local[tiles] = np.arange(len(tiles))
+        return dataclasses.replace(
+            self, mid_triangles=self.mid_triangles[tiles], bevel_slopes=self.bevel_slopes[tiles],
+            flat_vertices=self.flat_vertices[tiles], folded_vertices=self.folded_vertices[tiles],
+            rotations=self.rotations[tiles], translations=self.translations[tiles], frames=self.frames[tiles],
+            neighbours=local[self.neighbours[tiles]])
 
     def to_folded(self, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Move flat points (K,n,3) bed mm, each set carried by tile ``faces`` (K,), to 3D (K,n,3) mm.
