@@ -3,7 +3,7 @@
 The plate's tiles and connectors are sliced separately: tiles at the coarse layer height with
 perimeters and solid infill, connectors at 0.06 mm as concentric loops along their pull axis at
 100 mm/s, merged by print height. Stages: :func:`slice_plate` -> :class:`Toolpaths`,
-:func:`write_gcode` -> :class:`GcodeProgram`, :func:`save_gcode` (``.gcode`` / ``.gcode.3mf``);
+:func:`write_gcode` -> :class:`GcodeProgram`, :func:`save_gcode` (``.gcode`` / ``.gcode.3mf``; :func:`save_gcode_plates` for several plates);
 :func:`read_gcode` parses our G-code back (preview, tests).
 
 Example
@@ -13,7 +13,7 @@ Example
 >>> save_gcode(program, "plate.gcode.3mf", profile)
 """
 
-from freeshell_fab.slicer.bambu import check_gcode_output, save_gcode
+from freeshell_fab.slicer.bambu import check_gcode_output, plate_gcode_names, save_gcode, save_gcode_plates
 from freeshell_fab.slicer.gcode import GcodeProgram, GcodeStats, write_gcode
 from freeshell_fab.slicer.parse import Moves, parse_gcode, read_gcode
 from freeshell_fab.slicer.slicing import ToolLayer, Toolpaths, slice_plate
@@ -27,7 +27,9 @@ __all__ = [
     "parse_gcode",
     "read_gcode",
     "check_gcode_output",
+    "plate_gcode_names",
     "save_gcode",
+    "save_gcode_plates",
     "slice_plate",
     "write_gcode",
 ]

@@ -6,6 +6,13 @@ predicted seconds, weight, filament), ``Metadata/plate_1.png`` (a top-view thumb
 from the plate footprint, PNG written with zlib and struct), ``[Content_Types].xml``,
 ``_rels/.rels`` and ``3D/3dmodel.model``. Files are written atomically.
 
+A layout split over several plates (:func:`save_gcode_plates`) gives, as Bambu Studio writes a
+multi-plate archive, ``Metadata/plate_<k>.gcode`` (with its ``.md5`` and ``plate_<k>.png``) for
+every plate k, one ``<plate>`` per plate in ``slice_info.config`` (``index`` k, its prediction,
+weight and filament) and ``Metadata/model_settings.config`` naming each plate's G-code and
+thumbnail; for a Marlin printer, one file per plate: ``plate.gcode`` -> ``plate1.gcode``,
+``plate2.gcode``, ...
+
 Example
 -------
 >>> save_gcode(program, "plate.gcode.3mf", resolve_profile("x1-pla"))
@@ -108,10 +115,26 @@ def thumbnail(program, size: int = THUMBNAIL_PX) -> np.ndarray:
 
 def slice_info(program, profile) -> str:
     """``Metadata/slice_info.config``: the plate's printer, prediction (s), weight (g), filament."""
+    return slice_info_plates([program], profile)
+
+
+def slice_info_plates(programs, profile) -> str:
+    """``Metadata/slice_info.config`` of a multi-plate archive: one ``<plate>`` per program, ``index`` 1, 2, ..."""
+    plates = "".join(_plate_info(program, profile, index) for index, program in enumerate(programs, 1))
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n<config>\n  <header>\n'
+        '    <header_item key="X-BBL-Client-Type" value="slicer"/>\n'
+        f'    <header_item key="X-BBL-Client-Version" value={quoteattr("freeshell-fab " + __version__)}/>\n'
+        f"  </header>\n{plates}</config>\n"
+    )
+
+
+def _plate_info(program, profile, index: int) -> str:
+    """One ``<plate>`` of ``slice_info.config``."""
     printer, material = profile.printer, profile.material
     used_m = program.stats.filament_mm / 1000.0
     items = {
-        "index": "1",
+        "index": str(index),
         "printer_model_id": printer.bambu_model_id or "",
         "nozzle_diameters": f"{printer.nozzle_diameter_mm:g}",
         "timelapse_type": "0",
@@ -122,16 +145,29 @@ def slice_info(program, profile) -> str:
         "label_object_enabled": "false",
     }
     meta = "\n".join(f'    <metadata key="{k}" value={quoteattr(v)}/>' for k, v in items.items())
+    name = "freeshell-plate" if index == 1 else f"freeshell-plate-{index}"
     return (
-        '<?xml version="1.0" encoding="UTF-8"?>\n<config>\n  <header>\n'
-        '    <header_item key="X-BBL-Client-Type" value="slicer"/>\n'
-        f'    <header_item key="X-BBL-Client-Version" value={quoteattr("freeshell-fab " + __version__)}/>\n'
-        f'  </header>\n  <plate>\n{meta}\n'
-        f'    <object identify_id="1" name="freeshell-plate" skipped="false"/>\n'
+        f'  <plate>\n{meta}\n'
+        f'    <object identify_id="{index}" name="{name}" skipped="false"/>\n'
         f'    <filament id="1" type="PLA" color="#FFFFFF" used_m="{used_m:.2f}" used_g="{program.stats.filament_g:.2f}"'
         f" vendor={quoteattr(material.vendor)} name={quoteattr(material.name)}/>\n"
-        "  </plate>\n</config>\n"
+        "  </plate>\n"
     )
+
+
+def model_settings(count: int) -> str:
+    """``Metadata/model_settings.config`` of a multi-plate archive: each plate's id, G-code and thumbnail."""
+    plates = "".join(
+        "  <plate>\n"
+        f'    <metadata key="plater_id" value="{k}"/>\n'
+        f'    <metadata key="plater_name" value="plate {k}"/>\n'
+        '    <metadata key="locked" value="false"/>\n'
+        f'    <metadata key="gcode_file" value="Metadata/plate_{k}.gcode"/>\n'
+        f'    <metadata key="thumbnail_file" value="Metadata/plate_{k}.png"/>\n'
+        "  </plate>\n"
+        for k in range(1, count + 1)
+    )
+    return f'<?xml version="1.0" encoding="UTF-8"?>\n<config>\n{plates}</config>\n'
 
 
 def check_gcode_output(path: str | os.PathLike, profile) -> None:
@@ -161,19 +197,57 @@ def save_gcode(program, path: str | os.PathLike, profile) -> None:
     check_gcode_output(path, profile)
     name = os.fspath(path)
     if name.lower().endswith(".gcode.3mf"):
-        gcode = program.text.encode("utf-8")
-        members = {
-            "[Content_Types].xml": CONTENT_TYPES,
-            "_rels/.rels": RELS,
-            "3D/3dmodel.model": MODEL,
-            "Metadata/plate_1.gcode": gcode,
-            "Metadata/plate_1.gcode.md5": hashlib.md5(gcode).hexdigest().upper(),
-            "Metadata/slice_info.config": slice_info(program, profile),
-            "Metadata/plate_1.png": png_bytes(thumbnail(program)),
-        }
-        with atomic_path(name) as tmp:
-            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-                for member, data in members.items():
-                    archive.writestr(member, data)
+        _write_archive(name, [program], profile)
     else:
         write_text_atomic(name, program.text)
+
+
+def plate_gcode_names(path: str | os.PathLike, count: int) -> list[str]:
+    """The files :func:`save_gcode_plates` writes for ``count`` plates: ``path`` itself for one
+    plate or a ``.gcode.3mf``, else ``<stem>1.gcode``, ``<stem>2.gcode``, ...
+
+    >>> plate_gcode_names("job/plate.gcode", 2)
+    ['job/plate1.gcode', 'job/plate2.gcode']
+    """
+    name = os.fspath(path)
+    if count == 1 or name.lower().endswith(".gcode.3mf"):
+        return [name]
+    stem = name[: -len(".gcode")] if name.lower().endswith(".gcode") else name
+    return [f"{stem}{k}.gcode" for k in range(1, count + 1)]
+
+
+def save_gcode_plates(programs: list, path: str | os.PathLike, profile) -> list[str]:
+    """Write one program per plate (see the module docstring); one program is :func:`save_gcode`.
+    Returns the files written (:func:`plate_gcode_names`). Raises SliceError like ``save_gcode``.
+
+    >>> save_gcode_plates([first, second], "plate.gcode.3mf", resolve_profile("x1-pla"))
+    ['plate.gcode.3mf']
+    """
+    check_gcode_output(path, profile)
+    names = plate_gcode_names(path, len(programs))
+    if len(programs) == 1:
+        save_gcode(programs[0], path, profile)
+    elif len(names) == 1:
+        _write_archive(names[0], programs, profile)
+    else:
+        for program, name in zip(programs, names):
+            write_text_atomic(name, program.text)
+    return names
+
+
+def _write_archive(name: str, programs: list, profile) -> None:
+    """The ``.gcode.3mf`` archive of one or several plates, atomically."""
+    members = {"[Content_Types].xml": CONTENT_TYPES, "_rels/.rels": RELS, "3D/3dmodel.model": MODEL}
+    for k, program in enumerate(programs, 1):
+        gcode = program.text.encode("utf-8")
+        members[f"Metadata/plate_{k}.gcode"] = gcode
+        members[f"Metadata/plate_{k}.gcode.md5"] = hashlib.md5(gcode).hexdigest().upper()
+    members["Metadata/slice_info.config"] = slice_info_plates(programs, profile)
+    if len(programs) > 1:
+        members["Metadata/model_settings.config"] = model_settings(len(programs))
+    for k, program in enumerate(programs, 1):
+        members[f"Metadata/plate_{k}.png"] = png_bytes(thumbnail(program))
+    with atomic_path(name) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            for member, data in members.items():
+                archive.writestr(member, data)
