@@ -9,10 +9,15 @@ Example
 $ freeshell-fab plate layout.json --profile x1-pla -o plate.3mf --folded folded.stl
 $ freeshell-fab plate mask.obj --profile mk4-pla -o plate.stl --json
 $ freeshell-fab plate layout.json -o plate.3mf --prusa plate.prusa.3mf   # for PrusaSlicer
+$ freeshell-fab plate layout.json --profile mk4-pla --max-plate 120x120 -o plate.3mf   # parts for a small pot
+
+A layout larger than the bed (or ``--max-plate``) is split into parts (``--layout-out`` saves the
+split layout); the 3MF then holds one build item per plate.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -24,6 +29,7 @@ from freeshell_fab.cli.options import (
     FacesOpt,
     JsonOpt,
     MaterialOpt,
+    MaxPlateOpt,
     NoRemeshOpt,
     PrinterOpt,
     ProfileOpt,
@@ -32,6 +38,7 @@ from freeshell_fab.cli.options import (
     SetOpt,
     SizeOpt,
     TemperatureOpt,
+    max_plate,
     mesh_options,
     profile_from_options,
 )
@@ -48,6 +55,8 @@ def plate_command(
     folded: Annotated[Optional[Path], typer.Option("--folded", metavar="FILE", help="Also write the folded preview (every tile at its 3D position), e.g. folded.stl.")] = None,
     prusa: Annotated[Optional[Path], typer.Option("--prusa", metavar="FILE", help="Also write a PrusaSlicer project (.3mf): one object with parts 'tiles' and 'connectors', fine layers in the connector band.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Write the plate even if tiles overlap or it does not fit the bed (for inspection).")] = False,
+    layout_out: Annotated[Optional[Path], typer.Option("--layout-out", metavar="FILE", help="Also write the layout as used, with its parts when it was split to fit, e.g. split.layout.json.")] = None,
+    max_plate_: MaxPlateOpt = None,
     size: SizeOpt = None,
     scale: ScaleOpt = None,
     edge: EdgeOpt = None,
@@ -71,6 +80,9 @@ def plate_command(
             raise PlateError(f"{path}: unknown output type '{path.suffix}'; use .3mf or .stl")
     if prusa is not None and prusa.suffix.lower() != ".3mf":
         raise PlateError(f"{prusa}: a PrusaSlicer project is a .3mf file")
+    if layout_out is not None and layout_out.suffix.lower() != ".json":
+        raise LayoutError(f"{layout_out}: a layout is written as .json")
+    limit = max_plate(max_plate_)
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     is_layout = source.suffix.lower() == ".json"
     if not source.is_file():
@@ -89,25 +101,62 @@ def plate_command(
         with stage_progress("Flattening") as report:
             layout = flatten_mesh(prepared, resolved, progress=report)
 
-    from freeshell_fab.plate import build_plate, fold_tiles, save_plate, save_prusa_project
+    from freeshell_fab.plate import build_plates, fold_tiles, save_plates, save_prusa_project
+    from freeshell_fab.plate.split import fit_layout
 
     with stage_progress("Plate") as report:
-        plate = build_plate(layout, resolved, progress=report, strict=not force)
-        save_plate(plate, output)
+        layout = fit_layout(layout, resolved, limit)
+        plates = build_plates(layout, resolved, progress=report, strict=not force)
+        if len(plates) > 1 and (prusa is not None or output.suffix.lower() != ".3mf"):
+            raise PlateError(f"{prusa if prusa is not None else output}: the layout is split over {len(plates)} plates; "
+                             "write them as one .3mf (-o plate.3mf) and open that in the slicer")
+        save_plates(plates, output)
         if folded is not None:
-            _save_folded(fold_tiles(plate), folded)
+            _save_folded(fold_tiles(plates[0]) if len(plates) == 1 else fold_tiles(layout, resolved), folded)
         if prusa is not None:
-            save_prusa_project(plate, resolved, prusa)
+            save_prusa_project(plates[0], resolved, prusa)
+        if layout_out is not None:
+            from freeshell_fab.layout import save_layout
+
+            save_layout(layout, layout_out)
     if json_:
-        typer.echo(plate.metrics.model_dump_json(indent=2))
+        if len(plates) == 1:
+            typer.echo(plates[0].metrics.model_dump_json(indent=2))
+        else:
+            typer.echo(json.dumps({"parts": len(layout.split.parts), "joins": len(layout.split.joins),
+                                   "plates": [{"plate": p.index, "parts": list(p.parts), **p.metrics.model_dump()}
+                                              for p in plates]}, indent=2))
+    elif len(plates) == 1:
+        _print_table(plates[0].metrics, output, folded, prusa)
     else:
-        _print_table(plate.metrics, output, folded, prusa)
+        _print_plates(layout, plates, output)
 
 
 def _save_folded(mesh, path: Path) -> None:
     from freeshell_fab.fileio import write_bytes_atomic
 
     write_bytes_atomic(path, mesh.export(file_type=path.suffix.lower().lstrip(".")))
+
+
+def _print_plates(layout, plates, output: Path) -> None:
+    """One row per plate of a split layout, then the snap order."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from freeshell_fab.flatten.parts_svg import snap_steps
+
+    table = Table(title=f"plate -> {output}: {len(layout.split.parts)} parts on {len(plates)} plates")
+    for column in ("plate", "parts", "tiles / connectors", "interlocks", "size on bed", "valid"):
+        table.add_column(column)
+    for plate in plates:
+        m = plate.metrics
+        table.add_row(str(plate.index), ", ".join(map(str, plate.parts)), f"{m.tiles} / {m.connectors}",
+                      f"{m.interlocks} placed, {m.interlocks_skipped} skipped",
+                      f"{m.size_mm[0]:.1f} x {m.size_mm[1]:.1f} mm", "yes" if m.valid else "NO")
+    console = Console()
+    console.print(table)
+    for k, step in enumerate(snap_steps(layout), 1):
+        console.print(f"  {k}. {step}", highlight=False)
 
 
 def _print_table(metrics, output: Path, folded: Path | None, prusa: Path | None) -> None:

@@ -4,6 +4,7 @@ Example
 -------
 $ freeshell-fab print mask.obj --profile mk4-pla --port mock:// --out mask-job
 $ freeshell-fab print mask.obj --profile x1-pla        # writes mask-job/plate.gcode.3mf for the SD card
+$ freeshell-fab print mask.obj --profile ender3-pla --yes   # too large for the bed: two plates, streamed one after the other
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from freeshell_fab.cli.options import (
     FacesOpt,
     JsonOpt,
     MaterialOpt,
+    MaxPlateOpt,
     NoRemeshOpt,
     PrinterOpt,
     ProfileOpt,
@@ -27,6 +29,7 @@ from freeshell_fab.cli.options import (
     SetOpt,
     SizeOpt,
     TemperatureOpt,
+    max_plate,
     mesh_options,
     profile_from_options,
 )
@@ -35,6 +38,7 @@ if TYPE_CHECKING:
     from rich.console import Console
 
     from freeshell_fab.job import JobReport
+    from freeshell_fab.job.model import PlateFile
 
 _LINK = "Printer link"
 
@@ -49,6 +53,10 @@ BaudOpt = Annotated[
 DryRunOpt = Annotated[
     bool,
     typer.Option("--dry-run", help="Do everything but sending: the job folder is complete, the printer untouched.", rich_help_panel=_LINK),
+]
+YesOpt = Annotated[
+    bool,
+    typer.Option("--yes", "-y", help="Stream every plate of a split layout without waiting for Enter in between (unattended, e.g. the mock printer).", rich_help_panel=_LINK),
 ]
 OutOpt = Annotated[
     Optional[Path],
@@ -77,12 +85,16 @@ def print_job(
     port: PortOpt = "mock://",
     baud: BaudOpt = None,
     dry_run: DryRunOpt = False,
+    max_plate_: MaxPlateOpt = None,
+    yes: YesOpt = False,
     out: OutOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Run the whole job: mesh -> layout -> plate -> G-code -> printer, with a report.
 
     Before a line is sent: the plate must fit the bed, the material must shrink enough for every connector.
+
+    A layout larger than the bed (or --max-plate) is split into parts on several plates, printed one after the other.
 
     A printer that cannot stream (a Bambu X1) gets a .gcode.3mf to print from its SD card or Bambu Studio.
 
@@ -96,10 +108,12 @@ def print_job(
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     options = mesh_options(size, scale, edge, faces, no_remesh)
+    limit = max_plate(max_plate_)
     out_dir = out if out is not None else Path(f"{mesh.stem}-job")
     try:
         report = run_job(mesh, resolved, out_dir, port=port, baud=baud, dry_run=dry_run,
-                         mesh_options=options, progress_factory=stage_progress)
+                         mesh_options=options, progress_factory=stage_progress, max_plate_mm=limit,
+                         next_plate=None if yes else _ask_next_plate)
     except PrinterError as error:
         session = error.job_report.printer if hasattr(error, "job_report") else None
         if session is None or session.resume_command is None:
@@ -111,6 +125,26 @@ def print_job(
     if json_:
         typer.echo(report.model_dump_json(indent=1))
     _summary(report, stderr_console if json_ else Console())
+
+
+def _ask_next_plate(plate: "PlateFile") -> bool:
+    """Wait for Enter before streaming ``plate`` (the user takes the last plate off the bed); False
+    when the user types q, or when there is no terminal to ask on (then --yes is needed)."""
+    import sys
+
+    from freeshell_fab.cli.progress import stderr_console
+
+    if not sys.stdin.isatty():
+        stderr_console.print(f"No terminal to wait on before plate {plate.plate}: pass --yes to print every plate unattended.",
+                             highlight=False, soft_wrap=True)
+        return False
+    stderr_console.print(f"Plate {plate.plate - 1} is done. Take it off, clear the bed, then press Enter to print "
+                         f"plate {plate.plate} ({plate.file}), or q and Enter to stop.", highlight=False, soft_wrap=True)
+    try:
+        answer = input()
+    except EOFError:
+        return False
+    return answer.strip().lower() not in ("q", "quit", "n", "no", "stop")
 
 
 def _summary(report: "JobReport", console: "Console") -> None:
@@ -136,12 +170,22 @@ def _summary(report: "JobReport", console: "Console") -> None:
     facts = []
     if flatten:
         facts.append(f"{flatten.metrics.get('faces')} tiles, {flatten.metrics.get('cut')} cut edges")
+    plate = report.stage("plate")
+    if plate and "parts" in plate.metrics:
+        facts.append(f"split into {plate.metrics['parts']} parts with {plate.metrics['part_joins']} joins to snap "
+                     f"({plate.metrics['new_cuts']} more cut) on {plate.metrics['plates']} plates")
     if print_s is not None:
         facts.append(f"estimated print time {duration_text(print_s)}")
     if grams is not None:
         facts.append(f"{grams:.0f} g of {report.profile.material}")
     if facts:
         console.print("  " + ", ".join(facts), highlight=False, markup=False, soft_wrap=True)
+    if len(report.plates) > 1:
+        for plate in report.plates:
+            where = f"{plate.file} ({plate.member})" if plate.member else plate.file
+            console.print(f"  plate {plate.plate}: {where}, parts {', '.join(map(str, plate.parts))}, "
+                          f"{plate.size_mm[0]:.0f} x {plate.size_mm[1]:.0f} mm, {duration_text(plate.estimated_seconds)}",
+                          highlight=False, markup=False, soft_wrap=True)
     if report.offline is not None:
         for step in report.offline.instructions:
             console.print(f"  - {step}", highlight=False, markup=False, soft_wrap=True)

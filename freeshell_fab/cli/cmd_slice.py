@@ -2,7 +2,9 @@
 
 Runs every stage the input needs (a mesh is prepared and flattened, a ``layout.json`` is used as
 is), each with its own progress bar on stderr. ``--keep`` writes the intermediate files next to the
-output: ``<name>.target.obj``, ``<name>.layout.json``, ``<name>.plate.3mf``.
+output: ``<name>.target.obj``, ``<name>.layout.json``, ``<name>.plate.3mf``. A layout larger than the
+bed (or ``--max-plate``) is split into parts on several plates: ``-o mask.gcode`` then writes
+``mask1.gcode``, ``mask2.gcode``, ... and ``-o mask.gcode.3mf`` one archive with every plate.
 
 Example
 -------
@@ -25,6 +27,7 @@ from freeshell_fab.cli.options import (
     FacesOpt,
     JsonOpt,
     MaterialOpt,
+    MaxPlateOpt,
     NoRemeshOpt,
     PrinterOpt,
     ProfileOpt,
@@ -33,6 +36,7 @@ from freeshell_fab.cli.options import (
     SetOpt,
     SizeOpt,
     TemperatureOpt,
+    max_plate,
     mesh_options,
     profile_from_options,
 )
@@ -62,6 +66,7 @@ def slice_command(
     output: Annotated[Path, typer.Option("--output", "-o", metavar="FILE", help="plate.gcode, or plate.gcode.3mf for a Bambu printer's SD card.")],
     flavor: Annotated[Optional[Flavor], typer.Option("--flavor", help="G-code flavour (default: the printer profile's).")] = None,
     keep: Annotated[bool, typer.Option("--keep", help="Also write the target mesh, layout and plate next to the output.")] = False,
+    max_plate_: MaxPlateOpt = None,
     size: SizeOpt = None,
     scale: ScaleOpt = None,
     edge: EdgeOpt = None,
@@ -87,6 +92,7 @@ def slice_command(
     if flavor is not None and flavor.value != resolved.printer.flavor:
         resolved = resolved.model_copy(update={"printer": resolved.printer.model_copy(update={"flavor": flavor.value})})
     check_gcode_output(output, resolved)
+    limit = max_plate(max_plate_)
     is_layout = source.suffix.lower() == ".json"
     if not source.is_file():
         error = LayoutError if is_layout else MeshError
@@ -108,26 +114,34 @@ def slice_command(
             save_mesh(f"{base}.target.obj", prepared.vertices, prepared.faces)
         with stage_progress("Flattening") as report:
             layout = flatten_mesh(prepared, resolved, progress=report)
+
+    from freeshell_fab.plate import build_plates, save_plates
+    from freeshell_fab.plate.split import fit_layout
+    from freeshell_fab.slicer import save_gcode_plates, slice_plate, write_gcode
+
+    with stage_progress("Plate") as report:
+        layout = fit_layout(layout, resolved, limit)
+        plates = build_plates(layout, resolved, progress=report)
+        report(1.0, f"{sum(p.metrics.tiles for p in plates)} tiles, {sum(p.metrics.connectors for p in plates)} connectors"
+                    + (f" on {len(plates)} plates" if len(plates) > 1 else ""))
     if keep:
         from freeshell_fab.layout import save_layout
 
         save_layout(layout, f"{base}.layout.json")
-
-    from freeshell_fab.plate import build_plate, save_plate
-    from freeshell_fab.slicer import save_gcode, slice_plate, write_gcode
-
-    with stage_progress("Plate") as report:
-        plate = build_plate(layout, resolved)
-        report(1.0, f"{plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors")
-    if keep:
-        save_plate(plate, f"{base}.plate.3mf")
-    with stage_progress("Slicing") as report:
-        toolpaths = slice_plate(plate, resolved, progress=report)
+        save_plates(plates, f"{base}.plate.3mf")
+    programs, all_toolpaths = [], []
+    for plate in plates:
+        title = "Slicing" if len(plates) == 1 else f"Slicing plate {plate.index}"
+        with stage_progress(title) as report:
+            all_toolpaths.append(slice_plate(plate, resolved, progress=report))
     with stage_progress("G-code") as report:
-        program = write_gcode(toolpaths, resolved)
-        save_gcode(program, output, resolved)
-        report(1.0, f"{program.stats.lines} lines")
-
+        programs = [write_gcode(toolpaths, resolved) for toolpaths in all_toolpaths]
+        written = save_gcode_plates(programs, output, resolved)
+        report(1.0, f"{sum(p.stats.lines for p in programs)} lines")
+    if len(plates) > 1:
+        _multi_summary(programs, written, layout, json_, keep, base, is_layout)
+        return
+    program, toolpaths = programs[0], all_toolpaths[0]
     stats = program.stats
     summary = {
         "output": str(output),
@@ -157,3 +171,29 @@ def slice_command(
             f"{stats.filament_mm / 1000:.2f} m / {stats.filament_g:.1f} g of {resolved.material.name}",
             highlight=False,
         )
+
+
+def _multi_summary(programs, written: list[str], layout, json_: bool, keep: bool, base: Path, is_layout: bool) -> None:
+    """What a multi-plate slice wrote: per plate its file, time and filament, and the totals."""
+    from freeshell_fab.cli.progress import stderr_console
+    from freeshell_fab.slicer.gcode import format_duration
+
+    plates = [{"plate": k, "file": written[0] if len(written) == 1 else written[k - 1],
+               "member": f"Metadata/plate_{k}.gcode" if len(written) == 1 else None,
+               "layers": p.stats.layers, "estimated_seconds": round(p.stats.estimated_seconds, 1),
+               "filament_g": round(p.stats.filament_g, 2), "lines": p.stats.lines,
+               "bbox_mm": [round(v, 2) for v in p.stats.bbox_mm]} for k, p in enumerate(programs, 1)]
+    summary = {"outputs": written, "parts": len(layout.split.parts), "joins": len(layout.split.joins), "plates": plates,
+               "estimated_seconds": round(sum(p.stats.estimated_seconds for p in programs), 1),
+               "filament_g": round(sum(p.stats.filament_g for p in programs), 2)}
+    if keep:
+        summary["kept"] = [f"{base}.layout.json", f"{base}.plate.3mf"] + ([] if is_layout else [f"{base}.target.obj"])
+    if json_:
+        typer.echo(json.dumps(summary, indent=1))
+        return
+    for plate in plates:
+        where = f"{plate['file']} ({plate['member']})" if plate["member"] else plate["file"]
+        stderr_console.print(f"plate {plate['plate']}: {where}, {plate['layers']} layers, estimated "
+                             f"{format_duration(plate['estimated_seconds'])}, {plate['filament_g']:.1f} g", highlight=False)
+    stderr_console.print(f"{summary['parts']} parts, {summary['joins']} joins to snap after heating; total "
+                         f"{format_duration(summary['estimated_seconds'])}, {summary['filament_g']:.1f} g", highlight=False)

@@ -80,6 +80,17 @@ TemperatureOpt = Annotated[
 ]
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+MaxPlateOpt = Annotated[
+    Optional[str],
+    typer.Option("--max-plate", metavar="WxD", help="Largest part in mm, e.g. 120x120 (a small pot): a larger layout is split into parts (default: the bed).", rich_help_panel=_PROFILE),
+]
+
+
+def max_plate(text: str | None) -> tuple[float, float] | None:
+    """``--max-plate`` as (width, depth) mm, or None; a bad value is a PlateError (exit 2)."""
+    from freeshell_fab.plate.split import parse_plate_size
+
+    return None if text is None else parse_plate_size(text)
 
 
 def mesh_options(

@@ -32,15 +32,26 @@ def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstruc
     CutLinkage(tiles=(12, 40), vertices=(31, 77))
     """
     faces, verts, kept = layout.linkage_arrays()
+    inside = layout.part_array()[faces[:, 0]] == layout.part_array()[faces[:, 1]]  # joins between parts come later
     cut = [CutLinkage(tiles=(int(f), int(g)), vertices=(int(i), int(j)))
-           for (f, g), (i, j) in zip(faces[~kept], verts[~kept])]
+           for (f, g), (i, j) in zip(faces[~kept & inside], verts[~kept & inside])]
     temp = profile.process.bath_temperature_c
+    split = layout.split
+    what = f"each of the {len(split.parts)} parts" if split is not None else "the plate"
     steps = [
         f"Heat water to {temp:g} C and keep it there (a sous-vide stick, or a pot with a thermometer).",
-        "Put the plate in, fully submerged, and leave it for at least 1 minute, until the tiles "
+        f"Put {what} in, fully submerged, and leave it for at least 1 minute, until the tiles "
         "have stopped moving and every connector has pulled its two tiles edge to edge "
         "(the paper heats for more than 1 minute at 75 C; its showcase shells went into 85 C water).",
     ]
+    snap_order = []
+    if split is not None:
+        from freeshell_fab.flatten.parts_svg import snap_steps
+
+        snap_order = snap_steps(layout)
+        steps.append(f"While the parts are still soft, snap them together at their {len(split.joins)} numbered "
+                     "joins (number k on one part onto number k on the other), in the order listed below; "
+                     "reheat a part for a few seconds if it has hardened.")
     if cut:
         steps.append(f"While it is still soft, snap the {len(cut)} cut edges listed below together "
                      "by hand (their interlocks do not close by themselves), then hold the shell "
@@ -50,14 +61,18 @@ def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstruc
     hottest = max(profile.material.shrink_rate)
     steps.append(f"If a gap stays open, reheat it in a hotter bath: {profile.material.name} shrinks more "
                  f"when hotter (its rate is measured up to {hottest:g} C).")
-    return HeatingInstructions(bath_temperature_c=temp, minimum_minutes=1.0, steps=steps, cut_linkages=cut)
+    return HeatingInstructions(bath_temperature_c=temp, minimum_minutes=1.0, steps=steps, cut_linkages=cut,
+                               snap_order=snap_order)
 
 
-def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str) -> OfflinePrint:
+def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str, later: list[Path] = (),
+                         plates: int = 1) -> OfflinePrint:
     """How to print the G-code file when the job did not stream it.
 
     ``gcode`` is the G-code file's path; ``reason`` is ``can_stream`` (the printer takes files
-    only, e.g. a Bambu X1) or ``dry_run``.
+    only, e.g. a Bambu X1) or ``dry_run``; ``later``: the next plates' files of a split layout,
+    printed one after the other; ``plates``: how many plates there are (several in one
+    ``.gcode.3mf`` archive when ``later`` is empty).
 
     Example
     -------
@@ -65,6 +80,8 @@ def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str
     'Copy plate.gcode.3mf to the printer's microSD card (FAT32), e.g. with a card reader.'
     """
     gcode_name = gcode.name
+    if later:
+        return _plate_files(profile, [gcode, *later], port, reason)
     if reason == "dry_run":
         return OfflinePrint(
             file=gcode_name,
@@ -72,6 +89,21 @@ def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str
             instructions=[
                 "Send it when ready: " + shlex.join(["freeshell-fab", "send", str(gcode), "--port", port]),
                 f"or copy {gcode_name} to the printer's SD card and print it from the printer's menu.",
+            ],
+        )
+    if profile.printer.flavor == "bambu" and plates > 1:
+        return OfflinePrint(
+            file=gcode_name,
+            reason=f"{profile.printer.name} does not take a serial stream",
+            instructions=[
+                f"Copy {gcode_name} to the printer's microSD card (FAT32), e.g. with a card reader; it holds "
+                f"{plates} plates (Metadata/plate_1.gcode to plate_{plates}.gcode).",
+                f"On the printer's touchscreen open Files (SD card), choose {gcode_name}, pick plate 1 and start "
+                f"it; when it is done, take the part off, clear the bed and print plate 2, and so on to plate {plates}.",
+                f"Or open {gcode_name} in Bambu Studio (File > Open): each plate has its own tab; press "
+                "'Print plate' on each in turn to send it over LAN or the cloud.",
+                f"Load {profile.material.name} first: the G-code heats the nozzle to "
+                f"{profile.material.nozzle_temp_c:g} C and the bed to {profile.material.bed_temp_c:g} C.",
             ],
         )
     if profile.printer.flavor == "bambu":
@@ -94,5 +126,24 @@ def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str
         instructions=[
             f"Copy {gcode_name} to the printer's SD card or USB stick.",
             f"On the printer, choose {gcode_name} from the card and start the print.",
+        ],
+    )
+
+
+def _plate_files(profile: "Profile", files: list[Path], port: str, reason: str) -> OfflinePrint:
+    """How to print a split layout's plates, one G-code file each, one after the other."""
+    names = ", ".join(f.name for f in files)
+    if reason == "dry_run":
+        steps = [f"Send the {len(files)} plates when ready, one at a time, clearing the bed in between:"]
+        steps += [f"plate {k}: " + shlex.join(["freeshell-fab", "send", str(f), "--port", port]) for k, f in enumerate(files, 1)]
+        steps.append(f"or copy {names} to the printer's SD card and print them one after the other.")
+        return OfflinePrint(file=files[0].name, reason="a dry run (--dry-run) sends nothing", instructions=steps)
+    return OfflinePrint(
+        file=files[0].name,
+        reason=f"{profile.printer.name} does not take a serial stream",
+        instructions=[
+            f"Copy {names} to the printer's SD card or USB stick.",
+            f"On the printer, print {files[0].name} first; take the part off, clear the bed, then print the "
+            "next file, and so on.",
         ],
     )

@@ -35,6 +35,10 @@ JOB_FILES = {
     "job": "job.json",
 }
 
+#: The per-plate G-code of a layout split over several plates (``plate1.gcode``, ...; a Bambu
+#: printer gets one ``plate.gcode.3mf`` holding every plate instead).
+PLATE_GCODE_PATTERN = "plate{}.gcode"
+
 #: Stage titles, in order, as shown by the progress display.
 STAGE_TITLES = {
     "mesh": "Mesh",
@@ -86,12 +90,15 @@ class CutLinkage(BaseModel):
 
 
 class HeatingInstructions(BaseModel):
-    """How to turn the printed plate into the shell (the paper, sections 6-7)."""
+    """How to turn the printed plate into the shell (the paper, sections 6-7). ``cut_linkages``:
+    the cut edges inside the parts; ``snap_order``: for a layout split into parts, how to snap
+    them together at their numbered joins, step by step (empty for one piece)."""
 
     bath_temperature_c: float
     minimum_minutes: float
     steps: list[str]
     cut_linkages: list[CutLinkage]
+    snap_order: list[str] = Field(default_factory=list)
 
 
 class PrinterSession(BaseModel):
@@ -112,6 +119,24 @@ class OfflinePrint(BaseModel):
     file: str
     reason: str
     instructions: list[str]
+
+
+class PlateFile(BaseModel):
+    """One bed load to print, in order: plate ``plate`` (1..) is the G-code ``file`` in the job
+    folder, or the ``member`` of a multi-plate ``.gcode.3mf`` (``Metadata/plate_<k>.gcode``, what
+    a Bambu printer is told to print). ``parts``: the parts of a split layout it holds (1-based;
+    empty for a layout in one piece); ``status``: ``ready``, ``printed`` (every line
+    acknowledged) or ``failed``."""
+
+    plate: int = Field(ge=1)
+    file: str
+    member: str | None = None
+    parts: list[int] = Field(default_factory=list)
+    tiles: int
+    size_mm: tuple[float, float]
+    estimated_seconds: float
+    filament_g: float
+    status: Literal["ready", "printed", "failed"] = "ready"
 
 
 class JobError(BaseModel):
@@ -136,6 +161,7 @@ class JobReport(BaseModel):
     status: Literal["running", "printed", "dry-run", "offline", "failed"] = "running"
     stages: list[StageReport] = Field(default_factory=list)
     files: dict[str, str] = Field(default_factory=dict, description="role -> file name in out_dir")
+    plates: list[PlateFile] = Field(default_factory=list, description="the G-code of every plate, in printing order")
     checks: list[Check] = Field(default_factory=list)
     heating: HeatingInstructions | None = None
     printer: PrinterSession | None = None

@@ -5,6 +5,7 @@ or opened from a USB stick. Sections (each an element with the id in brackets): 
 [summary], the layout picture [layout], the flattening, plate and slicing metrics [flattening,
 plate, slicing], the pre-print checks [checks], the heating instructions with the cut edges to
 snap together [heating], the printer session or the offline file [printer], and the files [files].
+A layout split into parts adds, after the picture, its plates, joins and snap order [parts].
 
 Example
 -------
@@ -164,6 +165,7 @@ def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | N
         f"<title>{escape(title)}</title><style>{_CSS}</style></head><body><main>",
         _summary(report, title),
         _layout_section(layout_svg),
+        _parts_section(report, layout),
         _metrics_section("flattening", "Flattening", [("Target mesh", mesh), ("Layout", flatten)]),
         '<div class="grid">',
         _metrics_section("plate", "Plate", [("", plate)]),
@@ -297,7 +299,9 @@ def assembly_svg(layout: "Layout") -> str:
     # tile ids sit a little off-centre so they do not collide with the cut-edge numbers
     parts += [f'<text x="{x:.2f}" y="{y:.2f}">{i}</text>' for i, (x, y) in enumerate(centres)]
     parts.append("</g>")
-    cut_faces, cut_vertices = link_faces[~retained], link_vertices[~retained]
+    part = layout.part_array()
+    inside = part[link_faces[:, 0]] == part[link_faces[:, 1]]  # joins between parts have their own numbers
+    cut_faces, cut_vertices = link_faces[~retained & inside], link_vertices[~retained & inside]
     if len(cut_faces):
         tiles = cut_faces.reshape(-1)  # both tiles of each cut linkage: f0, g0, f1, g1, ...
         ends = np.repeat(cut_vertices, 2, axis=0)
@@ -339,6 +343,36 @@ def _heating_section(report: "JobReport", layout: "Layout | None") -> str:
         cuts = "<h3>Cut edges to snap together by hand</h3><p>None: every edge has a connector.</p>"
     return (f'<section id="heating"><h2>Heating: {heating.bath_temperature_c:g} C water, at least '
             f"{heating.minimum_minutes:g} min</h2><ol>{steps}</ol>{cuts}</section>")
+
+
+def _parts_section(report: "JobReport", layout: "Layout | None") -> str:
+    """[parts], only for a layout split into parts: the plates, the snap order, the joins."""
+    if layout is None or layout.split is None:
+        return ""
+    split = layout.split
+    rows = "".join(
+        f"<tr><td>{p.plate}</td><td><code>{escape(p.file)}</code>{escape(f' ({p.member})' if p.member else '')}</td>"
+        f"<td>{escape(', '.join(map(str, p.parts)))}</td><td class=\"num\">{p.tiles}</td>"
+        f"<td class=\"num\">{p.size_mm[0]:.0f} x {p.size_mm[1]:.0f} mm</td>"
+        f"<td class=\"num\">{escape(duration_text(p.estimated_seconds))}</td><td class=\"num\">{p.filament_g:.1f} g</td>"
+        f"<td>{escape(p.status)}</td></tr>" for p in report.plates)
+    plates = (f"<table><tr><th>Plate</th><th>G-code</th><th>Parts</th><th>Tiles</th><th>Size</th><th>Time</th>"
+              f"<th>Filament</th><th>Status</th></tr>{rows}</table>") if rows else ""
+    steps = report.heating.snap_order if report.heating else []
+    faces = layout.linkage_arrays()[0]
+    part = layout.part_array()
+    joins = "".join(
+        f"<li>tile {faces[j.linkage][0]} (part {part[faces[j.linkage][0]] + 1}) + tile {faces[j.linkage][1]} "
+        f"(part {part[faces[j.linkage][1]] + 1})</li>" for j in sorted(split.joins, key=lambda j: j.number))
+    return (
+        f'<section id="parts"><h2>{len(split.parts)} parts on {len(report.plates) or "-"} plates</h2>'
+        f"<p>The layout does not fit {escape(report.profile.printer)}'s bed in one piece, so it is printed in "
+        f"{len(split.parts)} parts that each fit {split.area_mm[0]:.0f} x {split.area_mm[1]:.0f} mm. In the "
+        "picture above every part has its colour and number; the joins between parts are dark red and "
+        "numbered on both sides: after heating, snap number k on one part onto number k on the other.</p>"
+        f"{plates}<h3>Snap order</h3><ol>{''.join(f'<li>{escape(step)}</li>' for step in steps)}</ol>"
+        f"<h3>Joins ({len(split.joins)})</h3><ol class=\"pairs\">{joins}</ol></section>"
+    )
 
 
 def _printer_section(report: "JobReport") -> str:
@@ -384,7 +418,7 @@ _FILE_ROLES = {
 
 
 def _files_section(report: "JobReport") -> str:
-    items = "".join(f"<li><code>{escape(name)}</code> <span class=\"muted\">{escape(_FILE_ROLES.get(role, role))}</span></li>"
+    items = "".join(f"<li><code>{escape(name)}</code> <span class=\"muted\">{escape(_FILE_ROLES.get(role, role.replace('gcode_plate', 'the G-code of plate ')))}</span></li>"
                     for role, name in report.files.items())
     return (f'<section id="files"><h2>Files in {escape(report.out_dir)}</h2>'
             f"<ul>{items}</ul></section>")

@@ -13,7 +13,14 @@ as the stage finished, through the atomic writers (a final name only ever holds 
 ``job.json``        the :class:`JobReport` (also written, with the error, when a stage fails)
 ==================  =====================================================================
 
-Checks run before a single line is sent: the plate fits the bed, every retained connector's
+A layout too large for the bed (or for ``max_plate_mm``) is split into parts that each fit
+(:func:`~freeshell_fab.plate.split.fit_layout`; ``layout.json`` records the parts and their joins),
+the parts are packed on plates, ``plate.3mf`` holds one build item per plate and each plate gets
+its own G-code: ``plate1.gcode``, ``plate2.gcode``, ... (one ``plate.gcode.3mf`` with
+``Metadata/plate_<k>.gcode`` for a Bambu printer). ``JobReport.plates`` lists them in printing
+order; ``print`` streams them one after the other, asking ``next_plate`` before each next one.
+
+Checks run before a single line is sent: every plate fits the bed, every retained connector's
 needed shrink is within the material's rate at the bath temperature, and the printer can stream
 (if not, the offline file and how to print it are the job's result, not an error). A failing
 stage raises its :class:`~freeshell_fab.errors.FreeshellError`; the files of the stages that
@@ -47,11 +54,13 @@ from freeshell_fab.fileio import write_text_atomic
 from freeshell_fab.job.instructions import heating_instructions, offline_instructions
 from freeshell_fab.job.model import (
     JOB_FILES,
+    PLATE_GCODE_PATTERN,
     STAGE_TITLES,
     Check,
     JobError,
     JobReport,
     OfflinePrint,
+    PlateFile,
     PrinterSession,
     ProfileSummary,
     ProgressFactory,
@@ -74,6 +83,8 @@ def run_job(
     dry_run: bool = False,
     mesh_options: "MeshOptions | None" = None,
     progress_factory: ProgressFactory | None = None,
+    max_plate_mm: tuple[float, float] | None = None,
+    next_plate: Callable[[PlateFile], bool] | None = None,
 ) -> JobReport:
     """Run the whole FreeShell job on one mesh and write the job folder.
 
@@ -87,6 +98,11 @@ def run_job(
     dry_run : do everything except sending to the printer.
     mesh_options : scaling and remeshing; its edge length defaults to ``process.edge_length_mm``.
     progress_factory : ``factory(stage_title)`` -> context manager yielding a progress callback.
+    max_plate_mm : the largest part (width, depth; mm) the user wants, e.g. for a small pot; the
+        layout is split when it is larger (or larger than the bed).
+    next_plate : called with each plate after the first before it is streamed (the user clears
+        the bed); False stops the job there (PrinterError with the commands that print the rest).
+        None streams every plate without asking.
 
     Returns
     -------
@@ -130,24 +146,33 @@ def run_job(
         layout = job.run("flatten", lambda p: _flatten_stage(job, prepared, profile, p))
         report.heating = heating_instructions(layout, profile)
         job.check_shrink(layout, profile)
-        plate = job.run("plate", lambda p: _plate_stage(job, layout, profile, p))
-        job.check_fits_bed(plate, profile)
-        job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
-        gcode_name = report.files["gcode"]
+        plates = job.run("plate", lambda p: _plate_stage(job, layout, profile, p, max_plate_mm))
+        if job.layout.split is not None:  # the parts change what to do after heating
+            report.heating = heating_instructions(job.layout, profile)
+        for plate in plates:
+            job.check_fits_bed(plate, profile, len(plates))
+        job.run("slice", lambda p: _slice_stage(job, plates, profile, p))
+        gcode_name = report.plates[0].file
+        later = [job.out / plate.file for plate in report.plates[1:] if plate.file != gcode_name]
         if not profile.printer.can_stream:
             job.add_check("can_stream", False, f"{profile.printer.name} takes no serial stream: "
                           f"{gcode_name} is written for offline printing instead")
-            report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="can_stream")
+            report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="can_stream",
+                                                  later=later, plates=len(report.plates))
             _write_log(job, _offline_log(report.offline))
             report.status = "offline"
         else:
             job.add_check("can_stream", True, f"{profile.printer.name} streams over {port}")
             if dry_run:
-                report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="dry_run")
+                report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="dry_run",
+                                                      later=later, plates=len(report.plates))
                 _write_log(job, _offline_log(report.offline))
                 report.status = "dry-run"
-            else:
+            elif len(report.plates) == 1:
                 job.run("send", lambda p: _send_stage(job, profile, port, baud, p))
+                report.status = "printed"
+            else:
+                job.run("send", lambda p: _send_plates(job, profile, port, baud, p, next_plate))
                 report.status = "printed"
     except FreeshellError as error:
         report.status = "failed"
@@ -177,6 +202,8 @@ class _Job:
         self.out.mkdir(parents=True, exist_ok=True)
         for name in JOB_FILES.values():
             (self.out / name).unlink(missing_ok=True)
+        for old in self.out.glob(PLATE_GCODE_PATTERN.format("[0-9]*")):  # an earlier job's plates
+            old.unlink(missing_ok=True)
         self.folder_open = True
 
     def path(self, role: str) -> Path:
@@ -230,8 +257,9 @@ class _Job:
                        f"{profile.material.name} shrinks {self.report.profile.material_shrink_rate:.3f} "
                        f"at {profile.process.bath_temperature_c:g} C")
 
-    def check_fits_bed(self, plate: Any, profile: "Profile") -> None:
-        """The plate's footprint inside the bed less its margin (else PlateError)."""
+    def check_fits_bed(self, plate: Any, profile: "Profile", plates: int = 1) -> None:
+        """The plate's footprint inside the bed less its margin (else PlateError); ``plates`` the
+        job's plate count (the message names the plate when there are several)."""
         self.current = "check"
         xmin, ymin, xmax, ymax = plate.metrics.bbox_mm
         width, depth = xmax - xmin, ymax - ymin
@@ -245,7 +273,8 @@ class _Job:
                        "scale the mesh down (--size) or use a larger printer")
             self.add_check("fits_bed", False, message)
             raise PlateError(message)
-        self.add_check("fits_bed", True, f"plate {width:.1f} x {depth:.1f} mm on a "
+        which = f"plate {plate.index} of {plates} (parts {', '.join(map(str, plate.parts))})" if plates > 1 else "plate"
+        self.add_check("fits_bed", True, f"{which} {width:.1f} x {depth:.1f} mm on a "
                        f"{printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm bed")
 
     def finish(self, started: float, with_html: bool) -> None:
@@ -326,32 +355,80 @@ def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: Progr
     return layout, {**layout.params, **layout.metrics}
 
 
-def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
-    from freeshell_fab.plate import build_plate, save_plate
+def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: ProgressCallback,
+                 max_plate_mm: tuple[float, float] | None = None) -> tuple[Any, dict]:
+    """Split the layout into parts when it does not fit the bed (or ``max_plate_mm``), rewriting
+    ``layout.json`` and ``layout.svg`` with the parts, then build and save the plates."""
+    from freeshell_fab.flatten.svg import layout_svg
+    from freeshell_fab.layout import save_layout
+    from freeshell_fab.plate import build_plates, save_plates
+    from freeshell_fab.plate.split import fit_layout
 
-    plate = build_plate(layout, profile)
-    save_plate(plate, job.path("plate"))
+    layout = fit_layout(layout, profile, max_plate_mm)
+    if layout.split is not None:
+        job.layout = layout
+        save_layout(layout, job.path("layout"))
+        write_text_atomic(job.path("layout_svg"), layout_svg(layout))
+        progress(0.05, f"split into {len(layout.split.parts)} parts ({len(layout.split.joins)} joins) to fit the bed")
+    plates = build_plates(layout, profile, progress=progress if layout.split is not None else None)
+    save_plates(plates, job.path("plate"))
     job.wrote("plate")
-    progress(1.0, f"{plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors")
-    return plate, plate.metrics.model_dump()
+    tiles, connectors = sum(p.metrics.tiles for p in plates), sum(p.metrics.connectors for p in plates)
+    if len(plates) == 1:
+        progress(1.0, f"{tiles} tiles, {connectors} connectors")
+        return plates, plates[0].metrics.model_dump()
+    progress(1.0, f"{len(plates)} plates, {tiles} tiles, {connectors} connectors")
+    metrics = _plates_metrics([p.metrics.model_dump() for p in plates], ("tiles", "connectors", "interlocks",
+                              "interlocks_shortened", "interlocks_skipped", "tile_volume_mm3", "connector_volume_mm3"))
+    metrics.update(parts=len(layout.split.parts), part_joins=len(layout.split.joins),
+                   new_cuts=int(layout.metrics["cut"] - job.report.stage("flatten").metrics["cut"]))
+    return plates, metrics
 
 
-def _slice_stage(job: _Job, plate: Any, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
-    from freeshell_fab.slicer import save_gcode, slice_plate, write_gcode
+def _plates_metrics(per_plate: list[dict], summed: tuple[str, ...]) -> dict:
+    """A multi-plate stage's metrics: ``plates``, the ``summed`` ones added up, and every plate's own."""
+    totals = {key: sum(m[key] for m in per_plate) for key in summed}
+    return {"plates": len(per_plate), **totals, "per_plate": per_plate}
 
-    toolpaths = slice_plate(plate, profile, progress=progress)
-    program = write_gcode(toolpaths, profile)
+
+def _slice_stage(job: _Job, plates: list, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
+    from freeshell_fab.slicer import save_gcode_plates, slice_plate, write_gcode
+
+    programs, per_plate = [], []
+    for plate in plates:
+        share = len(programs) / len(plates)
+        toolpaths = slice_plate(plate, profile, progress=lambda f, text="": progress(share + f / len(plates), text))
+        program = write_gcode(toolpaths, profile)
+        programs.append(program)
+        metrics = _model_dict(program.stats)
+        metrics.update(
+            tile_layers=sum(layer.kind == "tile" for layer in toolpaths.layers),
+            connector_layers=sum(layer.kind == "connector" for layer in toolpaths.layers),
+            solid_volume_mm3=toolpaths.solid_volume_mm3,
+            slicing_seconds=toolpaths.seconds,
+        )
+        per_plate.append(metrics)
     role = "gcode" if profile.printer.can_stream else "gcode_3mf"
-    save_gcode(program, job.path(role), profile)
-    job.report.files["gcode"] = JOB_FILES[role]
-    metrics = _model_dict(program.stats)
-    metrics.update(
-        tile_layers=sum(layer.kind == "tile" for layer in toolpaths.layers),
-        connector_layers=sum(layer.kind == "connector" for layer in toolpaths.layers),
-        solid_volume_mm3=toolpaths.solid_volume_mm3,
-        slicing_seconds=toolpaths.seconds,
-    )
-    return program, metrics
+    names = [Path(name).name for name in save_gcode_plates(programs, job.path(role), profile)]
+    archive = names[0].lower().endswith(".gcode.3mf")
+    for index, (plate, program) in enumerate(zip(plates, programs), 1):
+        name = names[0] if archive else names[index - 1]
+        xmin, ymin, xmax, ymax = plate.metrics.bbox_mm
+        job.report.plates.append(PlateFile(
+            plate=index, file=name, member=f"Metadata/plate_{index}.gcode" if archive else None, parts=list(plate.parts),
+            tiles=plate.metrics.tiles, size_mm=(round(xmax - xmin, 3), round(ymax - ymin, 3)),
+            estimated_seconds=round(program.stats.estimated_seconds, 1), filament_g=round(program.stats.filament_g, 3)))
+    if len(names) == 1:
+        job.report.files["gcode"] = names[0]
+    else:
+        for index, name in enumerate(names, 1):
+            job.report.files[f"gcode_plate{index}"] = name
+    if len(plates) == 1:
+        return programs[0], per_plate[0]
+    metrics = _plates_metrics(per_plate, ("estimated_seconds", "filament_mm", "filament_g", "extruded_mm3", "lines",
+                                          "retracts", "solid_volume_mm3", "slicing_seconds"))
+    metrics["flavor"] = per_plate[0]["flavor"]
+    return programs, metrics
 
 
 def simulated_as(port: str, printer: Any) -> str:
@@ -402,6 +479,73 @@ def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
     session.status = "completed"
     session.summary = _model_dict(result)
     return result, session.summary
+
+
+def _send_plates(job: _Job, profile: "Profile", port: str, baud: int | None, progress: ProgressCallback,
+                 next_plate: Callable[[PlateFile], bool] | None) -> tuple[Any, dict]:
+    """Stream every plate's G-code in order, asking ``next_plate`` before each after the first (the
+    bed must be cleared). ``printer.log`` holds every plate's session, one after the other. A stop
+    or a failure raises PrinterError naming the plate and the commands that print the rest."""
+    from freeshell_fab.printer import stream_gcode
+
+    baud = baud or profile.printer.baud_rate
+    port = simulated_as(port, profile.printer)
+    session = PrinterSession(port=port, baud=baud, status="failed", log_file=JOB_FILES["printer_log"])
+    job.report.printer = session
+    plates = job.report.plates
+    logs: list[str] = []
+    totals: dict[str, Any] = {}
+
+    def rest_commands(first: int) -> str:
+        return "; ".join(shlex.join(["freeshell-fab", "send", str(job.out / p.file), "--port", port, "--baud", str(baud)])
+                         for p in plates[first:])
+
+    for index, plate in enumerate(plates):
+        if index and next_plate is not None and not next_plate(plate):
+            _write_log(job, "".join(logs))
+            session.error = f"stopped before plate {plate.plate} of {len(plates)}"
+            session.resume_command = rest_commands(index)
+            raise PrinterError(f"stopped before plate {plate.plate} of {len(plates)} (plate {plate.plate - 1} is printed); "
+                               "clear the bed")
+        scratch = job.out / f".printer.plate{plate.plate}.log"
+        gcode = job.out / plate.file
+
+        def on_status(status: Any, share: float = index / len(plates)) -> None:
+            eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
+            progress(share + status.percent / 100.0 / len(plates),
+                     f"plate {plate.plate}/{len(plates)}, layer {status.layer}/{status.layers}{eta}")
+
+        try:
+            result = stream_gcode(gcode, port, baud=baud, progress=on_status, log_path=scratch)
+        except PrinterError as error:
+            plate.status = "failed"
+            stopped = getattr(error, "report", None)
+            resume = stopped.resume_hint.split() if stopped is not None and stopped.resume_hint else []
+            if scratch.exists():
+                logs.append(f"# plate {plate.plate} of {len(plates)}: {plate.file}\n" + scratch.read_text(encoding="utf-8"))
+                scratch.unlink()
+            else:
+                logs.append(f"# plate {plate.plate} of {len(plates)}: {port} at {baud} baud: {error}\n")
+            _write_log(job, "".join(logs))
+            session.error = f"plate {plate.plate} of {len(plates)}: {error}"
+            session.summary = {**totals, **(_model_dict(stopped) if stopped is not None else {})}
+            session.resume_command = shlex.join(["freeshell-fab", "send", str(gcode), "--port", port, "--baud", str(baud), *resume])
+            if index + 1 < len(plates):
+                session.resume_command += "; then " + rest_commands(index + 1)
+            raise PrinterError(f"plate {plate.plate} of {len(plates)}: {error}") from None
+        logs.append(f"# plate {plate.plate} of {len(plates)}: {plate.file}\n" + scratch.read_text(encoding="utf-8"))
+        scratch.unlink()
+        _write_log(job, "".join(logs))  # after every plate, so the log is whole wherever the job stops
+        plate.status = "printed"
+        summary = _model_dict(result)
+        for key, value in summary.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                totals[key] = totals.get(key, 0) + value
+            else:
+                totals[key] = value
+    session.status = "completed"
+    session.summary = {**totals, "plates": len(plates)}
+    return None, session.summary
 
 
 def _write_log(job: _Job, text: str) -> None:

@@ -128,17 +128,18 @@ def fits_area(layout: Layout, area: PartArea, points: np.ndarray | None = None) 
 def fit_layout(layout: Layout, profile, max_plate_mm: tuple[float, float] | None = None) -> Layout:
     """``layout`` itself when it fits the profile printer's bed (and ``max_plate_mm``, mm) in one
     piece at some rotation, else :func:`split_layout` of it into parts that do. A layout already
-    split is returned as it is.
+    split is returned as it is when its parts fit; parts that do not are split further.
 
     >>> fit_layout(layout, resolve_profile("ender3-pla")).split is not None
     True
     """
-    if layout.split is not None:
-        return layout
     printer = profile.printer
     area = part_area(printer, max_plate_mm)
     points = footprint_points(layout, profile.process.tile_thickness_mm)
-    if fits_area(layout, area, points):
+    if layout.split is not None:
+        if all(overflow_mm(points[tiles].reshape(-1, 2), area, SLACK_MM)[0] <= 0 for tiles in layout.split.parts):
+            return layout
+    elif fits_area(layout, area, points):
         return layout
     where = (f"printer '{printer.name}''s bed ({printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm less "
              f"{printer.bed_margin_mm:g} mm margins{' and --max-plate' if max_plate_mm else ''})")
@@ -149,8 +150,9 @@ def split_layout(layout: Layout, area: PartArea, slack_mm: float = SLACK_MM, poi
                  where: str = "the plate") -> Layout:
     """The layout split into the fewest compact parts that each fit ``area`` (see the module docstring).
 
-    Input: a Layout whose retained linkages join all tiles (mm), the :class:`PartArea`. Output: a
-    copy with the linkages between parts cut and ``split`` set; its metrics updated (``cut``,
+    Input: a Layout whose retained linkages join all tiles (or, for a layout already split, the
+    tiles of each part) (mm), the :class:`PartArea`. Output: a copy with the linkages between
+    parts cut and ``split`` set (parts that already fit stay as they are); its metrics updated (``cut``,
     ``retained``, the needed shrink over the retained linkages, ``parts``, ``part_joins``).
     Raises PlateError when no such parts exist (``where`` names the area in the message).
 
@@ -161,9 +163,15 @@ def split_layout(layout: Layout, area: PartArea, slack_mm: float = SLACK_MM, poi
     link_faces, _, retained = layout.linkage_arrays()
     graph = _Graph(len(layout.tiles), link_faces[retained], layout.tile_array().mean(axis=1), points, area, slack_mm,
                    hole_rims(layout))
-    whole = np.arange(graph.n)
     minimum = max(MIN_PART_TILES, int(np.ceil(MIN_PART_FRACTION * graph.n)))
-    parts = _Search(graph, minimum).solve(whole)
+    search = _Search(graph, minimum)
+    parts = []
+    for start in (layout.split.parts if layout.split is not None else [np.arange(graph.n)]):
+        found = search.solve(np.asarray(start, dtype=np.int64))
+        if found is None:
+            parts = None
+            break
+        parts += found
     if parts is None:
         over, _ = overflow_mm(points.reshape(-1, 2), area, 0.0, 1.0)
         raise PlateError(f"plate is {over:.1f} mm too large for {where} and cannot be split into connected parts of "
