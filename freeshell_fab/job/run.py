@@ -538,9 +538,11 @@ def _send_plates(job: _Job, profile: "Profile", port: str, baud: int | None, pro
         _write_log(job, "".join(logs))  # after every plate, so the log is whole wherever the job stops
         plate.status = "printed"
         summary = _model_dict(result)
-        for key, value in summary.items():
+        for key, value in summary.items():  # counts and lists add up over the plates, the rest is the last plate's
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 totals[key] = totals.get(key, 0) + value
+            elif isinstance(value, list):
+                totals[key] = totals.get(key, []) + value
             else:
                 totals[key] = value
     session.status = "completed"
