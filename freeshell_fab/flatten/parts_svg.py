@@ -71,7 +71,7 @@ def parts_svg(layout: Layout) -> str:
     lo, hi = X.reshape(-1, 2).min(axis=0), X.reshape(-1, 2).max(axis=0)
     margin = 0.04 * float(max(hi - lo)) + 2.0
     font = max(3.0, 0.012 * float(max(hi - lo)))
-    legend_h = (len(steps) + 2) * 1.5 * font + 4.0
+    legend_h = (len(steps) + 3) * 1.5 * font + 4.0
     width, height = float(hi[0] - lo[0]) + 2 * margin, float(hi[1] - lo[1]) + 2 * margin + legend_h
     stroke = max(0.08, 0.004 * float(max(hi - lo)))
     edge = float(np.linalg.norm(X[:, 1] - X[:, 0], axis=1).mean())
@@ -118,12 +118,12 @@ def parts_svg(layout: Layout) -> str:
     parts.append("</g>")
     tiles, a, b = edge_ends(join_rows)
     numbers = np.repeat([j.number for j in split.joins], 2)
-    parts.append(f'<g stroke="{JOIN_COLOUR}" stroke-width="{4 * stroke:.3f}" stroke-linecap="round">')
+    parts.append(f'<g stroke="{JOIN_COLOUR}" stroke-width="{2.5 * stroke:.3f}" stroke-linecap="round">')
     parts += [f'<line class="join" x1="{xy(p)[0]:.3f}" y1="{xy(p)[1]:.3f}" x2="{xy(q)[0]:.3f}" y2="{xy(q)[1]:.3f}"/>'
               for p, q in zip(a, b)]
     parts.append("</g>")
     label = (a + b) / 2 + 0.32 * (c2[tiles] - (a + b) / 2)  # inside the tile, next to its join edge
-    size = min(0.3 * edge, 1.4 * font)
+    size = min(0.36 * edge, 1.6 * font)
     parts.append(f'<g fill="{JOIN_COLOUR}" font-weight="bold" font-size="{size:.2f}" text-anchor="middle" '
                  f'dominant-baseline="central" stroke="#fff" stroke-width="{0.18 * size:.2f}" paint-order="stroke">')
     parts += [f'<text class="join-number" x="{xy(p)[0]:.2f}" y="{xy(p)[1]:.2f}">{k}</text>' for k, p in zip(numbers, label)]
@@ -137,10 +137,11 @@ def parts_svg(layout: Layout) -> str:
     parts.append("</g>")
     y = height - legend_h + font + 2.0
     parts.append(f'<g font-size="{font:.2f}" fill="#222">')
-    parts.append(f'<text x="{margin:.2f}" y="{y:.2f}" font-weight="bold">{escape(title)}; after heating, snap the '
-                 "parts together in this order, number k to number k:</text>")
+    parts.append(f'<text x="{margin:.2f}" y="{y:.2f}" font-weight="bold">{escape(title)}</text>')
+    parts.append(f'<text x="{margin:.2f}" y="{y + 1.5 * font:.2f}">After heating, snap the parts together in this '
+                 "order, the join numbered k on one part onto k on the other:</text>")
     for k, step in enumerate(steps, 1):
-        parts.append(f'<text class="snap-step" x="{margin:.2f}" y="{y + 1.5 * font * k:.2f}">{k}. {escape(step)}</text>')
+        parts.append(f'<text class="snap-step" x="{margin:.2f}" y="{y + 1.5 * font * (k + 1):.2f}">{k}. {escape(step)}</text>')
     parts.append("</g>")
     parts.append("</svg>")
     return "\n".join(parts) + "\n"

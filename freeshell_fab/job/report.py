@@ -177,7 +177,7 @@ def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | N
         _files_section(report),
         "</main></body></html>",
     ]
-    return "\n".join(parts) + "\n"
+    return "\n".join(part for part in parts if part) + "\n"  # a section with nothing to say is left out
 
 
 # --- sections --------------------------------------------------------------------------------
