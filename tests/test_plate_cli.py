@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from freeshell_fab.layout import save_layout
+from freeshell_fab.layout import load_layout, save_layout
 from test_plate import cylinder_layout, sphere_cap_layout, with_tiles
 
 
@@ -75,10 +75,26 @@ def test_unknown_output_type(cli, cap_json, tmp_path, option):
     assert not list(tmp_path.iterdir())
 
 
-def test_plate_too_large_for_the_bed(cli, tmp_path):
+def test_plate_too_large_for_the_bed_is_split_over_plates(cli, tmp_path):
+    import zipfile
+
     big = tmp_path / "big.json"
     save_layout(cylinder_layout(radius=200, angle_deg=180, nu=16, nv=6, length=300, spread=1.1), big)
-    result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.3mf")
+    result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.3mf", "--layout-out", tmp_path / "split.json")
+    assert result.exit_code == 0, result.output
+    with zipfile.ZipFile(tmp_path / "plate.3mf") as archive:
+        model = archive.read("3D/3dmodel.model").decode()
+    items = model.count("<item ")
+    assert items >= 3  # 687 x 327 mm on a 244 x 204 mm printable area
+    split = load_layout(tmp_path / "split.json").split
+    assert split is not None and sum(len(p) for p in split.parts) == 192
+
+
+def test_plate_that_no_split_can_fit_is_refused(cli, tmp_path):
+    big = tmp_path / "big.json"
+    save_layout(cylinder_layout(radius=200, angle_deg=180, nu=16, nv=6, length=300, spread=1.1), big)
+    # a single 39 x 50 mm tile and its tab room is larger than 40 x 40 mm
+    result = cli("plate", big, "--profile", "mk4-pla", "--max-plate", "40x40", "-o", tmp_path / "plate.3mf")
     assert result.exit_code == 2
     assert "mm too large for printer 'mk4'" in result.stderr and "printable area" in result.stderr
     assert not (tmp_path / "plate.3mf").exists()
@@ -176,9 +192,10 @@ def test_plate_from_a_mesh_runs_mesh_and_flatten_first(cli, tmp_path):
 
 def test_a_plate_too_large_for_the_bed_names_a_printer_it_fits(cli, tmp_path):
     big = tmp_path / "big.json"
-    # about 330 x 330 mm: too large for the MK4, not for the CR-10 S5's 490 x 490 mm
+    # about 330 x 330 mm: too large for the MK4, not for the CR-10 S5's 490 x 490 mm; and in
+    # parts no larger than 40 x 40 mm it cannot be made at all (its tiles are larger)
     save_layout(cylinder_layout(radius=100, angle_deg=180, nu=12, nv=6, length=300, spread=1.1), big)
-    result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.3mf")
+    result = cli("plate", big, "--profile", "mk4-pla", "--max-plate", "40x40", "-o", tmp_path / "plate.3mf")
     assert result.exit_code == 2
     assert "too large for printer 'mk4'" in result.stderr and "such as printer 'cr10-s5'" in result.stderr
     assert "'x1'" not in result.stderr and not (tmp_path / "plate.3mf").exists()

@@ -90,18 +90,6 @@ def part_components(layout, tiles) -> int:
     return len(np.unique(labels[tiles]))
 
 
-def smallest_box(points: np.ndarray) -> tuple[float, float]:
-    """The (short, long) sides of the smallest-area box holding ``points`` over a 1-degree sweep, mm."""
-    best = None
-    for degrees in np.arange(0, 180, 1.0):
-        a = np.radians(degrees)
-        rotated = points @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-        size = np.sort(rotated.max(axis=0) - rotated.min(axis=0))
-        if best is None or size[0] * size[1] < best[0] * best[1]:
-            best = size
-    return float(best[0]), float(best[1])
-
-
 def fits(points: np.ndarray, short: float, long: float) -> bool:
     """Whether ``points`` fit a short x long box at some rotation (1-degree sweep)."""
     for degrees in np.arange(0, 180, 1.0):
@@ -293,13 +281,17 @@ def test_smaller_plates_give_fitting_connected_parts_with_interlocked_joins(mask
         assert f in placed_tabs and g in placed_notches, f"join {join.number}: tiles {f}, {g}"
 
 
-def test_a_layout_that_fits_takes_the_one_plate_path_unchanged(mask_layout):
+def test_a_layout_that_fits_takes_the_one_plate_path_unchanged(mask_layout, tmp_path):
+    from freeshell_fab.layout import save_layout
     from freeshell_fab.plate.split import fit_layout
     from freeshell_fab.profiles import resolve_profile
 
     big = resolve_profile("cr10-s5-pla")
     assert fit_layout(mask_layout, big) is mask_layout
-    assert "split" not in json.loads(mask_layout.model_dump_json(exclude={"split"}))
+    save_layout(mask_layout, tmp_path / "layout.json")
+    assert "split" not in json.loads((tmp_path / "layout.json").read_text())  # the file as it always was
+    # too large only for the requested plate size: then it is split
+    assert fit_layout(mask_layout, big, (150.0, 150.0)).split is not None
 
 
 def test_split_layout_round_trips_and_a_broken_split_is_refused(mask_layout, tmp_path):

@@ -54,7 +54,7 @@ def plate_command(
     output: Annotated[Path, typer.Option("--output", "-o", metavar="FILE", help="plate.3mf (objects 'tiles' and 'connectors') or plate.stl.")],
     folded: Annotated[Optional[Path], typer.Option("--folded", metavar="FILE", help="Also write the folded preview (every tile at its 3D position), e.g. folded.stl.")] = None,
     prusa: Annotated[Optional[Path], typer.Option("--prusa", metavar="FILE", help="Also write a PrusaSlicer project (.3mf): one object with parts 'tiles' and 'connectors', fine layers in the connector band.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Write the plate even if tiles overlap or it does not fit the bed (for inspection).")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Write the plate even if tiles overlap or it does not fit the bed, in one piece (for inspection).")] = False,
     layout_out: Annotated[Optional[Path], typer.Option("--layout-out", metavar="FILE", help="Also write the layout as used, with its parts when it was split to fit, e.g. split.layout.json.")] = None,
     max_plate_: MaxPlateOpt = None,
     size: SizeOpt = None,
@@ -105,7 +105,8 @@ def plate_command(
     from freeshell_fab.plate.split import fit_layout
 
     with stage_progress("Plate") as report:
-        layout = fit_layout(layout, resolved, limit)
+        if not force:  # --force shows the layout as it is, on one plate, even when it does not fit
+            layout = fit_layout(layout, resolved, limit)
         plates = build_plates(layout, resolved, progress=report, strict=not force)
         if len(plates) > 1 and (prusa is not None or output.suffix.lower() != ".3mf"):
             raise PlateError(f"{prusa if prusa is not None else output}: the layout is split over {len(plates)} plates; "

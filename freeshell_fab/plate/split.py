@@ -9,10 +9,12 @@ carries. :func:`split_layout` chooses which retained linkages to cut:
   graph's Fiedler vector (the spectral cut), every threshold scored at once: the linkages cut,
   whether both sides stay one connected piece, and whether each side fits (its footprint at 90
   rotations, prefix minima and maxima along the sweep);
-- among the bisections whose sides are connected and no smaller than ``min_part_tiles``, one
-  whose two sides both fit ends the recursion; otherwise the few cheapest that leave one side
-  fitting (or split a side in balanced halves) are followed, and the result with the fewest
-  parts, then the fewest cut linkages, is kept;
+- among the bisections whose sides are connected and no smaller than ``MIN_PART_TILES`` (and
+  ``MIN_PART_FRACTION`` of the layout), one whose two sides both fit ends the recursion;
+  otherwise the few of best ratio cut (linkages cut per pair of tiles separated) that leave one
+  side fitting, and the best balanced ones, are followed, and the result with the fewest parts,
+  then the fewest cut linkages, is kept; sides wrapping around a hole (more than
+  ``WRAP_FRACTION`` of its rim, not all of it) rank last;
 - a final pass moves single boundary tiles to the part they hold on to more (fewer cut
   linkages, no teeth), keeping every part connected and fitting.
 
@@ -26,12 +28,12 @@ Footprints are the bevelled tiles' (:func:`~freeshell_fab.plate.tiles.tile_geome
 
 Example
 -------
->>> layout = load_layout("mask-job/layout.json")
->>> fits_area(layout, part_area(profile.printer))
+>>> layout = flatten_mesh(prepare_mesh("mask.obj", MeshOptions(edge_mm=11)), resolve_profile("ender3-pla"))
+>>> fits_area(layout, part_area(resolve_profile("ender3-pla").printer))
 False
->>> parts = split_layout(layout, part_area(profile.printer))
->>> len(parts.split.parts), len(parts.split.joins)
-(2, 16)
+>>> parts = fit_layout(layout, resolve_profile("ender3-pla"))
+>>> len(parts.split.parts), len(parts.split.joins), parts.metrics["cut"] - layout.metrics["cut"]
+(2, 11, 1)
 """
 
 from __future__ import annotations
@@ -141,9 +143,18 @@ def fit_layout(layout: Layout, profile, max_plate_mm: tuple[float, float] | None
             return layout
     elif fits_area(layout, area, points):
         return layout
-    where = (f"printer '{printer.name}''s bed ({printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm less "
-             f"{printer.bed_margin_mm:g} mm margins{' and --max-plate' if max_plate_mm else ''})")
-    return split_layout(layout, area, points=points, where=where)
+    where = (f"printer '{printer.name}' (printable area {area.long:g} x {area.short:g} mm: bed {printer.bed_x_mm:g} x "
+             f"{printer.bed_y_mm:g} mm less {printer.bed_margin_mm:g} mm margins"
+             f"{', within --max-plate' if max_plate_mm else ''})")
+    try:
+        return split_layout(layout, area, points=points, where=where)
+    except PlateError as error:
+        from freeshell_fab.plate.build import _printers_that_fit
+
+        flat = points.reshape(-1, 2)
+        a = np.radians(overflow_mm(flat, area, 0.0, 1.0)[1])
+        turned = flat @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+        raise PlateError(f"{error}{_printers_that_fit(np.ptp(turned, axis=0))}") from None
 
 
 def split_layout(layout: Layout, area: PartArea, slack_mm: float = SLACK_MM, points: np.ndarray | None = None,
@@ -166,8 +177,8 @@ def split_layout(layout: Layout, area: PartArea, slack_mm: float = SLACK_MM, poi
     minimum = max(MIN_PART_TILES, int(np.ceil(MIN_PART_FRACTION * graph.n)))
     search = _Search(graph, minimum)
     parts = []
-    for start in (layout.split.parts if layout.split is not None else [np.arange(graph.n)]):
-        found = search.solve(np.asarray(start, dtype=np.int64))
+    for start in _pieces(graph, layout):
+        found = search.solve(start)
         if found is None:
             parts = None
             break
@@ -175,13 +186,28 @@ def split_layout(layout: Layout, area: PartArea, slack_mm: float = SLACK_MM, poi
     if parts is None:
         over, _ = overflow_mm(points.reshape(-1, 2), area, 0.0, 1.0)
         raise PlateError(f"plate is {over:.1f} mm too large for {where} and cannot be split into connected parts of "
-                         f"at least {minimum} tiles that each fit {area.short:.0f} x {area.long:.0f} mm (with room for "
-                         "their snap tabs); scale the mesh down (--size) or use a larger printer or --max-plate")
+                         f"at least {minimum} tiles that each fit it with room for their snap tabs; scale the mesh "
+                         "down (--size) or use a larger printer or --max-plate")
     label = np.empty(graph.n, dtype=np.int64)
     for index, tiles in enumerate(parts):
         label[tiles] = index
     label = _smooth(graph, label, minimum)
     return _with_split(layout, label, area, link_faces)
+
+
+def _pieces(graph: "_Graph", layout: Layout) -> list[np.ndarray]:
+    """The pieces to split: the connected pieces of each existing part (of the whole layout when
+    it has no parts), through retained linkages."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = graph.n
+    edges = graph.edges
+    piece = connected_components(coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)),
+                                 directed=False)[1]
+    part = layout.part_array()
+    key = part * n + piece
+    return [np.flatnonzero(key == k) for k in np.unique(key)]
 
 
 # --- the search ------------------------------------------------------------------------------
