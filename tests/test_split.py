@@ -372,3 +372,30 @@ def test_bad_max_plate_is_one_line(tmp_path):
     result = run_cli("plate", tmp_path / "none.json", "-o", tmp_path / "p.3mf", "--max-plate", "big")
     assert result.exit_code == 2
     assert result.stderr.strip().splitlines()[-1].startswith("error: --max-plate 'big'")
+
+
+def test_mask_parts_do_not_wrap_around_the_eye_holes(ender3_job):
+    """Each part holds all of an eye hole's rim or at most 60 % of it: no part curls around a hole."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from freeshell_fab.layout import load_layout
+
+    _, out = ender3_job
+    layout = load_layout(out / "layout.json")
+    F, V = layout.face_array(), layout.vertex_array()
+    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(len(F)), 3)
+    _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+    rim = counts[inverse.ravel()] == 1
+    edges, owner = edges[rim], owner[rim]
+    n = len(V)
+    loop_of = connected_components(coo_matrix((np.ones(len(edges)), tuple(edges.T)), shape=(n, n)), directed=False)[1]
+    loops = loop_of[edges[:, 0]]
+    lengths = {k: np.linalg.norm(V[edges[loops == k, 0]] - V[edges[loops == k, 1]], axis=1).sum() for k in np.unique(loops)}
+    holes = sorted(lengths, key=lengths.get)[:-1]  # the longest loop is the mask's outer edge
+    assert len(holes) == 2  # the eyes
+    for tiles in layout.split.parts:
+        for hole in holes:
+            held = np.isin(owner[loops == hole], tiles).mean()
+            assert held == 1.0 or held <= 0.6, held

@@ -392,7 +392,7 @@ def _plates_metrics(per_plate: list[dict], summed: tuple[str, ...]) -> dict:
 
 
 def _slice_stage(job: _Job, plates: list, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
-    from freeshell_fab.slicer import save_gcode_plates, slice_plate, write_gcode
+    from freeshell_fab.slicer import save_gcode, save_gcode_plates, slice_plate, write_gcode
 
     programs, per_plate = [], []
     for plate in plates:
@@ -409,7 +409,11 @@ def _slice_stage(job: _Job, plates: list, profile: "Profile", progress: Progress
         )
         per_plate.append(metrics)
     role = "gcode" if profile.printer.can_stream else "gcode_3mf"
-    names = [Path(name).name for name in save_gcode_plates(programs, job.path(role), profile)]
+    if len(programs) == 1:  # the one-plate path, as it always was
+        save_gcode(programs[0], job.path(role), profile)
+        names = [JOB_FILES[role]]
+    else:
+        names = [Path(name).name for name in save_gcode_plates(programs, job.path(role), profile)]
     archive = names[0].lower().endswith(".gcode.3mf")
     for index, (plate, program) in enumerate(zip(plates, programs), 1):
         name = names[0] if archive else names[index - 1]
