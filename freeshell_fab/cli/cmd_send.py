@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt
+from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt, PlateOpt
 from freeshell_fab.cli.options import JsonOpt
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 250000, 500000, 1000000)
@@ -49,6 +49,7 @@ def register(app: typer.Typer) -> None:
         api_key: ApiKeyOpt = None,
         access_code: AccessCodeOpt = None,
         fleet: FleetOpt = None,
+        plate: PlateOpt = None,
     ) -> None:
         """Stream FILE.gcode to a Marlin printer and wait until every line is acknowledged, or
         upload it to a network printer and follow the job to its end."""
@@ -63,7 +64,7 @@ def register(app: typer.Typer) -> None:
         ports = port or ([] if fleet is not None else ["mock://"])
         if uses_network(ports, fleet):  # the one dispatch point: network printers, else the serial streamer
             serial_only = {"--baud": baud, "--resume-from-line": resume_from_line, "--window": window}
-            return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json, serial_only)
+            return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json, serial_only, plate)
         port = ports[0]
         if baud is not None and baud not in BAUD_RATES:
             raise PrinterError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")

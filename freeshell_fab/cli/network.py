@@ -62,9 +62,18 @@ def open_fleet(ports: list[str], fleet_file: Path | None, api_key: str | None, a
                               warn=lambda line: typer.echo(f"warning: {line}", err=True))
 
 
-def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, serial_only: dict) -> None:
+PlateOpt = Annotated[
+    Optional[list[int]],
+    typer.Option("--plate", metavar="K", min=1, rich_help_panel=_NET,
+                 help="Which plates of a multi-plate .gcode.3mf a Bambu printer prints (Metadata/plate_K.gcode; repeatable, default 1)."),
+]
+
+
+def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, serial_only: dict,
+                 plates: list[int] | None = None) -> None:
     """``send FILE`` to the fleet: one bar (percent, the printer's state, layer, time left).
-    ``serial_only``: the serial link's options as given (refused here when set)."""
+    ``serial_only``: the serial link's options as given (refused here when set); ``plates``: the
+    archive plates to print (a Bambu ``.gcode.3mf``; default plate 1)."""
     from rich.progress import BarColumn, Progress, TextColumn
 
     from freeshell_fab.cli.progress import stderr_console
@@ -79,6 +88,8 @@ def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, seria
     if not file.is_file():
         raise SliceError(f"{file}: no such G-code file")
     fleet.check_file_kind(file.name)
+    if plates and not file.name.lower().endswith(".3mf"):
+        raise DestinationError(f"--plate is for a multi-plate .gcode.3mf; {file.name} is one plate")
     session = SessionLog()
     columns = (TextColumn("[bold]Printing"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
                TextColumn("{task.fields[state]}"), TextColumn("{task.fields[layer]}"),
@@ -93,7 +104,7 @@ def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, seria
         bar.update(task, completed=status.percent, state=status.state, layer=layer, eta=_format_s(status.eta_s))
 
     try:
-        results = fleet.print_plates([Plate(file)], show, session)
+        results = fleet.print_plates([Plate(file, k) for k in plates or [1]], show, session)
     finally:
         bar.stop()
         if log is not None:

@@ -13,7 +13,14 @@ as the stage finished, through the atomic writers (a final name only ever holds 
 ``job.json``        the :class:`JobReport` (also written, with the error, when a stage fails)
 ==================  =====================================================================
 
-Checks run before a single line is sent: the plate fits the bed, every retained connector's
+A layout too large for the bed (or for ``max_plate_mm``) is split into parts that each fit
+(:func:`~freeshell_fab.plate.split.fit_layout`; ``layout.json`` records the parts and their joins),
+the parts are packed on plates, ``plate.3mf`` holds one build item per plate and each plate gets
+its own G-code: ``plate1.gcode``, ``plate2.gcode``, ... (one ``plate.gcode.3mf`` with
+``Metadata/plate_<k>.gcode`` for a Bambu printer). ``JobReport.plates`` lists them in printing
+order; ``print`` streams them one after the other, asking ``next_plate`` before each next one.
+
+Checks run before a single line is sent: every plate fits the bed, every retained connector's
 needed shrink is within the material's rate at the bath temperature, and the printer can stream
 (if not, the offline file and how to print it are the job's result, not an error). A failing
 stage raises its :class:`~freeshell_fab.errors.FreeshellError`; the files of the stages that
@@ -47,11 +54,13 @@ from freeshell_fab.fileio import check_writable, make_folder, write_text_atomic
 from freeshell_fab.job.instructions import heating_instructions, offline_instructions
 from freeshell_fab.job.model import (
     JOB_FILES,
+    PLATE_GCODE_PATTERN,
     STAGE_TITLES,
     Check,
     JobError,
     JobReport,
     OfflinePrint,
+    PlateFile,
     PrinterSession,
     ProfileSummary,
     ProgressFactory,
@@ -76,6 +85,8 @@ def run_job(
     mesh_options: "MeshOptions | None" = None,
     progress_factory: ProgressFactory | None = None,
     fleet: "Fleet | None" = None,
+    max_plate_mm: tuple[float, float] | None = None,
+    next_plate: Callable[[PlateFile], bool] | None = None,
 ) -> JobReport:
     """Run the whole FreeShell job on one mesh and write the job folder.
 
@@ -92,6 +103,11 @@ def run_job(
     fleet : network printers (OctoPrint, Moonraker, Bambu) instead of ``port``: checked before
         the first stage (the file kind, exit 2; reachable, key accepted, one idle, exit 1), then
         each plate goes to the next idle one (:mod:`freeshell_fab.network`).
+    max_plate_mm : the largest part (width, depth; mm) the user wants, e.g. for a small pot; the
+        layout is split when it is larger (or larger than the bed).
+    next_plate : called with each plate after the first before it is streamed (the user clears
+        the bed); False stops the job there (PrinterError with the commands that print the rest).
+        None streams every plate without asking.
 
     Returns
     -------
@@ -136,33 +152,43 @@ def run_job(
         layout = job.run("flatten", lambda p: _flatten_stage(job, prepared, profile, p))
         report.heating = heating_instructions(layout, profile)
         job.check_shrink(layout, profile)
-        plate = job.run("plate", lambda p: _plate_stage(job, layout, profile, p))
-        job.check_fits_bed(plate, profile)
-        job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
-        gcode_name = report.files["gcode"]
+        plates = job.run("plate", lambda p: _plate_stage(job, layout, profile, p, max_plate_mm))
+        if job.layout.split is not None:  # the parts change what to do after heating
+            report.heating = heating_instructions(job.layout, profile)
+        for plate in plates:
+            job.check_fits_bed(plate, profile, len(plates))
+        job.run("slice", lambda p: _slice_stage(job, plates, profile, p))
+        gcode_name = report.plates[0].file
+        later = [job.out / plate.file for plate in report.plates[1:] if plate.file != gcode_name]
         if fleet is not None:
             job.add_check("destination", True, ready)
             if dry_run:
-                report.offline = offline_instructions(profile, job.out / gcode_name, fleet.destinations[0].label, reason="dry_run")
+                report.offline = offline_instructions(profile, job.out / gcode_name, fleet.destinations[0].label,
+                                                      reason="dry_run", later=later, plates=len(report.plates))
                 _write_log(job, f"# checked, nothing sent: {ready}\n" + _offline_log(report.offline))
                 report.status = "dry-run"
             else:
-                job.run("send", lambda p: _network_send_stage(job, fleet, profile, p))
+                job.run("send", lambda p: _network_send_stage(job, fleet, profile, p, next_plate))
                 report.status = "printed"
         elif not profile.printer.can_stream:
             job.add_check("can_stream", False, f"{profile.printer.name} takes no serial stream: "
                           f"{gcode_name} is written for offline printing instead")
-            report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="can_stream")
+            report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="can_stream",
+                                                  later=later, plates=len(report.plates))
             _write_log(job, _offline_log(report.offline))
             report.status = "offline"
         else:
             job.add_check("can_stream", True, f"{profile.printer.name} streams over {port}")
             if dry_run:
-                report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="dry_run")
+                report.offline = offline_instructions(profile, job.out / gcode_name, port, reason="dry_run",
+                                                      later=later, plates=len(report.plates))
                 _write_log(job, _offline_log(report.offline))
                 report.status = "dry-run"
-            else:
+            elif len(report.plates) == 1:
                 job.run("send", lambda p: _send_stage(job, profile, port, baud, p))
+                report.status = "printed"
+            else:
+                job.run("send", lambda p: _send_plates(job, profile, port, baud, p, next_plate))
                 report.status = "printed"
     except FreeshellError as error:
         report.status = "failed"
@@ -200,6 +226,9 @@ class _Job:
                 (self.out / name).unlink(missing_ok=True)
             except OSError as error:
                 raise OutputError(f"{self.out / name}: cannot remove an earlier job's file: {error.strerror}") from None
+        for old in self.out.glob(PLATE_GCODE_PATTERN.format("[0-9]*")):  # an earlier job's plates
+            check_writable(old)
+            old.unlink(missing_ok=True)
         self.folder_open = True
 
     def path(self, role: str) -> Path:
@@ -253,8 +282,9 @@ class _Job:
                        f"{profile.material.name} shrinks {self.report.profile.material_shrink_rate:.3f} "
                        f"at {profile.process.bath_temperature_c:g} C")
 
-    def check_fits_bed(self, plate: Any, profile: "Profile") -> None:
-        """The plate's footprint inside the bed less its margin (else PlateError)."""
+    def check_fits_bed(self, plate: Any, profile: "Profile", plates: int = 1) -> None:
+        """The plate's footprint inside the bed less its margin (else PlateError); ``plates`` the
+        job's plate count (the message names the plate when there are several)."""
         self.current = "check"
         xmin, ymin, xmax, ymax = plate.metrics.bbox_mm
         width, depth = xmax - xmin, ymax - ymin
@@ -268,7 +298,8 @@ class _Job:
                        "scale the mesh down (--size) or use a larger printer")
             self.add_check("fits_bed", False, message)
             raise PlateError(message)
-        self.add_check("fits_bed", True, f"plate {width:.1f} x {depth:.1f} mm on a "
+        which = f"plate {plate.index} of {plates} (parts {', '.join(map(str, plate.parts))})" if plates > 1 else "plate"
+        self.add_check("fits_bed", True, f"{which} {width:.1f} x {depth:.1f} mm on a "
                        f"{printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm bed")
 
     def finish(self, started: float, with_html: bool) -> None:
@@ -349,32 +380,84 @@ def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: Progr
     return layout, {**layout.params, **layout.metrics}
 
 
-def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
-    from freeshell_fab.plate import build_plate, save_plate
+def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: ProgressCallback,
+                 max_plate_mm: tuple[float, float] | None = None) -> tuple[Any, dict]:
+    """Split the layout into parts when it does not fit the bed (or ``max_plate_mm``), rewriting
+    ``layout.json`` and ``layout.svg`` with the parts, then build and save the plates."""
+    from freeshell_fab.flatten.svg import layout_svg
+    from freeshell_fab.layout import save_layout
+    from freeshell_fab.plate import build_plates, save_plates
+    from freeshell_fab.plate.split import fit_layout
 
-    plate = build_plate(layout, profile)
-    save_plate(plate, job.path("plate"))
+    layout = fit_layout(layout, profile, max_plate_mm)
+    if layout.split is not None:
+        job.layout = layout
+        save_layout(layout, job.path("layout"))
+        write_text_atomic(job.path("layout_svg"), layout_svg(layout))
+        progress(0.05, f"split into {len(layout.split.parts)} parts ({len(layout.split.joins)} joins) to fit the bed")
+    plates = build_plates(layout, profile, progress=progress if layout.split is not None else None)
+    save_plates(plates, job.path("plate"))
     job.wrote("plate")
-    progress(1.0, f"{plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors")
-    return plate, plate.metrics.model_dump()
+    tiles, connectors = sum(p.metrics.tiles for p in plates), sum(p.metrics.connectors for p in plates)
+    if len(plates) == 1:
+        progress(1.0, f"{tiles} tiles, {connectors} connectors")
+        return plates, plates[0].metrics.model_dump()
+    progress(1.0, f"{len(plates)} plates, {tiles} tiles, {connectors} connectors")
+    metrics = _plates_metrics([p.metrics.model_dump() for p in plates], ("tiles", "connectors", "interlocks",
+                              "interlocks_shortened", "interlocks_skipped", "tile_volume_mm3", "connector_volume_mm3"))
+    metrics.update(parts=len(layout.split.parts), part_joins=len(layout.split.joins),
+                   new_cuts=int(layout.metrics["cut"] - job.report.stage("flatten").metrics["cut"]))
+    return plates, metrics
 
 
-def _slice_stage(job: _Job, plate: Any, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
-    from freeshell_fab.slicer import save_gcode, slice_plate, write_gcode
+def _plates_metrics(per_plate: list[dict], summed: tuple[str, ...]) -> dict:
+    """A multi-plate stage's metrics: ``plates``, the ``summed`` ones added up, and every plate's own."""
+    totals = {key: sum(m[key] for m in per_plate) for key in summed}
+    return {"plates": len(per_plate), **totals, "per_plate": per_plate}
 
-    toolpaths = slice_plate(plate, profile, progress=progress)
-    program = write_gcode(toolpaths, profile)
+
+def _slice_stage(job: _Job, plates: list, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
+    from freeshell_fab.slicer import save_gcode, save_gcode_plates, slice_plate, write_gcode
+
+    programs, per_plate = [], []
+    for plate in plates:
+        share = len(programs) / len(plates)
+        toolpaths = slice_plate(plate, profile, progress=lambda f, text="": progress(share + f / len(plates), text))
+        program = write_gcode(toolpaths, profile)
+        programs.append(program)
+        metrics = _model_dict(program.stats)
+        metrics.update(
+            tile_layers=sum(layer.kind == "tile" for layer in toolpaths.layers),
+            connector_layers=sum(layer.kind == "connector" for layer in toolpaths.layers),
+            solid_volume_mm3=toolpaths.solid_volume_mm3,
+            slicing_seconds=toolpaths.seconds,
+        )
+        per_plate.append(metrics)
     role = "gcode" if profile.printer.can_stream else "gcode_3mf"
-    save_gcode(program, job.path(role), profile)
-    job.report.files["gcode"] = JOB_FILES[role]
-    metrics = _model_dict(program.stats)
-    metrics.update(
-        tile_layers=sum(layer.kind == "tile" for layer in toolpaths.layers),
-        connector_layers=sum(layer.kind == "connector" for layer in toolpaths.layers),
-        solid_volume_mm3=toolpaths.solid_volume_mm3,
-        slicing_seconds=toolpaths.seconds,
-    )
-    return program, metrics
+    if len(programs) == 1:  # the one-plate path, as it always was
+        save_gcode(programs[0], job.path(role), profile)
+        names = [JOB_FILES[role]]
+    else:
+        names = [Path(name).name for name in save_gcode_plates(programs, job.path(role), profile)]
+    archive = names[0].lower().endswith(".gcode.3mf")
+    for index, (plate, program) in enumerate(zip(plates, programs), 1):
+        name = names[0] if archive else names[index - 1]
+        xmin, ymin, xmax, ymax = plate.metrics.bbox_mm
+        job.report.plates.append(PlateFile(
+            plate=index, file=name, member=f"Metadata/plate_{index}.gcode" if archive else None, parts=list(plate.parts),
+            tiles=plate.metrics.tiles, size_mm=(round(xmax - xmin, 3), round(ymax - ymin, 3)),
+            estimated_seconds=round(program.stats.estimated_seconds, 1), filament_g=round(program.stats.filament_g, 3)))
+    if len(names) == 1:
+        job.report.files["gcode"] = names[0]
+    else:
+        for index, name in enumerate(names, 1):
+            job.report.files[f"gcode_plate{index}"] = name
+    if len(plates) == 1:
+        return programs[0], per_plate[0]
+    metrics = _plates_metrics(per_plate, ("estimated_seconds", "filament_mm", "filament_g", "extruded_mm3", "lines",
+                                          "retracts", "solid_volume_mm3", "slicing_seconds"))
+    metrics["flavor"] = per_plate[0]["flavor"]
+    return programs, metrics
 
 
 def simulated_as(port: str, printer: Any) -> str:
@@ -441,11 +524,17 @@ def _check_fleet(fleet: "Fleet", profile: "Profile") -> str:
     return "; ".join(f"{name}: {cause or 'ready'}" for name, cause in found)
 
 
-def _network_send_stage(job: _Job, fleet: "Fleet", profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
-    """Each plate to the next idle network printer, followed to its end; printer.log is the session."""
+def _network_send_stage(job: _Job, fleet: "Fleet", profile: "Profile", progress: ProgressCallback,
+                        next_plate: Callable[..., bool] | None) -> tuple[Any, dict]:
+    """Each plate to the next idle network printer, followed to its end; printer.log is the session.
+    A printer that printed a plate takes another only when ``next_plate(plate, printer)`` says its
+    bed was cleared (None: never asked)."""
     from freeshell_fab.network import Plate, SessionLog
 
-    gcode = job.out / job.report.files["gcode"]
+    files = job.report.plates
+    # a multi-plate Bambu archive holds every plate: the printer is told which member to print
+    plates = [Plate(job.out / p.file, p.plate if p.member else 1) for p in files]
+    cleared = None if next_plate is None else (lambda printer, index: next_plate(files[index], printer))
     session = PrinterSession(port=fleet.label, baud=None, status="failed", log_file=JOB_FILES["printer_log"])
     job.report.printer = session
     log = SessionLog()
@@ -456,20 +545,96 @@ def _network_send_stage(job: _Job, fleet: "Fleet", profile: "Profile", progress:
         progress(status.percent / 100.0, f"{status.state}{layer}{eta}")
 
     try:
-        results = fleet.print_plates([Plate(gcode)], on_status, log, bed=_bed(profile))
+        results = fleet.print_plates(plates, on_status, log, bed=_bed(profile), bed_cleared=cleared)
     except PrinterError as error:
         session.error = str(error)
-        plates = getattr(error, "results", [])
-        session.summary = {"plates_printed": sum(r.status == "completed" for r in plates),
-                           "plates": [r.model_dump() for r in plates]}
-        session.resume_command = shlex.join(["freeshell-fab", "send", str(gcode),
-                                             *[arg for d in fleet.destinations for arg in ("--port", d.label)]])
+        results = getattr(error, "results", [])
+        session.summary = {"plates_printed": sum(r.status == "completed" for r in results),
+                           "plates": [r.model_dump() for r in results]}
+        for file, result in zip(files, results):
+            file.status = "printed" if result.status == "completed" else "failed"
+        ports = [arg for d in fleet.destinations for arg in ("--port", d.label)]
+        session.resume_command = "; ".join(
+            shlex.join(["freeshell-fab", "send", str(job.out / file.file), *ports,
+                        *(["--plate", str(file.plate)] if file.member else [])])
+            for file in files if file.status != "printed")
         _write_log(job, log.text() + f"# stopped: {error}\n")
         raise
+    for file in files:
+        file.status = "printed"
     _write_log(job, log.text())
     session.status = "completed"
     session.summary = {"plates_printed": len(results), "plates": [r.model_dump() for r in results]}
     return results, session.summary
+
+
+def _send_plates(job: _Job, profile: "Profile", port: str, baud: int | None, progress: ProgressCallback,
+                 next_plate: Callable[[PlateFile], bool] | None) -> tuple[Any, dict]:
+    """Stream every plate's G-code in order, asking ``next_plate`` before each after the first (the
+    bed must be cleared). ``printer.log`` holds every plate's session, one after the other. A stop
+    or a failure raises PrinterError naming the plate and the commands that print the rest."""
+    from freeshell_fab.printer import stream_gcode
+
+    baud = baud or profile.printer.baud_rate
+    port = simulated_as(port, profile.printer)
+    session = PrinterSession(port=port, baud=baud, status="failed", log_file=JOB_FILES["printer_log"])
+    job.report.printer = session
+    plates = job.report.plates
+    logs: list[str] = []
+    totals: dict[str, Any] = {}
+
+    def rest_commands(first: int) -> str:
+        return "; ".join(shlex.join(["freeshell-fab", "send", str(job.out / p.file), "--port", port, "--baud", str(baud)])
+                         for p in plates[first:])
+
+    for index, plate in enumerate(plates):
+        if index and next_plate is not None and not next_plate(plate):
+            _write_log(job, "".join(logs))
+            session.error = f"stopped before plate {plate.plate} of {len(plates)}"
+            session.resume_command = rest_commands(index)
+            raise PrinterError(f"stopped before plate {plate.plate} of {len(plates)} (plate {plate.plate - 1} is printed); "
+                               "clear the bed")
+        scratch = job.out / f".printer.plate{plate.plate}.log"
+        gcode = job.out / plate.file
+
+        def on_status(status: Any, share: float = index / len(plates)) -> None:
+            eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
+            progress(share + status.percent / 100.0 / len(plates),
+                     f"plate {plate.plate}/{len(plates)}, layer {status.layer}/{status.layers}{eta}")
+
+        try:
+            result = stream_gcode(gcode, port, baud=baud, progress=on_status, log_path=scratch)
+        except PrinterError as error:
+            plate.status = "failed"
+            stopped = getattr(error, "report", None)
+            resume = stopped.resume_hint.split() if stopped is not None and stopped.resume_hint else []
+            if scratch.exists():
+                logs.append(f"# plate {plate.plate} of {len(plates)}: {plate.file}\n" + scratch.read_text(encoding="utf-8"))
+                scratch.unlink()
+            else:
+                logs.append(f"# plate {plate.plate} of {len(plates)}: {port} at {baud} baud: {error}\n")
+            _write_log(job, "".join(logs))
+            session.error = f"plate {plate.plate} of {len(plates)}: {error}"
+            session.summary = {**totals, **(_model_dict(stopped) if stopped is not None else {})}
+            session.resume_command = shlex.join(["freeshell-fab", "send", str(gcode), "--port", port, "--baud", str(baud), *resume])
+            if index + 1 < len(plates):
+                session.resume_command += "; then " + rest_commands(index + 1)
+            raise PrinterError(f"plate {plate.plate} of {len(plates)}: {error}") from None
+        logs.append(f"# plate {plate.plate} of {len(plates)}: {plate.file}\n" + scratch.read_text(encoding="utf-8"))
+        scratch.unlink()
+        _write_log(job, "".join(logs))  # after every plate, so the log is whole wherever the job stops
+        plate.status = "printed"
+        summary = _model_dict(result)
+        for key, value in summary.items():  # counts and lists add up over the plates, the rest is the last plate's
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                totals[key] = totals.get(key, 0) + value
+            elif isinstance(value, list):
+                totals[key] = totals.get(key, []) + value
+            else:
+                totals[key] = value
+    session.status = "completed"
+    session.summary = {**totals, "plates": len(plates)}
+    return None, session.summary
 
 
 def _write_log(job: _Job, text: str) -> None:

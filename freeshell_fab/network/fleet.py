@@ -148,10 +148,14 @@ class Fleet:
         return found
 
     def print_plates(self, plates: Sequence[Plate], progress: Callable[[RemoteStatus], None], log: SessionLog,
-                     bed: BedSize | None = None) -> list[PlateResult]:
+                     bed: BedSize | None = None,
+                     bed_cleared: Callable[[str, int], bool] | None = None) -> list[PlateResult]:
         """Print every plate, each on the next idle printer; returns one PlateResult per plate, in
-        order. ``progress`` gets the fleet's status (percent over all plates). Raises PrinterError
-        (``.results`` holds them all) when a plate fails, is cancelled, or no printer is idle."""
+        order. ``progress`` gets the fleet's status (percent over all plates). A printer that
+        finished a plate takes the next only once ``bed_cleared(printer label, plate index)`` says
+        its bed is clear (asked one printer at a time; None: never asked, e.g. ``--yes``); False
+        leaves that printer out. Raises PrinterError (``.results`` holds them all) when a plate
+        fails, is cancelled, or no printer is left for it."""
         for plate in plates:
             self.check_file_kind(plate.path.name)
         ready = []
@@ -180,12 +184,22 @@ class Fleet:
                     eta_s=max(etas) if etas else None, layer=first.layer if len(plates) == 1 else None,
                     layers=first.layers if len(plates) == 1 else None))
 
+        asking = threading.Lock()
+
         def work(destination: Destination) -> None:
+            printed = 0
             while not (stop.is_set() or detach.is_set()):
                 try:
                     index = todo.get_nowait()
                 except queue.Empty:
                     return
+                if printed and bed_cleared is not None:  # the last plate is still on this bed
+                    with asking:
+                        cleared = bed_cleared(destination.label, index)
+                    if not cleared:
+                        results[index].error = f"{destination.label}'s bed was not cleared for it"
+                        todo.put(index)  # another printer may still take it
+                        return
                 results[index].destination = destination.label
 
                 def on_status(status: RemoteStatus, index=index) -> None:
@@ -196,6 +210,7 @@ class Fleet:
                     results[index] = print_plate(open_printer(destination), plates[index], on_status, log, bed,
                                                  stop=stop, detach=detach)
                     statuses[index].percent = 100.0
+                    printed += 1
                 except PrinterError as error:
                     results[index] = error.result
                     return  # this printer stops taking plates; the others go on
