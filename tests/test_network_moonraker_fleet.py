@@ -226,3 +226,44 @@ def test_a_3mf_cannot_go_to_octoprint(small_plates):
     assert result.exit_code == 2
     assert error_lines(result) == ["error: octoprint://127.0.0.1:9 prints .gcode files but plate.gcode.3mf: "
                                    "use a Marlin/Klipper printer profile (e.g. --profile mk4-pla)"]
+
+
+@pytest.fixture(scope="module")
+def split_car(tmp_path_factory):
+    """The car panel at 280 mm in 40 tiles: too long for the MK4's bed, a job of two plates."""
+    from network_fixtures import run_cli as run
+
+    folder = tmp_path_factory.mktemp("split-car")
+    mesh = folder / "car.obj"
+    assert run("example", "car", "-o", mesh).exit_code == 0
+    return mesh
+
+
+def test_a_split_job_prints_every_plate_in_order_on_one_printer(moonraker, split_car, tmp_path):
+    before = len(moonraker.klippy.scripts)
+    result = run_cli("print", split_car, "--size", "280", "--faces", "40", "--profile", "mk4-pla",
+                     "--yes", "--port", moonraker.url, "--api-key", moonraker.api_key, "--out", tmp_path / "job")
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "job" / "job.json").read_text())
+    files = [p["file"] for p in report["plates"]]
+    assert len(files) >= 2 and all(p["status"] == "printed" for p in report["plates"])
+    started = [s for s in moonraker.klippy.scripts[before:] if s.startswith("SDCARD_PRINT_FILE")]
+    assert started == [f'SDCARD_PRINT_FILE FILENAME="{name}"' for name in files]  # each once, in order
+    for name in files:
+        assert (moonraker.gcodes_dir / name).read_bytes() == (tmp_path / "job" / name).read_bytes()
+
+
+def test_a_split_job_waits_for_a_cleared_bed(moonraker, split_car, tmp_path):
+    """Without --yes and without a terminal to ask on, the printer that printed plate 1 takes no
+    other: the job stops and says how to print the rest."""
+    wait_idle(moonraker)
+    result = run_cli("print", split_car, "--size", "280", "--faces", "40", "--profile", "mk4-pla",
+                     "--port", moonraker.url, "--api-key", moonraker.api_key, "--out", tmp_path / "job")
+    assert result.exit_code == 1, result.output
+    report = json.loads((tmp_path / "job" / "job.json").read_text())
+    statuses = [p["status"] for p in report["plates"]]
+    assert statuses[0] == "printed" and "printed" not in statuses[1:]
+    resume = report["printer"]["resume_command"]
+    assert all(f"send {tmp_path / 'job' / p['file']}" in resume for p in report["plates"][1:])
+    assert report["plates"][0]["file"] not in resume
+    assert_no_secret(moonraker.api_key, result, [tmp_path])
