@@ -32,6 +32,7 @@ from scipy.optimize import minimize
 from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
+from freeshell_fab.flatten.fused import FusedEnergy
 from freeshell_fab.flatten.seams import SeamLevel, preferred_area_ratio, seam_levels, trial_order
 from freeshell_fab.flatten.metrics import (BEVEL_CLEARANCE_MM, bevel_gap_mm, centroid_distances, edge_clearances, gaps, layout_metrics,
                                           overlapping_pairs, required_shrink, separating_edges)
@@ -61,10 +62,13 @@ def dynamic_weight(iteration: int) -> float:
 def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
     """A solver ``solve(terms, X, shape) -> X`` running scipy's L-BFGS-B on tiles X (m, 3, 2) mm.
 
+    ``terms`` are reference energy terms (:mod:`~freeshell_fab.flatten.energies`); the solver
+    evaluates their :class:`~freeshell_fab.flatten.fused.FusedEnergy`.
     ``rigid=True`` optimises one pose per tile (:class:`RigidPoses` of ``shape``): tiles stay
     exactly congruent and never mirror, and the problem has 3 m instead of 6 m unknowns; with a
     ``moving`` (m,) bool mask only those tiles move and only the terms touching them are
-    evaluated (the polish's rounds, which mend a few places).
+    evaluated, on those tiles and the fixed ones they reach (the polish's rounds, which mend a
+    few places).
     ``rigid=False`` is the paper's form: free corners, shape held by the E_rigid term the caller
     includes (``shape`` is then unused).
     """
@@ -72,25 +76,28 @@ def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
     # growth series, 9 % less time (hyperboloid 0.079 -> 0.072 s)
     options = {"maxiter": max_iterations, "maxcor": 5, "gtol": 1e-10, "ftol": 1e-13}
 
-    def solve(terms: PairTerms, X: np.ndarray, shape: np.ndarray, moving: np.ndarray | None = None) -> np.ndarray:
+    def solve(terms, X: np.ndarray, shape: np.ndarray, moving: np.ndarray | None = None) -> np.ndarray:
+        energy = FusedEnergy.of(terms, len(X))
         if not rigid:
-            return minimize(terms, X.ravel(), jac=True, method="L-BFGS-B", options=options).x.reshape(X.shape)
+            return minimize(energy, X.ravel(), jac=True, method="L-BFGS-B", options=options).x.reshape(X.shape)
         if moving is None:
-            moving = np.ones(len(X), dtype=bool)
+            tiles, k = np.arange(len(X)), len(X)
         else:  # the other tiles stay put: only the terms that touch a moving tile can change
-            terms = terms.restricted(moving)
-        poses = RigidPoses(shape[moving])
-        corners = X.copy()
+            energy, tiles = energy.for_tiles(moving)
+            k = int(np.count_nonzero(moving))
+        poses = RigidPoses(shape[tiles[:k]])
+        corners = X[tiles]  # the moving tiles first, then the fixed ones their terms reach
 
         def fun(flat: np.ndarray) -> tuple[float, np.ndarray]:
             p = flat.reshape(-1, 3)
-            corners[moving] = poses.corners(p)
-            energy, grad = terms(corners.ravel())
-            return energy, poses.pull_back(p, corners[moving], grad.reshape(corners.shape)[moving]).ravel()
+            corners[:k] = poses.corners(p)
+            value, grad = energy(corners.reshape(-1))
+            return value, poses.pull_back(p, corners[:k], grad.reshape(corners.shape)[:k]).ravel()
 
-        result = minimize(fun, poses.fit(X[moving]).ravel(), jac=True, method="L-BFGS-B", options=options)
-        corners[moving] = poses.corners(result.x.reshape(-1, 3))
-        return corners
+        result = minimize(fun, poses.fit(X[tiles[:k]]).ravel(), jac=True, method="L-BFGS-B", options=options)
+        out = X.copy()
+        out[tiles[:k]] = poses.corners(result.x.reshape(-1, 3))
+        return out
 
     return solve
 

@@ -1,0 +1,209 @@
+"""The flattening energies fused into one evaluation: the fast path of :mod:`~freeshell_fab.flatten.energies`.
+
+The terms of :mod:`~freeshell_fab.flatten.energies` stay the readable reference (each its own
+sparse product); the solver runs this form, which the tests hold to the reference to 1e-10.
+Every term becomes one of two kinds over a point set of the tile corners (``3 f + k``) followed
+by the tile centroids (``3 m + f``):
+
+- a distance window on a point pair: ``w (|Q_a - Q_b| - clip(|Q_a - Q_b|, lower, upper))^2``,
+  which is E_rigid/E_gap/E_fair/E_cross (lower = upper = target), E_sep and the one-sided terms
+  (upper = inf) and E_collide/E_window (centroid pairs, their window);
+- an edge clearance (E_bevel, E_apart): a corner at least ``target`` beyond a tile's edge line.
+
+One call gathers all pair ends with a single ``np.take`` into buffers kept between calls, forms
+the residuals with a handful of whole-array operations and scatters the gradient with a single
+``np.bincount``. Measured on the hyperboloid's contraction terms (166 faces, AMD EPYC): 13 us
+against 84 us for the reference, and 16k faces 3.0 against 6.6 ms (see ``bench/flatten.py``).
+A compiled kernel would save little more: scipy's L-BFGS-B itself costs ~75 us per
+evaluation at 1000 unknowns.
+
+Example
+-------
+>>> energy = FusedEnergy.of(Energy((pairs, centroids, bevels)), graph.n_tiles)
+>>> value, grad = energy(X.ravel())           # the same as Energy(...)(X.ravel()) to 1e-10
+>>> local, tiles = energy.for_tiles(moving)   # only the moving tiles vary: tiles[:moving.sum()]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
+
+_INT = np.int64
+
+
+class FusedEnergy:
+    """A sum of energy terms on ``n_tiles`` tiles as one function ``x (6 m,) mm -> (energy, gradient)``.
+
+    Pairs (P,): ``a``, ``b`` point ids (corner ``3 f + k`` or centroid ``3 m + f``), ``lower``,
+    ``upper`` mm (the window of lengths that costs nothing) and ``weight`` (already divided by
+    E^2). Edge clearances (K,): ``lines`` (K, 3) corner ids (a, b, apex), ``points`` (K,) corner
+    ids, ``target`` mm, ``edge_weight``. Build it with :meth:`of` from reference terms.
+    """
+
+    def __init__(self, n_tiles: int, a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, weight: np.ndarray,
+                 lines: np.ndarray, points: np.ndarray, target: np.ndarray, edge_weight: np.ndarray):
+        self.n_tiles = int(n_tiles)
+        self.a, self.b = np.asarray(a, dtype=_INT), np.asarray(b, dtype=_INT)
+        self.lower, self.upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        self.weight = np.asarray(weight, dtype=float)
+        self.lines, self.points = np.asarray(lines, dtype=_INT).reshape(-1, 3), np.asarray(points, dtype=_INT)
+        self.target, self.edge_weight = np.asarray(target, dtype=float), np.asarray(edge_weight, dtype=float)
+        n_corners = 3 * self.n_tiles
+        self._centroids = bool(self.a.size) and bool(max(self.a.max(), self.b.max()) >= n_corners)
+        self._n_points = n_corners + (self.n_tiles if self._centroids else 0)
+        P, n = self.a.size, self._n_points
+        # each pair's difference Q_a - Q_b as one sparse product on the interleaved point vector,
+        # rows [d_x (P), d_y (P)], and the gradient scatter as its transpose (measured: 2.2x
+        # fewer instructions than np.take and np.bincount, which copy element by element)
+        rows = np.tile(np.arange(2 * P), 2)
+        cols = np.concatenate([2 * self.a, 2 * self.a + 1, 2 * self.b, 2 * self.b + 1])
+        self._difference = _csr(rows, cols, np.repeat([1.0, -1.0], 2 * P), (2 * P, 2 * n))
+        self._scatter = self._difference.T.tocsr()
+        self._square, self._length, self._r, self._wr = np.empty(2 * P), np.empty(P), np.empty(P), np.empty(P)
+        self._points = np.empty(2 * n)
+        # the four corners of an edge clearance (a, b, apex, point), x and y: (8 K,)
+        corners = np.concatenate([self.lines.T, self.points[None]])
+        self._edge_ends = np.stack([2 * corners, 2 * corners + 1], axis=1).reshape(-1)
+        self._edge_gathered = np.empty(self._edge_ends.size)
+
+    @classmethod
+    def of(cls, terms, n_tiles: int) -> "FusedEnergy":
+        """Fuse reference terms: a :class:`PairTerms`, :class:`CentroidDistance`,
+        :class:`EdgeClearance`, an :class:`Energy` of them, or a sequence of any of these."""
+        pairs, edges = [], []
+        for term in _leaves(terms):
+            if isinstance(term, PairTerms):
+                pairs.append((term.a, term.b, term.target, np.where(term.one_sided, np.inf, term.target), term.weight))
+            elif isinstance(term, CentroidDistance):
+                base = 3 * n_tiles
+                pairs.append((base + term.pairs[:, 0], base + term.pairs[:, 1], term.lower, term.upper, term.weight))
+            elif isinstance(term, EdgeClearance):
+                edges.append((term.lines, term.points, term.target, term.weight))
+            else:
+                raise TypeError(f"cannot fuse a {type(term).__name__}")
+        a, b, lower, upper, weight = (np.concatenate([p[k] for p in pairs]) if pairs else np.zeros(0) for k in range(5))
+        lines, points, target, edge_weight = (np.concatenate([e[k] for e in edges]) if edges else np.zeros((0, 3) if k == 0 else 0)
+                                              for k in range(4))
+        return cls(n_tiles, a, b, lower, upper, weight, lines, points, target, edge_weight)
+
+    def _tile_of(self, ids: np.ndarray) -> np.ndarray:
+        """Tile of each point id (corner or centroid)."""
+        n_corners = 3 * self.n_tiles
+        return np.where(ids < n_corners, ids // 3, ids - n_corners)
+
+    def for_tiles(self, moving: np.ndarray) -> tuple["FusedEnergy", np.ndarray]:
+        """The terms that a move of the ``moving`` (m,) bool tiles can change, on their own tiles.
+
+        Output: (energy on the local tiles, ``tiles`` (k',) their global ids): the moving tiles
+        first (in order), then the fixed tiles those terms reach, whose corners the caller keeps
+        constant. The energy differs from the whole one by a constant; its gradient on the moving
+        tiles is the same."""
+        moving = np.asarray(moving, dtype=bool)
+        pa, pb = self._tile_of(self.a), self._tile_of(self.b)
+        keep = moving[pa] | moving[pb]
+        el, ep = self.lines[:, 0] // 3, self.points // 3
+        keep_edge = moving[el] | moving[ep]
+        touched = np.zeros(self.n_tiles, dtype=bool)
+        touched[np.concatenate([pa[keep], pb[keep], el[keep_edge], ep[keep_edge]])] = True
+        tiles = np.concatenate([np.flatnonzero(moving), np.flatnonzero(touched & ~moving)])
+        local = np.full(self.n_tiles, -1, dtype=_INT)
+        local[tiles] = np.arange(len(tiles))
+        k, n_corners = len(tiles), 3 * self.n_tiles
+
+        def renumber(ids: np.ndarray) -> np.ndarray:
+            corner = ids < n_corners
+            return np.where(corner, 3 * local[np.where(corner, ids // 3, 0)] + ids % 3,
+                            3 * k + local[np.where(corner, 0, ids - n_corners)])
+
+        fused = FusedEnergy(k, renumber(self.a[keep]), renumber(self.b[keep]), self.lower[keep], self.upper[keep], self.weight[keep],
+                            renumber(self.lines[keep_edge].reshape(-1)).reshape(-1, 3), renumber(self.points[keep_edge]),
+                            self.target[keep_edge], self.edge_weight[keep_edge])
+        return fused, tiles
+
+    def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """Energy and gradient (6 m,) at tile corners x (6 m,) mm."""
+        n_corner_values = 6 * self.n_tiles
+        Q = self._points  # interleaved (x, y) per point: corners, then centroids
+        Q[:n_corner_values] = x
+        if self._centroids:
+            X = Q[:n_corner_values].reshape(-1, 6)
+            C = Q[n_corner_values:].reshape(-1, 2)
+            np.add(X[:, 0:2], X[:, 2:4], out=C)
+            C += X[:, 4:6]
+            C *= 1.0 / 3.0
+        energy, grad = 0.0, None
+        P = self.a.size
+        if P:
+            square, length, r, wr = self._square, self._length, self._r, self._wr
+            d = self._difference @ Q  # [d_x, d_y]
+            np.multiply(d, d, out=square)
+            np.add(square[:P], square[P:], out=length)
+            np.sqrt(length, out=length)
+            np.maximum(length, self.lower, out=r)
+            np.minimum(r, self.upper, out=r)
+            np.subtract(length, r, out=r)  # the residual: how far outside its window
+            np.multiply(self.weight, r, out=wr)
+            energy = float(np.dot(wr, r))
+            # d|d|/dQ_a = d / |d|; w r / |d| stays finite for target 0 (welded copies) as |d| -> 0
+            np.maximum(length, 1e-12, out=length)
+            np.divide(wr, length, out=wr)
+            wr *= 2.0
+            np.multiply(d.reshape(2, P), wr, out=square.reshape(2, P))
+            grad = self._scatter @ square
+        if self.points.size:
+            e, g = self._edges(Q)
+            energy += e
+            if g is not None:
+                grad = g if grad is None else grad + g
+        if grad is None:
+            return energy, np.zeros(n_corner_values)
+        if self._centroids:  # a centroid's gradient goes a third to each of its tile's corners
+            grad[:n_corner_values].reshape(-1, 3, 2)[:] += grad[n_corner_values:].reshape(-1, 1, 2) / 3.0
+        return energy, grad[:n_corner_values]
+
+    def _edges(self, Q: np.ndarray) -> tuple[float, np.ndarray | None]:
+        """E_bevel / E_apart on the flat point vector Q: (energy, gradient on Q or None if none is short)."""
+        K = self.points.size
+        g8 = self._edge_gathered
+        np.take(Q, self._edge_ends, out=g8, mode="clip")
+        ax, ay, bx, by, ox, oy, qx, qy = g8.reshape(8, K)
+        ex, ey = bx - ax, by - ay
+        outward = np.sign((ax - ox) * ey - (ay - oy) * ex)
+        s = outward * ((qx - ax) * ey - (qy - ay) * ex) / np.maximum(np.hypot(ex, ey), 1e-12)
+        short = np.flatnonzero(s < self.target)
+        if short.size == 0:
+            return 0.0, None
+        r = s[short] - self.target[short]
+        ex, ey, outward = ex[short], ey[short], outward[short]
+        wx, wy = qx[short] - ax[short], qy[short] - ay[short]
+        length = np.maximum(np.hypot(ex, ey), 1e-12)
+        cross = wx * ey - wy * ex
+        # s = outward (w x e) / |e|: ds/dq = n, ds/db = ds/de, ds/da = -n - ds/de
+        nx, ny = outward * ey / length, -outward * ex / length
+        tx = outward * (-wy / length - cross / length**3 * ex)
+        ty = outward * (wx / length - cross / length**3 * ey)
+        coef = 2.0 * self.edge_weight[short] * r
+        lines, points = self.lines[short], self.points[short]
+        ids = np.concatenate([2 * points, 2 * points + 1, 2 * lines[:, 0], 2 * lines[:, 0] + 1, 2 * lines[:, 1], 2 * lines[:, 1] + 1])
+        parts = np.concatenate([coef * nx, coef * ny, coef * (-nx - tx), coef * (-ny - ty), coef * tx, coef * ty])
+        return float(np.dot(self.edge_weight[short], r * r)), np.bincount(ids, parts, minlength=Q.size)
+
+
+def _csr(rows: np.ndarray, cols: np.ndarray, values: np.ndarray, shape: tuple[int, int]):
+    """A scipy CSR matrix from coordinates (duplicates summed)."""
+    from scipy.sparse import csr_matrix
+
+    return csr_matrix((values, (rows, cols)), shape=shape)
+
+
+def _leaves(terms):
+    """The reference terms inside ``terms`` (an Energy, a sequence, or one term), in order."""
+    if isinstance(terms, Energy):
+        terms = terms.terms
+    if isinstance(terms, (list, tuple)):
+        for term in terms:
+            yield from _leaves(term)
+    else:
+        yield terms
