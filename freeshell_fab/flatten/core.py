@@ -33,9 +33,10 @@ from freeshell_fab.flatten.align import align, contract_start, magnification
 from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
 from freeshell_fab.flatten.fused import FusedEnergy
-from freeshell_fab.flatten.seams import SeamLevel, preferred_area_ratio, seam_levels, trial_order
-from freeshell_fab.flatten.metrics import (BEVEL_CLEARANCE_MM, bevel_gap_mm, centroid_distances, edge_clearances, gaps, layout_metrics,
-                                          overlapping_pairs, required_shrink, separating_edges)
+from freeshell_fab.flatten.seams import SeamLevel, SeamLevels, iter_trial_order, preferred_area_ratio
+from freeshell_fab.flatten.budget import Budget, default_time_limit_s
+from freeshell_fab.flatten.metrics import (BEVEL_CLEARANCE_MM, OverlapIndex, bevel_gap_mm, centroid_distances, edge_clearances, gaps,
+                                          layout_metrics, overlapping_pairs, required_shrink, separating_edges)
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
 from freeshell_fab.flatten.targets import bevel_flat_mm, joinable_groups, linkage_gaps_mm, paper_gap_mm
@@ -145,7 +146,8 @@ def cut_beyond_rate(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrin
 
 def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, collisions: np.ndarray,
            shrink_rate: float, iteration: int, solver_iterations: int, bevel_flat: np.ndarray,
-           bevel_gap: np.ndarray, margin: float = 0.005, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
+           bevel_gap: np.ndarray, margin: float = 0.005, rounds: int = 8, budget: Budget | None = None,
+           report: "_Trial | None" = None) -> tuple[np.ndarray, np.ndarray]:
     """Final rounds on rigid tile poses (congruence stays exact). Each round cuts the linkages
     beyond the rate (:func:`cut_beyond_rate`), then, if some retained linkage is still outside
     [0, rate] or closer than its bevels allow (``bevel_flat`` (L,) mm centroid distance,
@@ -155,19 +157,26 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
     ``bevel_gap``), E_collide and E_apart (:meth:`EdgeClearance.apart`) on every non-neighbour
     pair seen overlapping and a 10x one-sided E_cross on every neighbour pair seen overlapping. A round moves only the tiles within
     ``MEND_RINGS`` linkages of a problem, unless the last local round did not reduce the problem
-    tiles: then all of them. Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
+    tiles: then all of them. A ``budget`` that runs out stops the rounds (``report`` names the
+    trial in what it records and shows each round). Input tiles (m, 3, 2) mm; output (tiles,
+    retained mask)."""
     solve = lbfgs_solver(solver_iterations, rigid=True)
     pressed = np.zeros(graph.n_links, dtype=bool)
     keys = np.sort(graph.link_faces, axis=1) @ [graph.n_tiles, 1]
     previous, local = None, False  # problem tiles before the last round, and whether it was local
     parted = np.zeros((0, 2), dtype=np.int64)
-    for _ in range(rounds):
+    name = report.name if report is not None else "polish"
+    for round_ in range(rounds):
         retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
         too_close = ((centroid_distances(X, graph) < bevel_flat - 1e-3) | (edge_clearances(X, graph) < bevel_gap - 1e-3))[retained]
         overlaps = np.sort(overlapping_pairs(X), axis=1)
         if not (np.any((shrink < 0) | (shrink > shrink_rate) | too_close) or len(overlaps)):
             break
+        if budget is not None and budget.spent(f"{name}: polish after round {round_} of {rounds}"):
+            break
+        if report is not None:
+            report(0.92 + 0.06 * round_ / rounds, f"polish round {round_ + 1}/{rounds}, {len(overlaps)} overlapping pairs")
         # neighbours lying on each other: their cross distances, one-sided and 10x stronger
         pressed |= np.isin(keys, overlaps @ [graph.n_tiles, 1])
         collisions = np.unique(np.concatenate([collisions, _unheld_overlaps(X, graph, retained)]), axis=0)
@@ -223,6 +232,7 @@ def flatten(
     max_iterations: int = 8,
     solver_iterations: int | None = None,
     rigid: bool = False,
+    time_limit_s: float | None = None,
 ) -> Layout:
     """Flatten a target mesh into a layout of rigid tiles.
 
@@ -235,7 +245,10 @@ def flatten(
     contraction too (default False: the paper's free corners held by E_rigid, then a rigid snap).
     Measured on the four paper models: both meet the acceptance; rigid poses cut 1-2 fewer
     linkages (24/11/0/14 against 25/13/0/15) at 0.85-2.1x the time. The final polish always
-    uses rigid poses, so tiles are congruent to ~1e-13 mm either way.
+    uses rigid poses, so tiles are congruent to ~1e-13 mm either way. ``time_limit_s`` the
+    wall-time budget (default :func:`~freeshell_fab.flatten.budget.default_time_limit_s`,
+    ``math.inf`` for none): when it runs out, the run stops where it is and returns the best
+    layout so far, ``metrics["unfinished"]`` saying what it did not finish.
     Output: a :class:`Layout` with params and metrics (see :func:`layout_metrics`), its
     ``seconds`` the wall time of this call. Retained linkages needing a shrink outside
     [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
@@ -250,38 +263,60 @@ def flatten(
     F = np.asarray(F, dtype=np.int64)
     if not 0.0 < shrink_rate < 1.0:
         raise ValueError(f"shrink_rate {shrink_rate} is outside (0, 1)")
+    budget = Budget(default_time_limit_s(len(F)) if time_limit_s is None else time_limit_s)
     report = progress or no_progress
     report(0.0, "initial map")
     # L-BFGS-B's small vector operations run 6x slower with threaded BLAS on this size of problem
     with _threadpools().limit(limits=1, user_api="blas"):
         preferred = preferred_area_ratio(len(F))
-        levels = seam_levels(V, F, stop_ratio=min(preferred + 0.1, 0.95))
-        best = None
-        order = trial_order(levels, preferred)
+        levels = SeamLevels(V, F, stop_ratio=min(preferred + 0.1, 0.95))
         if solver_iterations is None:
             solver_iterations = default_solver_iterations(len(F), preferred)
         # each seam level at the given cutting rate, then at twice it: cutting more per outer
         # iteration leaves fewer tiles pressed onto each other. Measured on nine scans at 145-408
         # faces: 4 of them free of overlaps at the one rate, 6 with the second (the others need more)
         rates = tuple(dict.fromkeys((cutting_rate, min(2.0 * cutting_rate, 1.0))))
-        trials = [(level, rate) for level in order for rate in rates]
         graph = build_tile_graph(V, F)
         groups = joinable_groups(graph, shrink_rate, tile_thickness_mm)[0]
-        if groups > 1:  # no trial can keep every connector within the rate: one is enough to show it
-            trials = trials[:1]
-        for count, (trial, rate) in enumerate(trials, 1):
-            layout = _flatten(V, F, graph, groups, levels[trial], shrink_rate, rate, target_gap_mm, report, tile_thickness_mm,
-                              design_fraction, max_iterations, solver_iterations, rigid)
+        # no trial can keep every connector within the rate when groups > 1: one is enough to show it
+        most = 1 if groups > 1 else TRIAL_LEVELS * len(rates)
+        trials = ((level, rate) for level in iter_trial_order(levels, preferred, TRIAL_LEVELS) for rate in rates)
+        best, count, aligned = None, 0, {}
+        for level, rate in trials:
+            if count == most or (best is not None and budget.spent(f"trials {count + 1}-{most} (seam levels x cutting rates) not run")):
+                break
+            count += 1
+            trial = _Trial(count, most, level, rate, report)
+            layout = _flatten(V, F, graph, groups, levels[level], shrink_rate, rate, target_gap_mm, trial, tile_thickness_mm,
+                              design_fraction, max_iterations, solver_iterations, rigid, budget, aligned.setdefault(level, {}))
             if best is None or _defects(layout) < _defects(best):
                 best = layout
             if _defects(best) == (0, 0):
                 break
     best.metrics["trials"] = count  # flattenings run (seam levels x cutting rates)
+    best.metrics["time_limit_s"] = budget.limit_s
+    best.metrics["unfinished"] = budget.unfinished  # what the time limit cut short, if anything
     best.metrics["seconds"] = time.perf_counter() - start
     # CPU time of this process: what the wall time would be on an otherwise idle core
     best.metrics["cpu_seconds"] = time.process_time() - cpu_start
-    report(1.0, f"{best.metrics['cut']} cut")
+    report(1.0, f"{best.metrics['cut']} cut" + (", stopped at the time limit" if budget.unfinished else ""))
     return best
+
+
+#: seam levels a flattening tries at most (each at two cutting rates)
+TRIAL_LEVELS = 4
+
+
+class _Trial:
+    """Progress of one trial (seam level x cutting rate) out of at most ``most``: its steps report
+    fractions of the trial, shown as a fraction of the whole run with what it is doing."""
+
+    def __init__(self, number: int, most: int, level: int, rate: float, report: ProgressCallback):
+        self.number, self.most, self._report = number, most, report
+        self.name = f"trial {number}/{most} ({level} seams, cutting rate {rate:g})"
+
+    def __call__(self, fraction: float, message: str) -> None:
+        self._report((self.number - 1 + fraction) / self.most, f"{self.name}: {message}")
 
 
 def default_solver_iterations(faces: int, preferred_ratio: float) -> int:
@@ -312,19 +347,26 @@ def _threadpools():
 
 
 def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_rate: float,
-                 margin: float = 0.005) -> np.ndarray:
+                 margin: float = 0.005, budget: Budget | None = None, report: "_Trial | None" = None) -> np.ndarray:
     """Fix the retained linkages still outside [0, rate] after polishing: they are bridges of the
     tile graph (cutting one would split the plate), so move the smaller side rigidly along the
     connector axis until its connector needs ``rate - margin`` (or ``margin`` if it was pressed
     together). Linkages inside the moved side keep their shrink exactly; a move that would make
-    tiles overlap is not made. Input and output tiles (m, 3, 2) mm.
+    more tiles overlap is not made (only pairs across the side's boundary can change: they are
+    counted on an :class:`OverlapIndex`, not on the whole layout). A ``budget`` that runs out
+    stops the pulls. Input and output tiles (m, 3, 2) mm.
 
     >>> X = pull_bridges(X, graph, retained, 0.14)
     """
     shrink = required_shrink(X, graph)
     outside = np.flatnonzero(retained & ((shrink > shrink_rate) | (shrink < 0.0)))
-    overlaps = len(overlapping_pairs(X))
-    for link in outside:
+    index = OverlapIndex(X)
+    for done, link in enumerate(outside):
+        if budget is not None and budget.spent(f"{report.name if report else 'bridges'}: {len(outside) - done} of {len(outside)} "
+                                               f"bridge linkages beyond the rate not pulled"):
+            break
+        if report is not None and done % 20 == 0:
+            report(0.98, f"pulling bridge linkages {done + 1}/{len(outside)}")
         side = bridge_side(graph.n_tiles, graph.link_faces, retained, link)
         if side is None:
             continue
@@ -333,18 +375,21 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
         axis = X[mover].mean(axis=0) - X[anchor].mean(axis=0)
         flat = float(np.linalg.norm(axis))
         wanted = graph.chord_mm[link] / (1.0 - np.clip(shrink[link], margin, shrink_rate - margin))
-        trial = X.copy()
-        trial[side] += (wanted - flat) * axis / flat
-        trial_overlaps = len(overlapping_pairs(trial))
-        if trial_overlaps <= overlaps:  # the count moves with the accepted layout
-            X, overlaps = trial, trial_overlaps
+        tiles = np.flatnonzero(side)
+        moved = X[tiles] + (wanted - flat) * axis / flat
+        if index.between(tiles, moved) <= index.between(tiles, X[tiles]):
+            X = X.copy()
+            X[tiles] = moved
+            index = OverlapIndex(X)
     return X
 
 
-def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level: SeamLevel, shrink_rate, cutting_rate, target_gap_mm, report,
-             tile_thickness_mm, design_fraction, max_iterations, solver_iterations, rigid) -> Layout:
+def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level: SeamLevel, shrink_rate, cutting_rate, target_gap_mm,
+             report: "_Trial", tile_thickness_mm, design_fraction, max_iterations, solver_iterations, rigid, budget: Budget,
+             shared: dict) -> Layout:
     """One flattening of the tile ``graph`` from the initial map ``level`` (its seam linkages start
-    cut); ``groups`` its :func:`joinable_groups`."""
+    cut); ``groups`` its :func:`joinable_groups`. ``shared`` keeps what does not depend on the
+    cutting rate between the trials of one level: the alignment and the first contraction solve."""
     design_rate = design_fraction * shrink_rate
 
     gap_mm = linkage_gaps_mm(graph, design_rate, tile_thickness_mm, target_gap_mm)
@@ -365,17 +410,27 @@ def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level:
     retained = cut_selected(graph.n_tiles, graph.link_faces, ~on_seam,
                             np.maximum(bevel_flat - graph.chord_mm / (1.0 - shrink_rate), 0.0))
     tolerance = float(limit_mm.mean()) / d - 1.0
-    X, retained = align(X, graph, d, retained, cutting_rate, solve, tolerance, rigid=rigid)
-    X = contract_start(X, graph)
+    if "aligned" not in shared:  # the alignment does not cut (see align), so no rate enters it
+        aligned, retained = align(X, graph, d, retained, cutting_rate, solve, tolerance, rigid=rigid)
+        shared["aligned"] = contract_start(aligned, graph), retained
+    X, retained = shared["aligned"]
 
-    iterations = 0
+    iterations = -1
     collisions = np.zeros((0, 2), dtype=np.int64)
-    for iterations in range(max_iterations):
-        report(0.3 + 0.6 * iterations / max_iterations, f"iteration {iterations + 1}, {int((~retained).sum())} cut")
-        terms = contraction_terms(graph, gap_mm, retained, iterations, rigid)
-        if len(collisions):
-            terms = Energy((terms, CentroidDistance.between(graph, collisions, d, dynamic_weight(iterations))))
-        X = solve(terms, X, graph.canonical)
+    for iteration in range(max_iterations):
+        if budget.spent(f"{report.name}: contraction after iteration {iteration} of {max_iterations}"):
+            break
+        iterations = iteration
+        report(0.3 + 0.6 * iteration / max_iterations, f"contraction iteration {iteration + 1}/{max_iterations}, {int((~retained).sum())} cut")
+        if iteration == 0 and "first solve" in shared:
+            X = shared["first solve"]
+        else:
+            terms = contraction_terms(graph, gap_mm, retained, iteration, rigid)
+            if len(collisions):
+                terms = Energy((terms, CentroidDistance.between(graph, collisions, d, dynamic_weight(iteration))))
+            X = solve(terms, X, graph.canonical)
+            if iteration == 0:  # nor into the first solve: the rate only chooses what to cut after it
+                shared["first solve"] = X
         ratio = np.maximum(gaps(X, graph) / limit_mm, _compression(X, graph, shrink_rate))
         a_max = float(ratio[retained].max()) if retained.any() else 0.0
         # overlapping tiles that no linkage term holds apart get a centroid separation from now on
@@ -389,8 +444,8 @@ def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level:
     X = snap_tiles(X, graph.canonical)
     X = refine_gaps(X, graph, retained, float(gap_mm[retained].mean()) if retained.any() else d)
     X, retained = polish(X, graph, gap_mm, retained, collisions, shrink_rate, max_iterations, solver_iterations, bevel_flat,
-                         bevel_gap_mm(graph, tile_thickness_mm))
-    X = pull_bridges(X, graph, retained, shrink_rate)
+                         bevel_gap_mm(graph, tile_thickness_mm), budget=budget, report=report)
+    X = pull_bridges(X, graph, retained, shrink_rate, budget=budget, report=report)
     metrics = layout_metrics(X, graph, retained, shrink_rate, tile_thickness_mm)
     metrics["outer_iterations"] = iterations + 1
     metrics["seam_cuts"] = int(on_seam.sum())

@@ -63,10 +63,18 @@ class FusedEnergy:
         self._scatter = self._difference.T.tocsr()
         self._square, self._length, self._r, self._wr = np.empty(2 * P), np.empty(P), np.empty(P), np.empty(P)
         self._points = np.empty(2 * n)
-        # the four corners of an edge clearance (a, b, apex, point), x and y: (8 K,)
-        corners = np.concatenate([self.lines.T, self.points[None]])
-        self._edge_ends = np.stack([2 * corners, 2 * corners + 1], axis=1).reshape(-1)
-        self._edge_gathered = np.empty(self._edge_ends.size)
+        # an edge clearance's edge e = b - a, arm w = q - a and f = a - apex as one sparse
+        # product, rows [e_x, e_y, w_x, w_y, f_x, f_y] (K each); its transpose maps the
+        # gradient on (e, w) back to the corners
+        K = self.points.size
+        a_, b_, o_, q_ = (2 * self.lines[:, 0], 2 * self.lines[:, 1], 2 * self.lines[:, 2], 2 * self.points)
+        ends = [(b_, a_), (q_, a_), (a_, o_)]
+        rows = np.concatenate([np.arange(K) + (2 * k + c) * K for k in range(3) for c in (0, 1) for _ in (0, 1)])
+        cols = np.concatenate([end + c for plus, minus in ends for c in (0, 1) for end in (plus, minus)])
+        values = np.tile(np.repeat([1.0, -1.0], K), 6)
+        self._edge_difference = _csr(rows, cols, values, (6 * K, 2 * n))
+        self._edge_scatter = self._edge_difference[: 4 * K].T.tocsr()
+        self._edge_grad = np.zeros(4 * K)
 
     @classmethod
     def of(cls, terms, n_tiles: int) -> "FusedEnergy":
@@ -166,29 +174,27 @@ class FusedEnergy:
     def _edges(self, Q: np.ndarray) -> tuple[float, np.ndarray | None]:
         """E_bevel / E_apart on the flat point vector Q: (energy, gradient on Q or None if none is short)."""
         K = self.points.size
-        g8 = self._edge_gathered
-        np.take(Q, self._edge_ends, out=g8, mode="clip")
-        ax, ay, bx, by, ox, oy, qx, qy = g8.reshape(8, K)
-        ex, ey = bx - ax, by - ay
-        outward = np.sign((ax - ox) * ey - (ay - oy) * ex)
-        s = outward * ((qx - ax) * ey - (qy - ay) * ex) / np.maximum(np.hypot(ex, ey), 1e-12)
-        short = np.flatnonzero(s < self.target)
+        ex, ey, wx, wy, fx, fy = (self._edge_difference @ Q).reshape(6, K)
+        outward = np.sign(fx * ey - fy * ex)
+        cross = wx * ey - wy * ex
+        length = np.sqrt(ex * ex + ey * ey)
+        np.maximum(length, 1e-12, out=length)
+        r = outward * cross / length - self.target
+        short = np.flatnonzero(r < 0.0)
         if short.size == 0:
             return 0.0, None
-        r = s[short] - self.target[short]
-        ex, ey, outward = ex[short], ey[short], outward[short]
-        wx, wy = qx[short] - ax[short], qy[short] - ay[short]
-        length = np.maximum(np.hypot(ex, ey), 1e-12)
-        cross = wx * ey - wy * ex
-        # s = outward (w x e) / |e|: ds/dq = n, ds/db = ds/de, ds/da = -n - ds/de
-        nx, ny = outward * ey / length, -outward * ex / length
-        tx = outward * (-wy / length - cross / length**3 * ex)
-        ty = outward * (wx / length - cross / length**3 * ey)
-        coef = 2.0 * self.edge_weight[short] * r
-        lines, points = self.lines[short], self.points[short]
-        ids = np.concatenate([2 * points, 2 * points + 1, 2 * lines[:, 0], 2 * lines[:, 0] + 1, 2 * lines[:, 1], 2 * lines[:, 1] + 1])
-        parts = np.concatenate([coef * nx, coef * ny, coef * (-nx - tx), coef * (-ny - ty), coef * tx, coef * ty])
-        return float(np.dot(self.edge_weight[short], r * r)), np.bincount(ids, parts, minlength=Q.size)
+        r, ex, ey, wx, wy, cross, outward, length = (v[short] for v in (r, ex, ey, wx, wy, cross, outward, length))
+        coef = 2.0 * self.edge_weight[short] * r * outward / length
+        # s = outward (w x e) / |e|: ds/dw = outward (e_y, -e_x) / |e|,
+        # ds/de = outward ((-w_y, w_x) / |e| - (w x e) e / |e|^3)
+        bend = cross / (length * length)
+        g = self._edge_grad
+        g[:] = 0.0
+        g[short] = coef * (-wy - bend * ex)
+        g[K + short] = coef * (wx - bend * ey)
+        g[2 * K + short] = coef * ey
+        g[3 * K + short] = -coef * ex
+        return float(np.dot(self.edge_weight[short], r * r)), self._edge_scatter @ g
 
 
 def _csr(rows: np.ndarray, cols: np.ndarray, values: np.ndarray, shape: tuple[int, int]):

@@ -82,7 +82,7 @@ def separating_edges(X: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
-    """Tile pairs (K, 2) whose interiors overlap by more than ``tolerance_mm``.
+    """Tile pairs (K, 2), i < j, whose interiors overlap by more than ``tolerance_mm``.
 
     Candidate pairs come from a cKDTree over the centroids (radius: twice the largest
     centroid-corner distance), kept when the two tiles' centroid discs meet; each candidate gets
@@ -97,7 +97,45 @@ def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
         pairs = pairs[np.linalg.norm(c[pairs[:, 0]] - c[pairs[:, 1]], axis=1) < reach[pairs[:, 0]] + reach[pairs[:, 1]] + tolerance_mm]
     if pairs.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    A, B = X[pairs[:, 0]], X[pairs[:, 1]]
+    return pairs[_interiors_overlap(X[pairs[:, 0]], X[pairs[:, 1]], tolerance_mm)].astype(np.int64)
+
+
+class OverlapIndex:
+    """A layout X (m, 3, 2) mm indexed for the question "how many overlaps does moving these few
+    tiles rigidly change": a cKDTree over the tile centroids, built once per layout, so a query
+    of k tiles costs O(k log m) instead of a new :func:`overlapping_pairs` over all m.
+
+    >>> index = OverlapIndex(X)
+    >>> index.between(side, X[side] + shift) <= index.between(side, X[side])
+    """
+
+    def __init__(self, X: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        self.X = X
+        self.centroids = X.mean(axis=1)
+        # a rigid move keeps each tile's centroid-corner radius
+        self.reach = np.linalg.norm(X - self.centroids[:, None], axis=2).max(axis=1)
+        self.tree = cKDTree(self.centroids)
+
+    def between(self, tiles: np.ndarray, moved: np.ndarray, tolerance_mm: float = 1e-6) -> int:
+        """Overlapping pairs of a ``tiles`` (k,) tile at its corners ``moved`` (k, 3, 2) mm and a
+        tile not among ``tiles``, where it is in the indexed layout."""
+        from scipy.spatial import cKDTree
+
+        c_moved = moved.mean(axis=1)
+        radius = 2.0 * float(self.reach.max(initial=0.0)) + tolerance_mm
+        near = cKDTree(c_moved).sparse_distance_matrix(self.tree, radius, output_type="ndarray")
+        i, j = near["i"], near["j"]
+        inside = np.zeros(len(self.X), dtype=bool)
+        inside[tiles] = True
+        keep = ~inside[j] & (np.linalg.norm(c_moved[i] - self.centroids[j], axis=1) < self.reach[tiles][i] + self.reach[j] + tolerance_mm)
+        return int(np.count_nonzero(_interiors_overlap(moved[i[keep]], self.X[j[keep]], tolerance_mm)))
+
+
+def _interiors_overlap(A: np.ndarray, B: np.ndarray, tolerance_mm: float) -> np.ndarray:
+    """Whether triangles A and B (K, 3, 2) mm overlap by more than ``tolerance_mm`` on every one
+    of their six edge normals (separating-axis test): (K,) bool."""
     edges = np.concatenate([A[:, [1, 2, 0]] - A, B[:, [1, 2, 0]] - B], axis=1)  # (K, 6, 2)
     nx, ny = -edges[..., 1:2], edges[..., 0:1]  # the six edge normals, (K, 6, 1) each
     # projections (K, 6 axes, 3 corners) written out: 5x faster than einsum and max/min over an
@@ -106,7 +144,7 @@ def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
     pb = nx * B[:, None, :, 0] + ny * B[:, None, :, 1]
     norm = np.sqrt(nx[..., 0] ** 2 + ny[..., 0] ** 2)
     depth = np.minimum(_corner_max(pa) - _corner_min(pb), _corner_max(pb) - _corner_min(pa)) / np.maximum(norm, 1e-300)
-    return pairs[np.all(depth > tolerance_mm, axis=1)].astype(np.int64)
+    return np.all(depth > tolerance_mm, axis=1)
 
 
 def _corner_max(p: np.ndarray) -> np.ndarray:

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from freeshell_fab.flatten.initial import arap_from, area_ratios, initial_map, lscm_map
+from freeshell_fab.flatten.initial import arap_from, area_ratios, boundary_loops, initial_map, lscm_map
+from freeshell_fab.flatten.metrics import overlapping_pairs
 from freeshell_fab.mesh import boundary_edges
 
 
@@ -38,6 +39,39 @@ def _edge_graph(V: np.ndarray, F: np.ndarray):
     length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     G = coo_matrix((length, (E[:, 0], E[:, 1])), shape=(len(V), len(V))).tocsr()
     return G.maximum(G.T)
+
+
+def disc_cuts(G, loops: list[np.ndarray]) -> np.ndarray:
+    """Seams (K, 2) sorted vertex pairs that make a mesh with several boundary loops a disc: the
+    shortest edge path from each further loop to the first or to one joined before it.
+
+    A tube open at both ends (the half tunnel) has no disc map: its harmonic or ARAP map wraps
+    the second loop inside the first, and measured at 400 mm / 2.5k faces 2490 tile pairs of
+    that map lie on each other; cut open along the shortest paths between its loops it unrolls
+    (172 pairs left, around its small hole). Small holes in a disc (the mask's eyes) map well
+    uncut, so :func:`seam_levels` cuts only a map that lies on itself. ``G`` the mesh's sparse edge-length graph, ``loops`` its boundary
+    loops (vertex arrays), the first the outer one.
+
+    >>> disc_cuts(_edge_graph(V, F), boundary_loops(F)).shape   # no cut for one loop
+    (0, 2)
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    cuts = [np.zeros((0, 2), dtype=np.int64)]
+    if len(loops) < 2:
+        return cuts[0]
+    joined = np.zeros(G.shape[0], dtype=bool)
+    joined[loops[0]] = True
+    for loop in loops[1:]:
+        distance, previous, _ = dijkstra(G, directed=False, indices=loop, return_predecessors=True, min_only=True)
+        target = int(np.flatnonzero(joined)[np.argmin(distance[joined])])
+        path = [target]
+        while previous[path[-1]] >= 0:
+            path.append(int(previous[path[-1]]))
+        cuts.append(np.sort(np.stack([path[:-1], path[1:]], axis=1), axis=1))
+        joined[loop] = True
+        joined[path] = True
+    return np.unique(np.concatenate(cuts), axis=0)
 
 
 def _path_to_boundary(G, boundary: np.ndarray, target: int) -> np.ndarray:
@@ -69,34 +103,67 @@ def seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float = 0.8, max_seams
     boundary to the interior vertex whose faces are squeezed most (mean log area ratio) and
     re-maps the cut mesh (:func:`lscm_map`, then ARAP). Stops after ``max_seams`` paths or when
     no interior vertex is left. ``corners[f, k]`` is the 2D position of ``F[f, k]``, faces
-    counter-clockwise.
+    counter-clockwise. :class:`SeamLevels` computes the same levels one at a time, as needed.
 
     >>> [level.min_area_ratio for level in seam_levels(V, F)]
     [-0.06, 0.2, ..., 0.81]
     """
+    return list(_iter_seam_levels(V, F, stop_ratio, max_seams))
+
+
+class SeamLevels:
+    """The levels of :func:`seam_levels`, each computed when first asked for (one ARAP solve a
+    level: 0.33 s at 16k faces), so a flattening whose first trial succeeds maps no more levels
+    than it uses. ``levels[k]`` raises IndexError beyond the last level, like a list.
+
+    >>> levels = SeamLevels(V, F); levels[0].min_area_ratio
+    0.72
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, stop_ratio: float = 0.8, max_seams: int = 24):
+        self._next = _iter_seam_levels(V, F, stop_ratio, max_seams)
+        self._levels: list[SeamLevel] = []
+
+    def __getitem__(self, k: int) -> SeamLevel:
+        while len(self._levels) <= k:
+            level = next(self._next, None)
+            if level is None:
+                raise IndexError(f"seam level {k} is beyond the last, {len(self._levels) - 1}")
+            self._levels.append(level)
+        return self._levels[k]
+
+
+def _iter_seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float, max_seams: int):
+    """The levels of :func:`seam_levels`, one at a time."""
     import igl
 
     V = np.ascontiguousarray(V, dtype=float)
     F = np.ascontiguousarray(F, dtype=np.int64)
+    G = _edge_graph(V, F)
     UV, Fc, original = initial_map(V, F), F, np.arange(len(V))
     seams = np.zeros((0, 2), dtype=np.int64)
-    G = _edge_graph(V, F)
-    levels = []
-    for _ in range(max_seams + 1):
+    folded = len(overlapping_pairs(UV[F]))
+    if folded:  # the map lies on itself: with several boundary loops, cut them into one
+        cuts = disc_cuts(G, boundary_loops(F))
+        if len(cuts):
+            Vc, Fc_cut, original_cut = igl.cut_mesh(V, F, _face_edge_flags(F, cuts))
+            UV_cut = arap_from(Vc, Fc_cut, lscm_map(Vc, Fc_cut))
+            if len(overlapping_pairs(UV_cut[Fc_cut])) < folded:
+                UV, Fc, original, seams = UV_cut, Fc_cut, original_cut, cuts
+    for count in range(max_seams + 1):
         ratio = area_ratios(V, F, UV[Fc])
-        levels.append(SeamLevel(UV[Fc], seams, float(ratio.min())))
-        if ratio.min() >= stop_ratio or len(levels) > max_seams:
-            break
+        yield SeamLevel(UV[Fc], seams, float(ratio.min()))
+        if ratio.min() >= stop_ratio or count == max_seams:
+            return
         log_ratio = np.log(np.clip(ratio, 1e-3, None))
         squeeze = np.bincount(F.ravel(), np.repeat(log_ratio, 3), len(V)) / np.maximum(np.bincount(F.ravel(), minlength=len(V)), 1)
         boundary = np.unique(original[boundary_edges(Fc)])
         squeeze[boundary] = np.inf
         if not np.isfinite(squeeze).any():
-            break
+            return
         seams = np.unique(np.concatenate([seams, _path_to_boundary(G, boundary, int(np.argmin(squeeze)))]), axis=0)
         Vc, Fc, original = igl.cut_mesh(V, F, _face_edge_flags(F, seams))
         UV = arap_from(Vc, Fc, lscm_map(Vc, Fc))
-    return levels
 
 
 def preferred_area_ratio(faces: int) -> float:
@@ -110,19 +177,41 @@ def preferred_area_ratio(faces: int) -> float:
     return 0.7 if faces < 1000 else 0.93
 
 
-def trial_order(levels: list[SeamLevel], preferred_ratio: float = 0.7, trials: int = 4) -> list[int]:
+def trial_order(levels, preferred_ratio: float = 0.7, trials: int = 4) -> list[int]:
     """Which levels to flatten, in order: first the fewest seams that keep ``preferred_ratio`` of
     every triangle's area (else the last level), then its neighbours, one more seam before one
-    fewer, ``trials`` at most.
+    fewer, ``trials`` at most. ``levels``: a list of :class:`SeamLevel` or :class:`SeamLevels`.
 
     >>> trial_order(levels)   # e.g. 7 levels, level 5 first reaching 0.7
     [5, 6, 4, 3]
     """
-    first = next((k for k, level in enumerate(levels) if level.min_area_ratio >= preferred_ratio), len(levels) - 1)
-    order = [first]
-    for step in range(1, len(levels)):
-        order += [k for k in (first + step, first - step) if 0 <= k < len(levels)]
-    return order[:trials]
+    return list(iter_trial_order(levels, preferred_ratio, trials))
+
+
+def iter_trial_order(levels, preferred_ratio: float = 0.7, trials: int = 4):
+    """:func:`trial_order` one level at a time: a level beyond the first is looked at (and, in a
+    :class:`SeamLevels`, computed) only when the trial before it has run."""
+    first = 0
+    while _has(levels, first) and levels[first].min_area_ratio < preferred_ratio:
+        first += 1
+    if not _has(levels, first):
+        first -= 1  # none reaches the ratio: the last level first
+    yield first
+    given, step = 1, 1
+    while given < trials and (first - step >= 0 or _has(levels, first + step)):
+        for k in (first + step, first - step):
+            if given < trials and k >= 0 and _has(levels, k):
+                given += 1
+                yield k
+        step += 1
+
+
+def _has(levels, k: int) -> bool:
+    try:
+        levels[k]
+    except IndexError:
+        return False
+    return True
 
 
 def _face_edge_flags(F: np.ndarray, edges: np.ndarray) -> np.ndarray:
