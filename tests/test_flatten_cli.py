@@ -79,6 +79,7 @@ def test_layout_with_linkages_beyond_the_rate_exits_2(cli, tmp_path):
         (["{obj}", "-o", "x.json", "--svg", "x.png"], "needs a .svg file name"),
         (["{obj}", "-o", "x.json", "--shrink-rate", "1.5"], "--shrink-rate 1.5 is outside"),
         (["{obj}", "-o", "x.json", "--cutting-rate", "-0.2"], "--cutting-rate -0.2 is outside"),
+        (["{obj}", "-o", "x.json", "--time-limit", "0"], "--time-limit 0 is not above 0"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(cli, strip_obj, tmp_path, monkeypatch, args, message):
@@ -124,3 +125,28 @@ def test_a_shell_too_tightly_curved_for_its_tiles_is_written_and_explained(cli, 
     assert line.startswith("error: ") and "groups no connector within the rate can join" in line and "--size" in line
     metrics = json.loads(result.stdout)["metrics"]
     assert metrics["joinable_groups"] > 10 and metrics["trials"] == 1 and out.is_file()
+
+
+def test_json_reports_start_up_mesh_and_flattening_seconds_apart(cli, strip_obj, tmp_path):
+    result = cli("flatten", strip_obj, "--no-remesh", "-o", tmp_path / "strip.layout.json", "--json")
+    assert result.exit_code == 0, result.stderr
+    report = json.loads(result.stdout)
+    # in-process, the start-up is this test process's age: at least the imports it has done
+    assert report["startup_seconds"] > 0 and report["mesh_seconds"] >= 0
+    metrics = report["metrics"]
+    assert 0 < metrics["seconds"] < 60 and metrics["time_limit_s"] == 120 and metrics["unfinished"] == []
+
+
+def test_time_limit_writes_the_best_layout_so_far_and_says_what_it_left(cli, tmp_path):
+    import trimesh
+
+    V, F = sphere_cap(rings=6)
+    mesh, out = tmp_path / "cap.obj", tmp_path / "cap.layout.json"
+    trimesh.Trimesh(V, F, process=False).export(mesh)
+    result = cli("flatten", mesh, "--no-remesh", "-o", out, "--time-limit", "1e-9", "--json")
+    metrics = json.loads(result.stdout)["metrics"]
+    assert out.is_file() and metrics["time_limit_s"] == 1e-9 and metrics["trials"] == 1
+    assert "note: stopped at the 1e-09 s time limit (trial 1/8: contraction after iteration 0 of 8" in result.stderr
+    # the layout is written as it is: valid or not, the exit code and message say which
+    if result.exit_code:
+        assert result.exit_code == 2 and "or a longer --time-limit" in result.stderr.strip().splitlines()[-1]

@@ -11,14 +11,35 @@ stderr, ``error: <message>``, and the error's exit code; no traceback.
 
 from __future__ import annotations
 
-import importlib
-from typing import Annotated, Optional
+import time
 
-import typer
-from typer.core import TyperGroup
+_LOADED = time.perf_counter()  # before typer: the start-up clock where /proc cannot tell the process's age
 
-from freeshell_fab import __version__
-from freeshell_fab.errors import FreeshellError
+import importlib  # noqa: E402
+from typing import Annotated, Optional  # noqa: E402
+
+import typer  # noqa: E402
+from typer.core import TyperGroup  # noqa: E402
+
+from freeshell_fab import __version__  # noqa: E402
+from freeshell_fab.errors import FreeshellError  # noqa: E402
+
+
+def startup_seconds() -> float:
+    """Seconds since this process started: the interpreter, the imports, the option parsing up to
+    now. From /proc/self/stat on Linux (10 ms ticks), elsewhere since this module loaded.
+
+    >>> startup_seconds() > 0
+    True
+    """
+    try:
+        import os
+
+        with open("/proc/self/stat") as stat:
+            started = int(stat.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        return max(time.clock_gettime(time.CLOCK_BOOTTIME) - started, 0.0)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.perf_counter() - _LOADED
 
 
 class _FriendlyErrors(TyperGroup):

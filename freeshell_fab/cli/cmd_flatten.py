@@ -7,6 +7,10 @@ temperature, writes the layout, prints the metrics as a table (or JSON with ``--
 
 If some retained linkage still needs more shrink than the material gives (or tiles overlap), the
 layout is written anyway, for inspection, and the command exits 2 with a one-line message.
+``--time-limit S`` bounds the flattening (default: 120 s, more for meshes beyond 12k faces):
+when it runs out, the best layout so far is written and reported, with what was not finished.
+``--json`` gives the flattening's own ``seconds`` in its metrics and the command's
+``startup_seconds`` (interpreter and imports) and ``mesh_seconds`` beside them.
 
 Example
 -------
@@ -17,6 +21,7 @@ $ freeshell-fab flatten mask.layout.json --svg mask.svg --json
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -62,6 +67,7 @@ _ROWS = [
     ("trials", "flattenings tried (seam levels x cutting rates)", "{}"),
     ("seconds", "flattening time (s)", "{:.3f}"),
     ("cpu_seconds", "flattening CPU time (s)", "{:.3f}"),
+    ("time_limit_s", "time limit (s)", "{:g}"),
 ]
 
 
@@ -102,6 +108,7 @@ def flatten_command(
     set_: SetOpt = None,
     profiles_dir: ProfilesDirOpt = None,
     temperature: TemperatureOpt = None,
+    time_limit: Annotated[Optional[float], typer.Option("--time-limit", metavar="S", help="Stop the flattening after S seconds with the best layout so far (default: 120, more beyond 12k faces).")] = None,
     json_: JsonOpt = False,
 ) -> None:
     """Flatten a curved mesh into rigid tiles joined by shrinking connectors: writes layout.json."""
@@ -117,7 +124,10 @@ def flatten_command(
         raise ProfileError(f"--cutting-rate {cutting_rate:g} is outside 0 <= C <= 1")
     if svg is not None and svg.suffix.lower() != ".svg":
         raise LayoutError(f"{svg}: --svg needs a .svg file name")
+    if time_limit is not None and not time_limit > 0.0:
+        raise ProfileError(f"--time-limit {time_limit:g} is not above 0 seconds")
 
+    timing = {}
     if is_layout:
         from freeshell_fab.layout import load_layout
 
@@ -131,16 +141,23 @@ def flatten_command(
         rate = resolved.shrink_rate() if shrink_rate is None else shrink_rate
         if not 0.0 < rate < 1.0:
             raise ProfileError(f"profile '{resolved.name}': usable shrink rate {rate:g} is not above 0")
+        import igl  # noqa: F401  (the flattening's libraries load in the start-up, not in its seconds)
+
+        from freeshell_fab.cli import startup_seconds
         from freeshell_fab.cli.progress import stage_progress
         from freeshell_fab.flatten import flatten_mesh
         from freeshell_fab.layout import save_layout
         from freeshell_fab.mesh import prepare_mesh
 
+        timing["startup_seconds"] = startup_seconds()
+        start = time.perf_counter()
         with stage_progress("Mesh") as report:
             prepared = prepare_mesh(source, mesh_options(size, scale, edge, faces, no_remesh))
             report(1.0, f"{prepared.stats.faces} faces")
+        timing["mesh_seconds"] = time.perf_counter() - start
         with stage_progress("Flattening") as report:
-            layout = flatten_mesh(prepared, resolved, shrink_rate=rate, cutting_rate=cutting_rate, progress=report)
+            layout = flatten_mesh(prepared, resolved, shrink_rate=rate, cutting_rate=cutting_rate, progress=report,
+                                  time_limit_s=time_limit)
         save_layout(layout, output)
 
     if svg is not None:
@@ -148,12 +165,17 @@ def flatten_command(
 
         save_layout_svg(layout, svg)
     if json_:
-        typer.echo(json.dumps({"output": str(output or source), "svg": str(svg) if svg else None,
+        typer.echo(json.dumps({"output": str(output or source), "svg": str(svg) if svg else None, **timing,
                                "params": layout.params, "metrics": layout.metrics}, indent=1))
     else:
         _print_table(layout, source)
 
     metrics = layout.metrics
+    stopped = ""
+    if metrics.get("unfinished"):
+        stopped = f"stopped at the {metrics.get('time_limit_s', 0):g} s time limit ({'; '.join(metrics['unfinished'])})"
+        if not is_layout:
+            typer.echo(f"note: {stopped}; the best layout so far is written to {output}", err=True)
     problems = []
     if metrics.get("shrink_violations", 0):
         problems.append(f"{metrics['shrink_violations']} retained linkages need a shrink outside 0..{layout.params.get('shrink_rate', 0):.3f}")
@@ -166,4 +188,6 @@ def flatten_command(
         groups = int(metrics.get("joinable_groups", 1))
         fix = ("try a finer --edge, a higher --temperature or a larger --cutting-rate" if groups == 1 else
                unjoinable_advice(groups, layout.params.get("tile_thickness_mm", 0.0)))
-        raise LayoutError(f"{'; '.join(problems)} (layout {where}); {fix}")
+        if stopped:
+            fix += " or a longer --time-limit"
+        raise LayoutError(f"{'; '.join(problems)} (layout {where}{', ' + stopped if stopped else ''}); {fix}")

@@ -1,11 +1,21 @@
 """Discrete flattening: a curved thin-shell mesh to a 2D layout of rigid tiles (paper sections 4-5).
 
+``flatten`` and ``flatten_mesh`` load on first use (PEP 562), so a module that needs only a
+piece of the package (``freeshell_fab.flatten.targets`` for a message, ``.svg`` for a drawing)
+does not import scipy.optimize with it (0.5 s of start-up).
+
 Example
 -------
 >>> from freeshell_fab.flatten import flatten
 >>> layout = flatten(V, F, shrink_rate=0.14, cutting_rate=0.1)
 """
 
-from freeshell_fab.flatten.core import flatten, flatten_mesh
-
 __all__ = ["flatten", "flatten_mesh"]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        from freeshell_fab.flatten import core
+
+        return getattr(core, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

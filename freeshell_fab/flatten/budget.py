@@ -7,10 +7,11 @@ bridge pulls); once it has run out, each stage stops where it is and finishes th
 Example
 -------
 >>> budget = Budget(120.0)
+>>> budget.stage = "trial 1/8"
 >>> for it in range(8):
 ...     if budget.spent(f"contraction after iteration {it} of 8"):
 ...         break
->>> budget.unfinished      # [] while time was left
+>>> budget.unfinished      # [] while time was left, else ["trial 1/8: contraction after iteration 3 of 8"]
 []
 """
 
@@ -28,12 +29,20 @@ def default_time_limit_s(faces: int) -> float:
 
 class Budget:
     """``limit_s`` seconds of wall time from now (None: no limit). :meth:`spent` answers whether
-    the time is up and, when it is, records what the caller is about to leave unfinished."""
+    the time is up and, when it is, records what the caller is about to leave unfinished, under
+    the current :attr:`stage`."""
 
     def __init__(self, limit_s: float | None):
         self.limit_s = limit_s
         self.deadline = None if limit_s is None else time.perf_counter() + limit_s
-        self.unfinished: list[str] = []
+        self.stage = ""  # what runs now (e.g. the trial), named once in front of what it leaves
+        self._unfinished: dict[str, list[str]] = {}
+
+    @property
+    def unfinished(self) -> list[str]:
+        """What the time limit cut short, one entry a stage: "trial 1/8: polish after round 2 of
+        8, 14 of 30 bridge pulls"."""
+        return [f"{stage}: {', '.join(items)}" if stage else ", ".join(items) for stage, items in self._unfinished.items()]
 
     @property
     def expired(self) -> bool:
@@ -45,5 +54,5 @@ class Budget:
         2 of 8") is recorded in :attr:`unfinished`."""
         if not self.expired:
             return False
-        self.unfinished.append(what)
+        self._unfinished.setdefault(self.stage, []).append(what)
         return True

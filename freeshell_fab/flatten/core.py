@@ -157,15 +157,13 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
     ``bevel_gap``), E_collide and E_apart (:meth:`EdgeClearance.apart`) on every non-neighbour
     pair seen overlapping and a 10x one-sided E_cross on every neighbour pair seen overlapping. A round moves only the tiles within
     ``MEND_RINGS`` linkages of a problem, unless the last local round did not reduce the problem
-    tiles: then all of them. A ``budget`` that runs out stops the rounds (``report`` names the
-    trial in what it records and shows each round). Input tiles (m, 3, 2) mm; output (tiles,
-    retained mask)."""
+    tiles: then all of them. A ``budget`` that runs out stops the rounds; ``report`` shows each.
+    Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
     solve = lbfgs_solver(solver_iterations, rigid=True)
     pressed = np.zeros(graph.n_links, dtype=bool)
     keys = np.sort(graph.link_faces, axis=1) @ [graph.n_tiles, 1]
     previous, local = None, False  # problem tiles before the last round, and whether it was local
     parted = np.zeros((0, 2), dtype=np.int64)
-    name = report.name if report is not None else "polish"
     for round_ in range(rounds):
         retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
@@ -173,7 +171,7 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
         overlaps = np.sort(overlapping_pairs(X), axis=1)
         if not (np.any((shrink < 0) | (shrink > shrink_rate) | too_close) or len(overlaps)):
             break
-        if budget is not None and budget.spent(f"{name}: polish after round {round_} of {rounds}"):
+        if budget is not None and budget.spent(f"polish after round {round_} of {rounds}"):
             break
         if report is not None:
             report(0.92 + 0.06 * round_ / rounds, f"polish round {round_ + 1}/{rounds}, {len(overlaps)} overlapping pairs")
@@ -283,10 +281,12 @@ def flatten(
         trials = ((level, rate) for level in iter_trial_order(levels, preferred, TRIAL_LEVELS) for rate in rates)
         best, count, aligned = None, 0, {}
         for level, rate in trials:
-            if count == most or (best is not None and budget.spent(f"trials {count + 1}-{most} (seam levels x cutting rates) not run")):
+            budget.stage = ""
+            if count == most or (best is not None and budget.spent(f"trials {count + 1}-{most} not run")):
                 break
             count += 1
             trial = _Trial(count, most, level, rate, report)
+            budget.stage = f"trial {count}/{most}"
             layout = _flatten(V, F, graph, groups, levels[level], shrink_rate, rate, target_gap_mm, trial, tile_thickness_mm,
                               design_fraction, max_iterations, solver_iterations, rigid, budget, aligned.setdefault(level, {}))
             if best is None or _defects(layout) < _defects(best):
@@ -313,7 +313,7 @@ class _Trial:
 
     def __init__(self, number: int, most: int, level: int, rate: float, report: ProgressCallback):
         self.number, self.most, self._report = number, most, report
-        self.name = f"trial {number}/{most} ({level} seams, cutting rate {rate:g})"
+        self.name = f"trial {number}/{most} (seam level {level}, cutting rate {rate:g})"
 
     def __call__(self, fraction: float, message: str) -> None:
         self._report((self.number - 1 + fraction) / self.most, f"{self.name}: {message}")
@@ -362,8 +362,7 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
     outside = np.flatnonzero(retained & ((shrink > shrink_rate) | (shrink < 0.0)))
     index = OverlapIndex(X)
     for done, link in enumerate(outside):
-        if budget is not None and budget.spent(f"{report.name if report else 'bridges'}: {len(outside) - done} of {len(outside)} "
-                                               f"bridge linkages beyond the rate not pulled"):
+        if budget is not None and budget.spent(f"{len(outside) - done} of {len(outside)} bridge linkages beyond the rate not pulled"):
             break
         if report is not None and done % 20 == 0:
             report(0.98, f"pulling bridge linkages {done + 1}/{len(outside)}")
@@ -418,7 +417,7 @@ def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level:
     iterations = -1
     collisions = np.zeros((0, 2), dtype=np.int64)
     for iteration in range(max_iterations):
-        if budget.spent(f"{report.name}: contraction after iteration {iteration} of {max_iterations}"):
+        if budget.spent(f"contraction after iteration {iteration} of {max_iterations}"):
             break
         iterations = iteration
         report(0.3 + 0.6 * iteration / max_iterations, f"contraction iteration {iteration + 1}/{max_iterations}, {int((~retained).sum())} cut")

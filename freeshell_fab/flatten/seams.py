@@ -48,8 +48,10 @@ def disc_cuts(G, loops: list[np.ndarray]) -> np.ndarray:
     A tube open at both ends (the half tunnel) has no disc map: its harmonic or ARAP map wraps
     the second loop inside the first, and measured at 400 mm / 2.5k faces 2490 tile pairs of
     that map lie on each other; cut open along the shortest paths between its loops it unrolls
-    (172 pairs left, around its small hole). Small holes in a disc (the mask's eyes) map well
-    uncut, so :func:`seam_levels` cuts only a map that lies on itself. ``G`` the mesh's sparse edge-length graph, ``loops`` its boundary
+    (172 pairs left, around its small hole). A plain tube maps to an annulus instead, squeezing
+    its inner end (a 500 mm tube to 0.002 of the area). Small holes in a disc (the mask's eyes)
+    map well uncut, so :func:`seam_levels` keeps the cut map only when it lays fewer tiles on
+    each other or keeps clearly more area. ``G`` the mesh's sparse edge-length graph, ``loops`` its boundary
     loops (vertex arrays), the first the outer one.
 
     >>> disc_cuts(_edge_graph(V, F), boundary_loops(F)).shape   # no cut for one loop
@@ -142,14 +144,16 @@ def _iter_seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float, max_seams
     G = _edge_graph(V, F)
     UV, Fc, original = initial_map(V, F), F, np.arange(len(V))
     seams = np.zeros((0, 2), dtype=np.int64)
-    folded = len(overlapping_pairs(UV[F]))
-    if folded:  # the map lies on itself: with several boundary loops, cut them into one
-        cuts = disc_cuts(G, boundary_loops(F))
-        if len(cuts):
-            Vc, Fc_cut, original_cut = igl.cut_mesh(V, F, _face_edge_flags(F, cuts))
-            UV_cut = arap_from(Vc, Fc_cut, lscm_map(Vc, Fc_cut))
-            if len(overlapping_pairs(UV_cut[Fc_cut])) < folded:
-                UV, Fc, original, seams = UV_cut, Fc_cut, original_cut, cuts
+    uncut = len(overlapping_pairs(UV[F])), float(area_ratios(V, F, UV[F]).min())
+    loops = boundary_loops(F)
+    if len(loops) > 1 and (uncut[0] or uncut[1] < stop_ratio):  # the loops may wrap around each other
+        cuts = disc_cuts(G, loops)
+        Vc, Fc_cut, original_cut = igl.cut_mesh(V, F, _face_edge_flags(F, cuts))
+        UV_cut = arap_from(Vc, Fc_cut, lscm_map(Vc, Fc_cut))
+        cut = len(overlapping_pairs(UV_cut[Fc_cut])), float(area_ratios(V, F, UV_cut[Fc_cut]).min())
+        # a clear gain only: the mask's eye holes give +-0.04 of area ratio either way
+        if cut[0] < uncut[0] or (cut[0] == uncut[0] and cut[1] > uncut[1] + 0.1):
+            UV, Fc, original, seams = UV_cut, Fc_cut, original_cut, cuts
     for count in range(max_seams + 1):
         ratio = area_ratios(V, F, UV[Fc])
         yield SeamLevel(UV[Fc], seams, float(ratio.min()))
