@@ -34,7 +34,8 @@ def _every_term(graph):
     pairs = (PairTerms.rigid(graph, 1.1, 100.0) + PairTerms.gap(graph, gap, half, weight=10.0) + PairTerms.fair(graph, gap, half)
              + PairTerms.cross(graph, gap, half) + PairTerms.cross(graph, gap, np.arange(1, L, 2), one_sided=True)
              + PairTerms.separation(graph, gap, np.arange(1, L, 2)) + PairTerms.fan(graph, 3.0))
-    centroids = (CentroidDistance.window(graph, np.arange(L), 0.2, 0.3, 50.0, min_flat_mm=np.full(L, 9.0))
+    # min_flat_mm puts some windows' lower end above their upper one, as a bridge's bevels can
+    centroids = (CentroidDistance.window(graph, np.arange(L), 0.2, 0.3, 50.0, min_flat_mm=np.linspace(5.0, 30.0, L))
                  + CentroidDistance.between(graph, np.array([[0, 5], [1, 7], [2, 9]]), 40.0))
     edges = (EdgeClearance.of(graph, np.arange(L), np.full(L, 1.0), 30.0)
              + EdgeClearance.apart(graph, np.array([[0, 1, 2], [9, 10, 11]]), np.array([[15, 16, 17], [21, 22, 23]]), 40.0))
@@ -53,6 +54,8 @@ def test_fused_energy_equals_the_reference_to_1e_10(cap, seed):
     x = _perturbed_tiles(V, F, graph, scale=1.5, seed=seed)
     (e_ref, g_ref), (e_fast, g_fast) = reference(x), fused(x)
     assert e_ref > 0 and np.count_nonzero(g_ref) > 0.5 * g_ref.size
+    window = reference.terms[1]
+    assert np.any(window.lower > window.upper)
     assert e_fast == pytest.approx(e_ref, rel=1e-10)
     assert _relative(g_fast, g_ref) < 1e-10
     # a second call reuses the buffers: the same numbers

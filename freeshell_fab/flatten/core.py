@@ -465,9 +465,11 @@ def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level:
 
 
 def make_layout(V: np.ndarray, F: np.ndarray, X: np.ndarray, graph: TileGraph, retained: np.ndarray, params: dict, metrics: dict) -> Layout:
-    """Assemble the :class:`Layout` model from arrays (mm)."""
+    """Assemble the :class:`Layout` model from arrays (mm). The linkages are built unvalidated
+    (ints and bools from the tile graph; 0.5 s of pydantic at 16k faces); the layout's own
+    consistency check still runs."""
     links = [
-        Linkage(faces=(int(f), int(g)), vertices=(int(i), int(j)), retained=bool(k))
+        Linkage.model_construct(faces=(f, g), vertices=(i, j), retained=k)
         for (f, g), (i, j), k in zip(graph.link_faces.tolist(), graph.link_vertices.tolist(), retained.tolist())
     ]
     return Layout(
