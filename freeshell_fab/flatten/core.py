@@ -41,7 +41,7 @@ from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
 from freeshell_fab.flatten.targets import bevel_flat_mm, joinable_groups, linkage_gaps_mm, paper_gap_mm
 from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph
-from freeshell_fab.layout import Layout, Linkage, TargetMesh
+from freeshell_fab.layout import Layout
 from freeshell_fab.progress import ProgressCallback, no_progress
 
 if TYPE_CHECKING:
@@ -465,20 +465,12 @@ def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level:
 
 
 def make_layout(V: np.ndarray, F: np.ndarray, X: np.ndarray, graph: TileGraph, retained: np.ndarray, params: dict, metrics: dict) -> Layout:
-    """Assemble the :class:`Layout` model from arrays (mm). The linkages are built unvalidated
-    (ints and bools from the tile graph; 0.5 s of pydantic at 16k faces); the layout's own
-    consistency check still runs."""
-    links = [
-        Linkage.model_construct(faces=(f, g), vertices=(i, j), retained=k)
-        for (f, g), (i, j), k in zip(graph.link_faces.tolist(), graph.link_vertices.tolist(), retained.tolist())
-    ]
-    return Layout(
-        target=TargetMesh(vertices=V.tolist(), faces=F.tolist()),
-        tiles=X.tolist(),
-        linkages=links,
-        params=params,
-        metrics=metrics,
-    )
+    """Assemble the :class:`Layout` model from arrays (mm), validated in one call: the linkages
+    as plain dicts, not one model call each (0.9 s of pydantic at 16k faces, 0.1 s so)."""
+    links = [{"faces": (f, g), "vertices": (i, j), "retained": k}
+             for (f, g), (i, j), k in zip(graph.link_faces.tolist(), graph.link_vertices.tolist(), retained.tolist())]
+    return Layout.model_validate({"target": {"vertices": V.tolist(), "faces": F.tolist()}, "tiles": X.tolist(), "linkages": links,
+                                  "params": params, "metrics": metrics})
 
 
 def flatten_mesh(
