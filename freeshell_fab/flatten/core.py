@@ -282,7 +282,7 @@ def flatten(
         best, count, aligned = None, 0, {}
         for level, rate in trials:
             budget.stage = ""
-            if count == most or (best is not None and budget.spent(f"trials {count + 1}-{most} not run")):
+            if count == most or (best is not None and budget.spent(f"further trials (up to {most - count}) not run")):
                 break
             count += 1
             trial = _Trial(count, most, level, rate, report)

@@ -11,12 +11,18 @@ by the tile centroids (``3 m + f``):
   (upper = inf) and E_collide/E_window (centroid pairs, their window);
 - an edge clearance (E_bevel, E_apart): a corner at least ``target`` beyond a tile's edge line.
 
-One call gathers all pair ends with a single ``np.take`` into buffers kept between calls, forms
-the residuals with a handful of whole-array operations and scatters the gradient with a single
-``np.bincount``. Measured on the hyperboloid's contraction terms (166 faces, AMD EPYC): 13 us
-against 84 us for the reference, and 16k faces 3.0 against 6.6 ms (see ``bench/flatten.py``).
-A compiled kernel would save little more: scipy's L-BFGS-B itself costs ~75 us per
-evaluation at 1000 unknowns.
+One call forms all pairs' differences with one sparse product, their residuals with a handful
+of whole-array operations on buffers kept between calls, and the gradient with the transposed
+product; the edge clearances likewise, with the gradient formed only for the few that are
+short. A move of a few tiles (the polish) gets its own small problem (:meth:`for_tiles`).
+
+Measured (AMD EPYC, 2 cores, loaded; CPU time, ``bench/flatten.py``): 1.3-2.1x the speed of the
+reference on the paper models' terms (hyperboloid contraction 72 against 98-123 us, polish 180
+against 380 us), 1.4-1.5x at 4k-16k faces. What is left is numpy's per-element gather and
+scatter and its per-call overhead; a numba kernel of the pair loop ran 4.6-5.1x the reference
+at 166-241 faces and 3.4-4x at 4k-16k, but importing numba and loading its cached kernel cost
+0.25 + 0.4 s of CPU per process, more than a whole paper-model flattening (0.04-0.17 s), and
+scipy's L-BFGS-B itself costs ~75 us an evaluation at 1000 unknowns: it was not adopted.
 
 Example
 -------
@@ -48,7 +54,7 @@ class FusedEnergy:
         self.n_tiles = int(n_tiles)
         a, b = np.asarray(a, dtype=_INT), np.asarray(b, dtype=_INT)
         # pairs in the order of their first point: gathers and scatters then walk the points
-        # once instead of once a term (16k faces: 7.2 -> X ms an evaluation)
+        # once instead of once a term (16k faces: 6.6-7.6 -> 5.8-6.0 ms an evaluation, loaded machine)
         order = np.argsort(np.minimum(a, b), kind="stable")
         self.a, self.b = a[order], b[order]
         self.lower, self.upper = np.asarray(lower, dtype=float)[order], np.asarray(upper, dtype=float)[order]
