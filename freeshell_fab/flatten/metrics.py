@@ -135,10 +135,20 @@ class OverlapIndex:
 
 def _interiors_overlap(A: np.ndarray, B: np.ndarray, tolerance_mm: float) -> np.ndarray:
     """Whether triangles A and B (K, 3, 2) mm overlap by more than ``tolerance_mm`` on every one
-    of their six edge normals (separating-axis test): (K,) bool."""
-    edges = np.concatenate([A[:, [1, 2, 0]] - A, B[:, [1, 2, 0]] - B], axis=1)  # (K, 6, 2)
-    nx, ny = -edges[..., 1:2], edges[..., 0:1]  # the six edge normals, (K, 6, 1) each
-    # projections (K, 6 axes, 3 corners) written out: 5x faster than einsum and max/min over an
+    of their six edge normals (separating-axis test): (K,) bool. A's three normals first, B's
+    only for the pairs they do not part: a layout's neighbours are parted by their shared edge,
+    which is A's too, so the second half runs on few pairs (16k faces: 0.089 -> 0.066 s a call)."""
+    overlap = _overlap_along_edges_of(A, B, tolerance_mm)
+    both = np.flatnonzero(overlap)
+    overlap[both] = _overlap_along_edges_of(B[both], A[both], tolerance_mm)
+    return overlap
+
+
+def _overlap_along_edges_of(A: np.ndarray, B: np.ndarray, tolerance_mm: float) -> np.ndarray:
+    """(K,) bool: A and B overlap by more than ``tolerance_mm`` along each of A's edge normals."""
+    edges = A[:, [1, 2, 0]] - A  # (K, 3, 2)
+    nx, ny = -edges[..., 1:2], edges[..., 0:1]  # the three edge normals, (K, 3, 1) each
+    # projections (K, 3 axes, 3 corners) written out: 5x faster than einsum and max/min over an
     # axis of length 3 (measured 0.25 against 1.35 ms on 650 pairs), with identical values
     pa = nx * A[:, None, :, 0] + ny * A[:, None, :, 1]
     pb = nx * B[:, None, :, 0] + ny * B[:, None, :, 1]
