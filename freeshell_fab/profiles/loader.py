@@ -296,7 +296,7 @@ def _parse_override(item: str, fields: dict[str, list[str]]) -> tuple[str, str, 
         close = difflib.get_close_matches(key, names, n=3, cutoff=0.6)
         hint = f"did you mean {', '.join(close)}?" if close else f"known fields: {', '.join(fields[section])}"
         raise ProfileError(f"--set {key}: unknown field {field!r}: {hint}")
-    if sub and field != "shrink_rate":
+    if sub and field not in ("shrink_rate", "shrink_spread"):
         raise ProfileError(f"--set {key}: {section}.{field} has no sub-keys")
     return section, field, sub or None, _parse_value(raw.strip())
 
@@ -386,13 +386,13 @@ def resolve_profile(
 
     for item in overrides:
         section, field, sub, value = _parse_override(item, fields)
-        if sub is not None:  # one measured point of material.shrink_rate, keyed by its temperature
+        if sub is not None:  # one measured point of material.shrink_rate / shrink_spread, keyed by its temperature
             try:
                 rates = {float(t): r for t, r in dict(data[section].get(field, {})).items()}
                 rates[float(sub)] = value
             except ValueError:
-                raise ProfileError(f"--set {item.partition('=')[0]}: the key after shrink_rate is a bath "
-                                   f"temperature in C, e.g. material.shrink_rate.77.5=0.17") from None
+                raise ProfileError(f"--set {item.partition('=')[0]}: the key after {field} is a bath "
+                                   f"temperature in C, e.g. material.{field}.77.5=0.17") from None
             value = rates
         data[section][field] = value
         sources[f"{section}.{field}"] = "--set"

@@ -25,6 +25,14 @@ from freeshell_fab.errors import ProfileError
 
 #: Fine connector layers are the unit every other layer height must be a multiple of.
 FINE_LAYER_MM = 0.06
+#: Scatter of one connector's shrink rate (standard deviation) when a material has none measured:
+#: repeated 20 mm test strips of one PLA reel at one bath temperature typically differ by this much.
+DEFAULT_SHRINK_SPREAD = 0.01
+#: Standard deviation (mm) of a printed edge's XY position when a printer profile gives none: a
+#: well-tuned desktop FDM printer holds +-0.1 mm (two standard deviations).
+DEFAULT_XY_TOLERANCE_MM = 0.05
+#: Largest shrink spread a profile may give: beyond it the rate itself is not a measurement.
+MAX_SHRINK_SPREAD = 0.2
 
 #: The ``{placeholders}`` a start/end G-code template may use (str.format syntax, format specs allowed).
 GCODE_PLACEHOLDERS = (
@@ -124,6 +132,9 @@ class PrinterProfile(_Strict):
     can_stream: bool = True
     baud_rate: int = Field(default=115200, gt=0)
     bambu_model_id: str | None = Field(default=None, description="printer_model_id in slice_info.config")
+    xy_tolerance_mm: float = Field(
+        default=DEFAULT_XY_TOLERANCE_MM, ge=0, le=1, description="standard deviation of a printed edge's XY position"
+    )
 
     @field_validator("start_gcode", "end_gcode")
     @classmethod
@@ -200,6 +211,9 @@ class MaterialProfile(_Strict):
     density_g_cm3: float = Field(default=1.24, gt=0.5, le=3.0)
     fan_speed_percent: float = Field(default=100, ge=0, le=100)
     shrink_rate: dict[float, float] = Field(min_length=1)
+    shrink_spread: dict[float, float] = Field(
+        default_factory=dict, description="bath temperature (C) -> standard deviation of one connector's shrink rate"
+    )
 
     @field_validator("shrink_rate")
     @classmethod
@@ -210,6 +224,19 @@ class MaterialProfile(_Strict):
             if not 0.0 < temp < 100.0:
                 raise ValueError(f"bath temperature {temp:g} C is outside 0-100 C (water)")
         return dict(sorted(rates.items()))
+
+    @field_validator("shrink_spread")
+    @classmethod
+    def _spreads_in_range(cls, spreads: dict[float, float]) -> dict[float, float]:
+        for temp, spread in spreads.items():
+            if not 0.0 <= spread < MAX_SHRINK_SPREAD:
+                raise ValueError(
+                    f"shrink spread at {temp:g} C is {spread:g}; allowed range is 0 <= spread < {MAX_SHRINK_SPREAD:g} "
+                    "(a standard deviation of the shrink rate)"
+                )
+            if not 0.0 < temp < 100.0:
+                raise ValueError(f"bath temperature {temp:g} C is outside 0-100 C (water)")
+        return dict(sorted(spreads.items()))
 
     @model_validator(mode="after")
     def _temperatures_in_range(self) -> "MaterialProfile":
@@ -233,6 +260,25 @@ class MaterialProfile(_Strict):
                 f"measurement with 'freeshell-fab calibrate record'"
             )
         return float(np.interp(temperature_c, temps, rates))
+
+    def shrink_rate_near(self, temperature_c: float) -> float:
+        """Shrink rate at a bath temperature (degrees C) that may stray a little outside the measured
+        range (a bath held to +-1 C): interpolated, held at the end values beyond the measurements."""
+        temps = np.array(list(self.shrink_rate.keys()))
+        return float(np.interp(temperature_c, temps, np.array(list(self.shrink_rate.values()))))
+
+    def shrink_spread_at(self, temperature_c: float) -> float:
+        """Standard deviation of one connector's shrink rate at a bath temperature (degrees C):
+        the measured spreads interpolated (held at the end values beyond them), or
+        DEFAULT_SHRINK_SPREAD when the material has none.
+
+        >>> load_material("pla").shrink_spread_at(75)
+        0.01
+        """
+        if not self.shrink_spread:
+            return DEFAULT_SHRINK_SPREAD
+        temps = np.array(list(self.shrink_spread.keys()))
+        return float(np.interp(temperature_c, temps, np.array(list(self.shrink_spread.values()))))
 
 
 class ProcessProfile(_Strict):
@@ -258,6 +304,7 @@ class ProcessProfile(_Strict):
     slot_clearance_mm: float = Field(default=0.36, ge=0.3, le=2)
     anchor_length_mm: float = Field(default=1.5, ge=0.5, le=10, description="connector length fused to the tile at its centroid")
     bath_temperature_c: float = Field(default=75, gt=0, lt=100)
+    bath_tolerance_c: float = Field(default=1.0, ge=0, le=10, description="the bath stays within +- this of its temperature")
     shrink_safety_margin: float = Field(default=0.0, ge=0, lt=0.5, description="subtracted from the material's rate")
     edge_length_mm: float = Field(default=12.0, ge=3, le=60, description="remeshing target edge length")
     cutting_rate: float = Field(default=0.1, ge=0, le=1)
