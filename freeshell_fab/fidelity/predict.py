@@ -111,13 +111,15 @@ class PredictionMetrics(BaseModel):
 class Prediction:
     """The folded shell: ``corners_mm`` (m, 3, 3) predicted tile corners aligned to the target,
     ``errors_mm`` (m, 3) each corner's distance to its target position, ``needed_shrink`` (L,)
-    per linkage (NaN for cut ones), the open linkages and the metrics."""
+    per linkage (NaN for cut ones), the open linkages, the metrics and the solver's final
+    state (6 m,): rotation vectors * LENGTH_MM, then translations (mm)."""
 
     corners_mm: np.ndarray
     errors_mm: np.ndarray
     needed_shrink: np.ndarray
     open_linkages: list[OpenLinkage]
     metrics: PredictionMetrics
+    state: np.ndarray
 
 
 # ------------------------------------------------------------------------------- rotations
@@ -200,11 +202,18 @@ def _flat_frames(layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return _kabsch(V[F], flat)
 
 
-def _build_terms(layout: Layout, rate: float, process: ProcessProfile) -> tuple[_Terms, np.ndarray, np.ndarray]:
+def _build_terms(
+    layout: Layout, rate: float | np.ndarray, process: ProcessProfile, stretch_mm: np.ndarray | None = None
+) -> tuple[_Terms, np.ndarray, np.ndarray]:
     """The energy's terms (connector fibres, interlock ties, side-face contacts), the needed
-    shrink (L,) and the flat connector length b (L,) mm per linkage (NaN for cut linkages)."""
+    shrink (L,) and the flat connector length b (L,) mm per linkage (NaN for cut linkages).
+
+    ``rate`` is the shrink rate of every connector, or one per linkage (L,); ``stretch_mm`` (L,)
+    lengthens each printed connector between its anchors (a gap printed wider), default 0."""
     V = layout.vertex_array()
     link_f, link_v, kept = layout.linkage_arrays()
+    rates = np.broadcast_to(np.asarray(rate, dtype=np.float64), (len(link_f),))
+    stretch = np.zeros(len(link_f)) if stretch_mm is None else np.asarray(stretch_mm, dtype=np.float64)
     Q, c, flat_c = _flat_frames(layout)
     up = Q.transpose(0, 2, 1)[:, :, 2]  # the plate's +z of each tile, in target coordinates
     L = len(link_f)
@@ -239,6 +248,7 @@ def _build_terms(layout: Layout, rate: float, process: ProcessProfile) -> tuple[
     axis = flat_c[g[r], :2] - flat_c[f[r], :2]
     b = np.linalg.norm(axis, axis=1)
     u = axis / b[:, None]
+    printed = b + stretch[r]  # the connector as printed, anchor to anchor
     v = np.stack([-u[:, 1], u[:, 0]], axis=1)
     edge = Vj[r] - Vi[r]
     edge_len = np.linalg.norm(edge, axis=1)
@@ -267,8 +277,8 @@ def _build_terms(layout: Layout, rate: float, process: ProcessProfile) -> tuple[
             inside = np.linalg.norm(P_f - to_target(f[r], anchors[0], z), axis=1) + np.linalg.norm(P_g - to_target(g[r], anchors[1], z), axis=1)
             fibre_t.append(np.stack([f[r], g[r]], 1))
             fibre_p.append(np.stack([P_f, P_g], 1))
-            rest.append(b * (1 - rate) - inside)  # flat, every fibre is b long
-            needed.append(1 - (inside + np.linalg.norm(P_f - P_g, axis=1)) / b)
+            rest.append(printed * (1 - rates[r]) - inside)  # flat, every fibre is b long
+            needed.append(1 - (inside + np.linalg.norm(P_f - P_g, axis=1)) / printed)
 
     # interlocks (cut linkages), snapped shut by hand: their side faces tied together (rest span 0)
     cut = np.flatnonzero(~kept)
@@ -348,7 +358,8 @@ class _Residuals:
         return np.concatenate([d[~self.weak].ravel(), span - self.rest, np.sqrt(CONTACT_STIFFNESS) * depth])
 
     def jacobian(self, x: np.ndarray):
-        """dr/dx as a scipy CSR matrix (n_residuals, 6 m)."""
+        """dr/dx as a scipy CSR matrix (n_residuals, 6 m): every row has 12 entries, 6 for each of
+        its two tiles, so the matrix is assembled row by row without sorting."""
         from scipy.sparse import csr_matrix
 
         m, S, K = self.m, self.S, self.K
@@ -362,35 +373,25 @@ class _Residuals:
         ba, bb, bn = block[2 * S : 2 * S + K], block[2 * S + K : 2 * S + 2 * K], block[2 * S + 2 * K :]
         cf, cg = cols[:S], cols[S : 2 * S]
         ca, cb = cols[2 * S : 2 * S + K], cols[2 * S + K : 2 * S + 2 * K]
-        rows, vals, where = [], [], []  # COO triplets, one pair of 6-column blocks per residual group
-        n = 0
-        strong = ~self.weak
+        strong, weak = ~self.weak, self.weak
         # strong fibres: 3 rows each, d = x_f - x_g
         k = int(strong.sum())
-        r3 = n + np.arange(3 * k).reshape(k, 3)
-        vals += [bf[strong].ravel(), -bg[strong].ravel()]
-        rows += [np.repeat(r3, 6, axis=1).ravel()] * 2
-        where += [np.repeat(cf[strong][:, None], 3, axis=1).ravel(), np.repeat(cg[strong][:, None], 3, axis=1).ravel()]
-        n += 3 * k
+        strong_vals = np.concatenate([bf[strong], -bg[strong]], axis=2).reshape(3 * k, 12)
+        strong_cols = np.repeat(np.concatenate([cf[strong], cg[strong]], axis=1), 3, axis=0)
         # weak fibres: one row, d(span)/d(d) = d / root
-        gap = d[self.weak]
+        gap = d[weak]
         unit = gap / np.sqrt(np.einsum("si,si->s", gap, gap) + FIBRE_EPS_MM**2)[:, None]
-        k = int(self.weak.sum())
-        r1 = n + np.arange(k)
-        vals += [np.einsum("si,sij->sj", unit, bf[self.weak]).ravel(), -np.einsum("si,sij->sj", unit, bg[self.weak]).ravel()]
-        rows += [np.repeat(r1, 6)] * 2
-        where += [cf[self.weak].ravel(), cg[self.weak].ravel()]
-        n += k
+        weak_vals = np.concatenate([np.einsum("si,sij->sj", unit, bf[weak]), -np.einsum("si,sij->sj", unit, bg[weak])], axis=1)
+        weak_cols = np.concatenate([cf[weak], cg[weak]], axis=1)
         # contacts (active ones only): sqrt(kc) (n_b . x_a - n_b . x_b + (x_a - x_b) . n_b')
         active = np.einsum("ki,ki->k", xa - xb, nb) < 0
         q = np.sqrt(CONTACT_STIFFNESS) * active[:, None]
         on_a = q * np.einsum("ki,kij->kj", nb, ba)
         on_b = q * (np.einsum("ki,kij->kj", -nb, bb) + np.einsum("ki,kij->kj", xa - xb, bn))
-        rc = n + np.arange(K)
-        vals += [on_a.ravel(), on_b.ravel()]
-        rows += [np.repeat(rc, 6)] * 2
-        where += [ca.ravel(), cb.ravel()]
-        return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(where))), shape=(self.n_residuals, 6 * m))
+        values = np.concatenate([strong_vals, weak_vals, np.concatenate([on_a, on_b], axis=1)])
+        columns = np.concatenate([strong_cols, weak_cols, np.concatenate([ca, cb], axis=1)])
+        rows = len(values)
+        return csr_matrix((values.ravel(), columns.ravel(), np.arange(0, 12 * rows + 1, 12)), shape=(self.n_residuals, 6 * m))
 
 
 def _solve(residuals: _Residuals, x0: np.ndarray, max_iterations: int, report: ProgressCallback) -> tuple[np.ndarray, int, bool, float]:
@@ -465,13 +466,9 @@ def predict_layout(
     start = np.concatenate([rng.normal(scale=np.radians(1.0), size=3 * m) * LENGTH_MM, rng.normal(scale=0.2, size=3 * m)])
     report(0.05, "heating")
     x, iterations, converged, energy = _solve(_Residuals(terms, c), start, max_iterations, report)
+    aligned, errors = aligned_corners(V, F, x)
     w, tau = x[: 3 * m].reshape(-1, 3) / LENGTH_MM, x[3 * m :].reshape(-1, 3)
     R = rotations(w)[0]
-    corners = np.einsum("kij,kpj->kpi", R, V[F] - c[:, None]) + (c + tau)[:, None]
-    # best rigid alignment of all predicted corners onto their target positions
-    Ra, ca, cb = _kabsch(corners.reshape(1, -1, 3), V[F].reshape(1, -1, 3))
-    aligned = (corners.reshape(-1, 3) - ca[0]) @ Ra[0].T + cb[0]
-    errors = np.linalg.norm(aligned - V[F].reshape(-1, 3), axis=1).reshape(m, 3)
 
     # simulated gap of each retained linkage: mean exit-point distance of its 4 fibres
     S = 4 * int(kept.sum())
@@ -506,8 +503,20 @@ def predict_layout(
     )
     report(1.0, f"mean {metrics.mean_mm:.2f} mm, {len(open_list)} open")
     return Prediction(
-        corners_mm=aligned.reshape(m, 3, 3), errors_mm=errors, needed_shrink=needed, open_linkages=open_list, metrics=metrics
+        corners_mm=aligned, errors_mm=errors, needed_shrink=needed, open_linkages=open_list, metrics=metrics, state=x
     )
+
+
+def aligned_corners(V: np.ndarray, F: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tile corners (m, 3, 3) mm of the tile poses ``x`` (the solver's state), best rigidly
+    aligned onto their target positions, and each corner's distance to it (m, 3) mm."""
+    m = len(F)
+    c = V[F].mean(axis=1)
+    w, tau = x[: 3 * m].reshape(-1, 3) / LENGTH_MM, x[3 * m :].reshape(-1, 3)
+    corners = np.einsum("kij,kpj->kpi", rotations(w)[0], V[F] - c[:, None]) + (c + tau)[:, None]
+    Ra, ca, cb = _kabsch(corners.reshape(1, -1, 3), V[F].reshape(1, -1, 3))
+    aligned = (corners.reshape(-1, 3) - ca[0]) @ Ra[0].T + cb[0]
+    return aligned.reshape(m, 3, 3), np.linalg.norm(aligned - V[F].reshape(-1, 3), axis=1).reshape(m, 3)
 
 
 def save_folded(prediction: Prediction, path: str | os.PathLike) -> None:

@@ -1,0 +1,279 @@
+"""Will it close? The prediction of :mod:`~freeshell_fab.fidelity.predict` with the tolerances of
+real printing: a Monte Carlo over simulated prints.
+
+What varies from one print to the next (all drawn with one seed):
+
+* the bath temperature: uniform within ``process.bath_tolerance_c`` (default +-1 C) of
+  ``process.bath_temperature_c``, one value per print, through the material's shrink curve
+  (held at its end values just beyond the measured range);
+* each connector's shrink rate: normal about that curve with the material's
+  ``shrink_spread`` at that temperature (a standard deviation; DEFAULT_SHRINK_SPREAD = 0.01 when
+  the profile measured none);
+* each connector's printed length: its gap is bounded by two printed edges, each off by a normal
+  error of ``printer.xy_tolerance_mm`` (standard deviation, default 0.05 mm), so the connector is
+  ``N(0, 2 xy^2)`` longer.
+
+A connector closes when its rate reaches the shrink it needs with that length
+(``needed = 1 - path / printed length``, see :mod:`.predict`). Given the bath temperature these
+are independent normal events, so the probability that each linkage closes, and that every one
+does, is computed exactly (Gauss-Legendre over the bath temperature, the printed length
+linearised: its effect is ~1e-5 of the rate). The shape of each simulated print is the
+quasi-static model of :mod:`.predict` (rigid tiles, bevels stopping each other) with that
+print's rates and lengths: a print whose connectors all close folds into the nominal shape;
+otherwise the model is solved again from the nominal shape, with the tiles of the open linkages
+perturbed by a reproducible ~1 degree / 0.2 mm (an open connector is a stationary point of the
+closed shape), for at most ``sample_iterations`` Levenberg-Marquardt steps. By then the largest
+corner deviation has settled within ~20 %; the mean keeps creeping along a nearly free mode of
+the model (the energy changes by ~1 %), so the figures are the model's, not finer than that.
+
+Each print gives the mean, 95th percentile and max distance (mm) of its tile corners to the
+target after best rigid alignment; the result gives, for each figure, its average over the
+simulated prints and the band holding 90 % of them (5th to 95th percentile).
+
+Example
+-------
+>>> result = predict_tolerances(load_layout("layout.json"), resolve_profile("x1-pla"), samples=8)
+>>> result.metrics.all_close_probability, result.metrics.max_mm.high_mm
+(0.03, 0.41)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel
+
+from freeshell_fab.fidelity.predict import (
+    LENGTH_MM,
+    Prediction,
+    _build_terms,
+    _Residuals,
+    _solve,
+    aligned_corners,
+    predict_layout,
+)
+from freeshell_fab.layout import Layout
+from freeshell_fab.profiles import Profile
+from freeshell_fab.progress import ProgressCallback, no_progress
+
+#: Simulated prints by default: about 4 s at 250 faces on one core (bench/fidelity.py measures it).
+DEFAULT_SAMPLES = 8
+#: Levenberg-Marquardt steps per simulated print (the nominal prediction takes up to 200).
+SAMPLE_ITERATIONS = 20
+#: The job warns when the chance that every connector closes is below this.
+CLOSE_WARNING = 0.95
+#: Linkages listed as the most likely to stay open.
+LIKELY_OPEN_SHOWN = 10
+#: Gauss-Legendre nodes over the bath temperature band.
+_BATH_NODES = 16
+
+
+class DeviationBand(BaseModel):
+    """One deviation figure over the simulated prints (mm): its average and the band holding 90 %
+    of the prints (5th and 95th percentile)."""
+
+    expected_mm: float
+    low_mm: float
+    high_mm: float
+
+
+class LinkageOdds(BaseModel):
+    """A retained linkage (index into ``layout.linkages``, its faces and edge vertices), the shrink
+    it needs as designed, and the probability that its connector closes."""
+
+    linkage: int
+    faces: tuple[int, int]
+    vertices: tuple[int, int]
+    needed_shrink: float
+    close_probability: float
+
+
+class ToleranceMetrics(BaseModel):
+    """The Monte Carlo's figures: what varied (standard deviations / band), the exact closing
+    probabilities, the simulated prints' deviation from the target (mm) and the linkages most
+    likely to stay open (least likely to close first)."""
+
+    samples: int
+    seed: int
+    bath_temperature_c: float
+    bath_tolerance_c: float
+    shrink_rate: float
+    shrink_spread: float
+    xy_tolerance_mm: float
+    all_close_probability: float
+    expected_open: float
+    prints_all_closed: int
+    mean_mm: DeviationBand
+    p95_mm: DeviationBand
+    max_mm: DeviationBand
+    likely_open: list[LinkageOdds]
+    iterations_max: int
+
+
+@dataclass(frozen=True)
+class TolerancePrediction:
+    """Result of :func:`predict_tolerances`: the nominal :class:`~.predict.Prediction`, the
+    Monte Carlo metrics, the closing probability of every linkage (L,) (NaN for cut ones), and
+    one typical simulated print (the one with the median mean deviation): its aligned corners
+    (m, 3, 3) mm and their distances to the target (m, 3) mm."""
+
+    nominal: Prediction
+    metrics: ToleranceMetrics
+    close_probability: np.ndarray
+    typical_corners_mm: np.ndarray
+    typical_errors_mm: np.ndarray
+
+    @property
+    def warning(self) -> str | None:
+        """One line for the user when the chance that every connector closes is below
+        CLOSE_WARNING, else None."""
+        m = self.metrics
+        if m.all_close_probability >= CLOSE_WARNING:
+            return None
+        worst = ", ".join(f"{o.linkage} ({o.close_probability:.0%})" for o in m.likely_open[:3])
+        advice = ("the material shrinks too little for this layout: use one that shrinks more, a hotter bath, "
+                  "or flatten for this material" if self.nominal.open_linkages else
+                  "flatten with a safety margin (--set process.shrink_safety_margin=0.02) or use a material "
+                  "that shrinks more")
+        return (f"only {m.all_close_probability:.0%} of prints close every connector (expected {m.expected_open:.1f} "
+                f"open; least likely to close: linkage {worst}); {advice}")
+
+
+def _normal_cdf(z: np.ndarray) -> np.ndarray:
+    from scipy.special import ndtr
+
+    return ndtr(z)
+
+
+def _bath_nodes(profile: Profile) -> tuple[np.ndarray, np.ndarray]:
+    """Bath temperatures (C) and weights (summing to 1) integrating over the uniform band."""
+    T0, tol = profile.process.bath_temperature_c, profile.process.bath_tolerance_c
+    if tol == 0:
+        return np.array([T0]), np.array([1.0])
+    nodes, weights = np.polynomial.legendre.leggauss(_BATH_NODES)
+    return T0 + tol * nodes, weights / 2.0
+
+
+def close_probabilities(needed: np.ndarray, flat_b: np.ndarray, profile: Profile) -> tuple[np.ndarray, float]:
+    """The probability that each retained connector closes (L,) (NaN for cut linkages) and that
+    every one does, for the needed shrinks ``needed`` (L,) and flat lengths ``flat_b`` (L,) mm of
+    :func:`~.predict._build_terms` and the profile's spreads (see the module docstring).
+
+    Example
+    -------
+    >>> each, every = close_probabilities(needed, flat_b, resolve_profile("x1-pla"))
+    """
+    kept = ~np.isnan(needed)
+    need, b = needed[kept], flat_b[kept]
+    temps, weights = _bath_nodes(profile)
+    material = profile.material
+    rate = np.array([material.shrink_rate_near(t) for t in temps])[:, None]
+    spread = np.array([material.shrink_spread_at(t) for t in temps])[:, None]
+    # needed' = 1 - path / (b + delta) ~ needed + (1 - needed) delta / b, delta ~ N(0, 2 xy^2)
+    length_sd = (1.0 - need) * np.sqrt(2.0) * profile.printer.xy_tolerance_mm / b
+    sd = np.sqrt(spread**2 + length_sd[None] ** 2)
+    margin = rate - need[None]
+    closes = np.where(sd > 0, _normal_cdf(margin / np.where(sd > 0, sd, 1.0)), (margin >= -1e-12).astype(float))
+    each = np.full(len(needed), np.nan)
+    each[kept] = weights @ closes
+    return each, float(weights @ np.prod(closes, axis=1))
+
+
+def predict_tolerances(
+    layout: Layout,
+    profile: Profile,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = 0,
+    max_iterations: int = 200,
+    sample_iterations: int = SAMPLE_ITERATIONS,
+    progress: ProgressCallback | None = None,
+) -> TolerancePrediction:
+    """Simulate ``samples`` prints of ``layout`` with ``profile``'s tolerances (seeded by
+    ``seed``) on top of the nominal prediction (``max_iterations`` for it); see the module
+    docstring. ``samples=0`` gives the exact closing probabilities and the nominal shape only.
+
+    Example
+    -------
+    >>> result = predict_tolerances(layout, resolve_profile("x1-polyterra"), samples=4)
+    >>> result.metrics.all_close_probability
+    0.0
+    """
+    report = progress or no_progress
+    if samples < 0:
+        raise ValueError(f"samples must be >= 0, got {samples}")
+    nominal = predict_layout(layout, profile, max_iterations=max_iterations, seed=seed,
+                             progress=lambda f, m: report(0.3 * f, f"nominal: {m}"))
+    rate = nominal.metrics.shrink_rate
+    _, needed, flat_b = _build_terms(layout, rate, profile.process)
+    each, every = close_probabilities(needed, flat_b, profile)
+
+    V, F = layout.vertex_array(), layout.face_array()
+    link_f, link_v, kept = layout.linkage_arrays()
+    c = V[F].mean(axis=1)
+    m = len(F)
+    L = len(link_f)
+    nominal_open = np.zeros(L, dtype=bool)
+    nominal_open[[o.linkage for o in nominal.open_linkages]] = True
+    material, process = profile.material, profile.process
+    rng = np.random.default_rng(seed)
+    figures, shapes, all_closed, iterations_max = [], [], 0, 0
+    for k in range(samples):
+        temperature = process.bath_temperature_c + rng.uniform(-1.0, 1.0) * process.bath_tolerance_c
+        rates = np.clip(material.shrink_rate_near(temperature)
+                        + rng.normal(size=L) * material.shrink_spread_at(temperature), 0.0, 0.999)
+        stretch = rng.normal(size=L) * np.sqrt(2.0) * profile.printer.xy_tolerance_mm
+        terms, sample_needed, _ = _build_terms(layout, rates, process, stretch)
+        opened = kept & (sample_needed > rates + 1e-12)
+        all_closed += not opened.any()
+        if not opened.any() and not nominal_open.any():  # every connector pulls tight: the nominal shape
+            corners, errors = nominal.corners_mm, nominal.errors_mm
+        else:
+            tiles = np.unique(link_f[opened])
+            start = nominal.state.copy().reshape(2, m, 3)
+            start[0, tiles] += rng.normal(scale=np.radians(1.0), size=(len(tiles), 3)) * LENGTH_MM
+            start[1, tiles] += rng.normal(scale=0.2, size=(len(tiles), 3))
+            x, iterations, _, _ = _solve(_Residuals(terms, c), start.ravel(), sample_iterations, no_progress)
+            iterations_max = max(iterations_max, iterations)
+            corners, errors = aligned_corners(V, F, x)
+        figures.append((errors.mean(), np.percentile(errors, 95), errors.max()))
+        shapes.append((corners, errors))
+        report(0.3 + 0.7 * (k + 1) / samples, f"print {k + 1}/{samples}: {int(opened.sum())} open")
+    if not samples:  # the nominal shape stands for every print
+        figures = [(nominal.errors_mm.mean(), np.percentile(nominal.errors_mm, 95), nominal.errors_mm.max())]
+        shapes = [(nominal.corners_mm, nominal.errors_mm)]
+    table = np.array(figures)
+
+    def band(column: int) -> DeviationBand:
+        values = table[:, column]
+        return DeviationBand(expected_mm=float(values.mean()), low_mm=float(np.percentile(values, 5)),
+                             high_mm=float(np.percentile(values, 95)))
+
+    retained = np.flatnonzero(kept)
+    order = retained[np.argsort(each[retained], kind="stable")]
+    likely = [
+        LinkageOdds(linkage=int(l), faces=(int(link_f[l, 0]), int(link_f[l, 1])), vertices=(int(link_v[l, 0]), int(link_v[l, 1])),
+                    needed_shrink=float(needed[l]), close_probability=float(each[l]))
+        for l in order[:LIKELY_OPEN_SHOWN] if each[l] < 1.0 - 1e-9
+    ]
+    metrics = ToleranceMetrics(
+        samples=samples,
+        seed=seed,
+        bath_temperature_c=process.bath_temperature_c,
+        bath_tolerance_c=process.bath_tolerance_c,
+        shrink_rate=rate,
+        shrink_spread=material.shrink_spread_at(process.bath_temperature_c),
+        xy_tolerance_mm=profile.printer.xy_tolerance_mm,
+        all_close_probability=every,
+        expected_open=float(np.nansum(1.0 - each)),
+        prints_all_closed=all_closed,
+        mean_mm=band(0),
+        p95_mm=band(1),
+        max_mm=band(2),
+        likely_open=likely,
+        iterations_max=iterations_max,
+    )
+    typical = int(np.argsort(table[:, 0])[len(table) // 2])
+    report(1.0, f"all close in {every:.0%} of prints")
+    return TolerancePrediction(nominal=nominal, metrics=metrics, close_probability=each,
+                               typical_corners_mm=shapes[typical][0], typical_errors_mm=shapes[typical][1])
