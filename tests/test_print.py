@@ -413,8 +413,14 @@ def test_whole_job_succeeds_and_writes_every_file(job):
     assert leftovers(out) == []
     report = JobReport.model_validate_json((out / "job.json").read_text())
     assert report.status == "printed"
-    assert [s.name for s in report.stages] == ["mesh", "flatten", "plate", "slice", "send"]
-    assert all(c.passed for c in report.checks) and {c.name for c in report.checks} == {"shrink", "fits_bed", "can_stream"}
+    assert [s.name for s in report.stages] == ["mesh", "flatten", "predict", "plate", "slice", "send"]
+    assert {c.name for c in report.checks} == {"shrink", "fits_bed", "can_stream", "closing"}
+    assert all(c.passed for c in report.checks if c.severity == "error")
+    # the simulated prints: a warning, never a refusal, and said in the summary when it fails
+    closing = next(c for c in report.checks if c.name == "closing")
+    assert closing.severity == "warning"
+    assert closing.passed == (report.prediction.all_close_probability >= 0.95)
+    assert closing.passed or closing.message in result["output"].replace("\n", " ")
     # the summary names the folder and the report
     assert str(out) in result["output"] and "report.html" in result["output"]
 
@@ -462,8 +468,9 @@ def test_report_is_one_self_contained_page_with_every_section(job):
     report = JobReport.model_validate_json((out / "job.json").read_text())
     # the layout picture, and the map of the cut edges when there are any, inlined
     assert html.count("<svg") == (2 if report.heating.cut_linkages else 1)
-    for external in ("<link", "<script", "src=", "url(http", "@import"):
+    for external in ("<link", "<script src", "src=", "url(http", "@import", "https://"):
         assert external not in html
+    assert html.count("<script>") == 1 and 'id="shell-view"' in html  # the 3D view, inlined
     heating = html[html.index('id="heating"'):html.index('id="printer"')]
     assert f"{report.profile.bath_temperature_c:g} C water" in heating and "1 min" in heating
     from freeshell_fab.layout import load_layout

@@ -142,6 +142,9 @@ def _summary(report: "JobReport", console: "Console") -> None:
         facts.append(f"{grams:.0f} g of {report.profile.material}")
     if facts:
         console.print("  " + ", ".join(facts), highlight=False, markup=False, soft_wrap=True)
+    for check in report.checks:
+        if check.severity == "warning" and not check.passed:
+            console.print(f"  warning: {check.message}", highlight=False, markup=False, soft_wrap=True)
     if report.offline is not None:
         for step in report.offline.instructions:
             console.print(f"  - {step}", highlight=False, markup=False, soft_wrap=True)

@@ -42,7 +42,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from freeshell_fab.fidelity.predict import (
     LENGTH_MM,
@@ -109,6 +109,7 @@ class ToleranceMetrics(BaseModel):
     max_mm: DeviationBand
     likely_open: list[LinkageOdds]
     iterations_max: int
+    suggested_margin: float = Field(description="shrink_safety_margin covering three spreads and the bath band")
 
 
 @dataclass(frozen=True)
@@ -134,8 +135,8 @@ class TolerancePrediction:
         worst = ", ".join(f"{o.linkage} ({o.close_probability:.0%})" for o in m.likely_open[:3])
         advice = ("the material shrinks too little for this layout: use one that shrinks more, a hotter bath, "
                   "or flatten for this material" if self.nominal.open_linkages else
-                  "flatten with a safety margin (--set process.shrink_safety_margin=0.02) or use a material "
-                  "that shrinks more")
+                  f"flatten with a safety margin (--set process.shrink_safety_margin={m.suggested_margin:g}) or use a "
+                  "material that shrinks more")
         return (f"only {m.all_close_probability:.0%} of prints close every connector (expected {m.expected_open:.1f} "
                 f"open; least likely to close: linkage {worst}); {advice}")
 
@@ -178,6 +179,20 @@ def close_probabilities(needed: np.ndarray, flat_b: np.ndarray, profile: Profile
     each = np.full(len(needed), np.nan)
     each[kept] = weights @ closes
     return each, float(weights @ np.prod(closes, axis=1))
+
+
+def suggested_margin(profile: Profile) -> float:
+    """A ``process.shrink_safety_margin`` that keeps a connector flattened for the full rate closing
+    in nearly every print: three shrink spreads plus the rate change over the bath band, rounded
+    up to 0.01.
+
+    >>> suggested_margin(resolve_profile("x1-pla"))   # 3 x 0.01 + 0.008 (0.8 %/C, +-1 C)
+    0.04
+    """
+    material, process = profile.material, profile.process
+    T, tol = process.bath_temperature_c, process.bath_tolerance_c
+    bath = abs(material.shrink_rate_near(T + tol) - material.shrink_rate_near(T - tol)) / 2
+    return float(np.ceil(100 * (3 * material.shrink_spread_at(T) + bath) - 1e-9) / 100)
 
 
 def predict_tolerances(
@@ -272,6 +287,7 @@ def predict_tolerances(
         max_mm=band(2),
         likely_open=likely,
         iterations_max=iterations_max,
+        suggested_margin=suggested_margin(profile),
     )
     typical = int(np.argsort(table[:, 0])[len(table) // 2])
     report(1.0, f"all close in {every:.0%} of prints")

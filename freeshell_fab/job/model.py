@@ -17,6 +17,7 @@ from typing import Any, Callable, Literal
 from pydantic import BaseModel, Field
 
 from freeshell_fab import __version__
+from freeshell_fab.fidelity.tolerances import ToleranceMetrics
 from freeshell_fab.progress import ProgressCallback
 
 JOB_FORMAT = "freeshell-job/1"
@@ -39,6 +40,7 @@ JOB_FILES = {
 STAGE_TITLES = {
     "mesh": "Mesh",
     "flatten": "Flattening",
+    "predict": "Prediction",
     "plate": "Plate",
     "slice": "Slicing",
     "send": "Printing",
@@ -50,18 +52,20 @@ ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
 class StageReport(BaseModel):
     """One finished stage: its wall time (s, file writing included), its files and metrics."""
 
-    name: Literal["mesh", "flatten", "plate", "slice", "send"]
+    name: Literal["mesh", "flatten", "predict", "plate", "slice", "send"]
     seconds: float
     files: list[str] = Field(default_factory=list)
     metrics: dict[str, Any] = Field(default_factory=dict)
 
 
 class Check(BaseModel):
-    """A check made before anything is sent to the printer."""
+    """A check made before anything is sent to the printer; a failed ``error`` check stops the
+    job, a failed ``warning`` check is reported and the job goes on."""
 
-    name: Literal["fits_bed", "shrink", "can_stream"]
+    name: Literal["fits_bed", "shrink", "can_stream", "closing"]
     passed: bool
     message: str
+    severity: Literal["error", "warning"] = "error"
 
 
 class ProfileSummary(BaseModel):
@@ -138,6 +142,7 @@ class JobReport(BaseModel):
     files: dict[str, str] = Field(default_factory=dict, description="role -> file name in out_dir")
     checks: list[Check] = Field(default_factory=list)
     heating: HeatingInstructions | None = None
+    prediction: ToleranceMetrics | None = Field(default=None, description="the simulated prints of the layout")
     printer: PrinterSession | None = None
     offline: OfflinePrint | None = None
     error: JobError | None = None

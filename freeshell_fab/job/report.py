@@ -1,10 +1,15 @@
 """``report.html``: one self-contained page describing a finished (or stopped) print job.
 
-Inline CSS, the layout SVG inlined, no scripts and no external assets, so the page can be mailed
-or opened from a USB stick. Sections (each an element with the id in brackets): the job summary
-[summary], the layout picture [layout], the flattening, plate and slicing metrics [flattening,
-plate, slicing], the pre-print checks [checks], the heating instructions with the cut edges to
-snap together [heating], the printer session or the offline file [printer], and the files [files].
+Inline CSS, the layout SVG inlined, one inline script (the 3D view of :mod:`.viewer`) and no
+external assets, so the page can be mailed or opened from a USB stick. Sections (each an element
+with the id in brackets): the job summary [summary], the layout picture [layout], the flattening,
+plate and slicing metrics [flattening, plate, slicing], the pre-print checks [checks], the
+simulated prints with the target and the predicted shell in 3D [prediction], the heating
+instructions with the cut edges to snap together [heating], the printer session or the offline
+file [printer], and the files [files].
+
+:func:`render_scan_report` is the page of ``evaluate --report``: a scan's distances to its
+target, and the scan in 3D coloured by them.
 
 Example
 -------
@@ -20,12 +25,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from freeshell_fab.job.viewer import VIEWER_CSS, ViewLayer, viewer_html
+
 if TYPE_CHECKING:
+    from freeshell_fab.fidelity.evaluate import ScanEvaluation
+    from freeshell_fab.fidelity.tolerances import TolerancePrediction
     from freeshell_fab.job.model import JobReport
     from freeshell_fab.layout import Layout
 
 #: Section ids, in page order (tests and readers rely on them).
-SECTIONS = ("summary", "layout", "flattening", "plate", "slicing", "checks", "heating", "printer", "files")
+SECTIONS = ("summary", "layout", "flattening", "plate", "slicing", "checks", "prediction", "heating", "printer", "files")
 
 # Labels for the metrics the stages report; anything else is shown with a label made from its key.
 _LABELS = {
@@ -129,6 +138,7 @@ th { color:var(--muted); font-weight:600; font-size:13px; }
 .picture { text-align:center; }
 .picture svg { max-width:100%; height:auto; max-height:760px; }
 .pass { color:var(--ok); font-weight:600; } .fail { color:var(--bad); font-weight:600; }
+.warn { color:#9a5b00; font-weight:600; }
 .error { border-left:4px solid var(--bad); background:#fdf1f0; padding:10px 14px; border-radius:6px; }
 ol li, ul li { margin:4px 0; }
 .pairs { columns:4 240px; column-gap:24px; margin:0; padding-left:34px; font-variant-numeric:tabular-nums; }
@@ -138,7 +148,8 @@ code { background:#eef1f6; padding:1px 5px; border-radius:4px; font-size:13px; }
 """
 
 
-def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | None" = None) -> str:
+def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | None" = None,
+                  prediction: "TolerancePrediction | None" = None) -> str:
     """The job's ``report.html`` as a string (UTF-8 HTML5, self-contained).
 
     Parameters
@@ -146,6 +157,8 @@ def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | N
     report : the job's :class:`~freeshell_fab.job.JobReport` (finished, or stopped with ``error``).
     layout_svg : the text of ``layout.svg``, inlined as the layout picture ('' when there is none).
     layout : the job's layout, for the map of the cut edges to snap together (None: no map).
+    prediction : the simulated prints, for the 3D view of the target and the predicted shell
+        (with ``layout``; None: the figures of ``report.prediction`` only).
 
     Example
     -------
@@ -161,7 +174,7 @@ def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | N
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
-        f"<title>{escape(title)}</title><style>{_CSS}</style></head><body><main>",
+        f"<title>{escape(title)}</title><style>{_CSS}{VIEWER_CSS}</style></head><body><main>",
         _summary(report, title),
         _layout_section(layout_svg),
         _metrics_section("flattening", "Flattening", [("Target mesh", mesh), ("Layout", flatten)]),
@@ -170,6 +183,7 @@ def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | N
         _metrics_section("slicing", "Slicing", [("", slicing)]),
         "</div>",
         _checks_section(report),
+        _prediction_section(report, layout, prediction),
         _heating_section(report, layout),
         _printer_section(report),
         _files_section(report),
@@ -250,16 +264,21 @@ def _metrics_section(section_id: str, heading: str, groups: list[tuple[str, Any]
 def _checks_section(report: "JobReport") -> str:
     if not report.checks:
         return '<section id="checks"><h2>Checks before printing</h2><p class="muted">Not reached.</p></section>'
+    def result(c) -> tuple[str, str]:
+        if c.passed:
+            return "pass", "passed"
+        return ("warn", "warning") if c.severity == "warning" else ("fail", "failed")
+
     rows = "".join(
         f"<tr><td>{escape(_CHECK_NAMES[c.name])}</td>"
-        f"<td class=\"{'pass' if c.passed else 'fail'}\">{'passed' if c.passed else 'failed'}</td>"
+        f"<td class=\"{result(c)[0]}\">{result(c)[1]}</td>"
         f"<td>{escape(c.message)}</td></tr>" for c in report.checks)
     return (f'<section id="checks"><h2>Checks before printing</h2><table>'
             f"<tr><th>Check</th><th>Result</th><th>Detail</th></tr>{rows}</table></section>")
 
 
 _CHECK_NAMES = {"fits_bed": "Plate fits the bed", "shrink": "Material shrinks enough",
-                "can_stream": "Printer link"}
+                "can_stream": "Printer link", "closing": "Every connector closes (simulated prints)"}
 
 
 def assembly_svg(layout: "Layout") -> str:
@@ -339,6 +358,101 @@ def _heating_section(report: "JobReport", layout: "Layout | None") -> str:
         cuts = "<h3>Cut edges to snap together by hand</h3><p>None: every edge has a connector.</p>"
     return (f'<section id="heating"><h2>Heating: {heating.bath_temperature_c:g} C water, at least '
             f"{heating.minimum_minutes:g} min</h2><ol>{steps}</ol>{cuts}</section>")
+
+
+def _prediction_section(report: "JobReport", layout: "Layout | None", prediction: "TolerancePrediction | None") -> str:
+    """The simulated prints: deviation bands, the chance that every connector closes, the linkages
+    most likely to stay open, and the target with a typical predicted shell in 3D."""
+    m = report.prediction
+    if m is None:
+        return '<section id="prediction"><h2>Predicted shell</h2><p class="muted">Not reached.</p></section>'
+    rows = "".join(
+        f"<tr><td>{name}</td><td class=\"num\">{band.expected_mm:.3f} mm</td>"
+        f"<td class=\"num\">{band.low_mm:.3f} - {band.high_mm:.3f} mm</td></tr>"
+        for name, band in (("Mean", m.mean_mm), ("95th percentile", m.p95_mm), ("Max", m.max_mm)))
+    odds = "".join(
+        f"<tr><td>{o.linkage}</td><td>tiles {o.faces[0]} + {o.faces[1]}</td>"
+        f"<td class=\"num\">{o.needed_shrink:.3f}</td><td class=\"num\">{o.close_probability:.0%}</td></tr>"
+        for o in m.likely_open)
+    chance = "pass" if m.all_close_probability >= 0.95 else "warn"
+    body = [
+        f'<p>Every connector closes in <b class="{chance}">{m.all_close_probability:.1%}</b> of prints '
+        f"({m.expected_open:.1f} connectors expected to stay open), from the material's shrink scatter "
+        f"({m.shrink_spread:g} sd), the printer's XY tolerance ({m.xy_tolerance_mm:g} mm sd) and the bath at "
+        f"{m.bath_temperature_c:g} +-{m.bath_tolerance_c:g} C.</p>",
+        '<div class="cols"><div><h3>Distance of the tile corners to the target</h3>'
+        f"<table><tr><th></th><th>expected</th><th>90 % of {m.samples} simulated prints</th></tr>{rows}</table></div>",
+        ("<div><h3>Most likely to stay open</h3><table><tr><th>Linkage</th><th>Tiles</th><th>Needs shrink</th>"
+         f"<th>Closes</th></tr>{odds}</table></div>" if odds else "<div><h3>Most likely to stay open</h3><p>None: every connector closes in every print.</p></div>"),
+        "</div>",
+    ]
+    if prediction is not None and layout is not None:
+        body.append(_shell_view(layout, prediction))
+    return f'<section id="prediction"><h2>Predicted shell</h2>{"".join(body)}</section>'
+
+
+def _nice_clamp(value_mm: float) -> float:
+    """A round colour-scale end (mm) at or above ``value_mm``: 0.1, 0.2, 0.5, 1, 2, 5, ..."""
+    value = max(float(value_mm), 0.1)
+    step = 10.0 ** np.floor(np.log10(value))
+    return float(next(k * step for k in (1, 2, 5, 10) if k * step >= value - 1e-12))
+
+
+def _shell_view(layout: "Layout", prediction: "TolerancePrediction") -> str:
+    from freeshell_fab.fidelity.evaluate import error_colors
+
+    V, F = layout.vertex_array(), layout.face_array()
+    corners, errors = prediction.typical_corners_mm, prediction.typical_errors_mm
+    clamp = _nice_clamp(errors.max())
+    m = len(corners)
+    layers = [
+        ViewLayer("predicted shell (a typical simulated print)", corners.reshape(-1, 3), error_colors(errors.reshape(-1), clamp),
+                  triangles=np.arange(3 * m).reshape(m, 3)),
+        ViewLayer("target", V, np.full((len(V), 3), 175, dtype=np.uint8), triangles=F, behind=True),
+    ]
+    return viewer_html("shell-view", layers, legend_mm=clamp,
+                       caption="Tiles coloured by their corners' distance to the target; where the shell stands off "
+                               "its target, the grey target shows through.")
+
+
+def render_scan_report(evaluation: "ScanEvaluation", V: np.ndarray, F: np.ndarray, title: str,
+                       clamp_mm: float, warning: str | None = None) -> str:
+    """The page of ``evaluate --report``: the distance statistics (mm), the registration, and the
+    aligned scan in 3D coloured blue (0 mm) to red (``clamp_mm``) over the grey target (V, F).
+
+    Example
+    -------
+    >>> html = render_scan_report(evaluate_scan(scan, V, F), V, F, "scan.ply against face.obj", 5.0)
+    """
+    from freeshell_fab.fidelity.evaluate import error_colors
+
+    stats, reg = evaluation.stats, evaluation.registration
+    rows = [("Points", f"{stats.points:,}"), ("Mean", f"{stats.mean_mm:.3f} mm"), ("95th percentile", f"{stats.p95_mm:.3f} mm"),
+            ("Max", f"{stats.max_mm:.3f} mm"), ("RMS", f"{stats.rms_mm:.3f} mm")]
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(reg.rotation) - 1) / 2, -1.0, 1.0))))
+    moves = [("Rotated", f"{angle:.2f} deg"), ("Moved", f"{np.linalg.norm(reg.translation):.2f} mm"),
+             ("Scale", f"{reg.scale:.5g}"), ("Residual (trimmed)", f"{reg.rms_mm:.3f} mm"), ("Starts tried", str(reg.starts))]
+    table = "".join(f"<tr><td>{escape(k)}</td><td class=\"num\">{escape(v)}</td></tr>" for k, v in rows)
+    moved = "".join(f"<tr><td>{escape(k)}</td><td class=\"num\">{escape(v)}</td></tr>" for k, v in moves)
+    colors = error_colors(evaluation.distances_mm, clamp_mm)
+    layers = [
+        ViewLayer("scan", evaluation.points, colors, triangles=evaluation.faces),
+        ViewLayer("target", V, np.full((len(V), 3), 175, dtype=np.uint8), triangles=F, behind=True),
+    ]
+    note = f'<p class="error">{escape(warning)}</p>' if warning else ""
+    return "\n".join([
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>{escape(title)}</title><style>{_CSS}{VIEWER_CSS}</style></head><body><main>",
+        f'<header id="summary"><h1>{escape(title)}</h1><p>Distance from every scan point to the target after '
+        "rigid registration, as in the paper's Table 1.</p></header>",
+        f'<section id="scan"><h2>Scan error</h2>{note}<div class="cols"><div><h3>Distance to the target</h3>'
+        f"<table>{table}</table></div><div><h3>Registration</h3><table>{moved}</table></div></div>",
+        viewer_html("scan-view", layers, legend_mm=clamp_mm,
+                    caption="The aligned scan coloured by its distance to the target (grey)."),
+        "</section></main></body></html>",
+    ]) + "\n"
 
 
 def _printer_section(report: "JobReport") -> str:

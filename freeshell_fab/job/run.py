@@ -15,7 +15,9 @@ as the stage finished, through the atomic writers (a final name only ever holds 
 
 Checks run before a single line is sent: the plate fits the bed, every retained connector's
 needed shrink is within the material's rate at the bath temperature, and the printer can stream
-(if not, the offline file and how to print it are the job's result, not an error). A failing
+(if not, the offline file and how to print it are the job's result, not an error). The layout's
+simulated prints (the material's scatter, the printer's XY tolerance, the bath's +-1 C) give the
+chance that every connector closes: below 95 % the job warns and goes on. A failing
 stage raises its :class:`~freeshell_fab.errors.FreeshellError`; the files of the stages that
 finished stay, and ``job.json`` records where and why the job stopped.
 
@@ -130,6 +132,7 @@ def run_job(
         layout = job.run("flatten", lambda p: _flatten_stage(job, prepared, profile, p))
         report.heating = heating_instructions(layout, profile)
         job.check_shrink(layout, profile)
+        job.run("predict", lambda p: _predict_stage(job, layout, profile, p))
         plate = job.run("plate", lambda p: _plate_stage(job, layout, profile, p))
         job.check_fits_bed(plate, profile)
         job.run("slice", lambda p: _slice_stage(job, plate, profile, p))
@@ -170,6 +173,7 @@ class _Job:
         self.report, self.out, self.factory = report, out, factory
         self.current = "start"
         self.layout: "Layout | None" = None
+        self.prediction: Any = None  # the TolerancePrediction, for the report's 3D view
         self.folder_open = False
 
     def open_folder(self) -> None:
@@ -201,8 +205,8 @@ class _Job:
         ))
         return result
 
-    def add_check(self, name: str, passed: bool, message: str) -> None:
-        self.report.checks.append(Check(name=name, passed=passed, message=message))
+    def add_check(self, name: str, passed: bool, message: str, severity: str = "error") -> None:
+        self.report.checks.append(Check(name=name, passed=passed, message=message, severity=severity))
 
     def check_shrink(self, layout: "Layout", profile: "Profile") -> None:
         """Every retained connector's needed shrink in [0, the material's rate] (else LayoutError for a
@@ -257,7 +261,7 @@ class _Job:
             svg = self.path("layout_svg").read_text(encoding="utf-8") if "layout_svg" in self.report.files else ""
             self.report.files["report"] = JOB_FILES["report"]  # listed on the page it is
             self.report.files["job"] = JOB_FILES["job"]
-            write_text_atomic(self.path("report"), render_report(self.report, svg, self.layout))
+            write_text_atomic(self.path("report"), render_report(self.report, svg, self.layout, self.prediction))
         self.report.files["job"] = JOB_FILES["job"]
         write_text_atomic(self.path("job"), self.report.model_dump_json(indent=1))
 
@@ -324,6 +328,21 @@ def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: Progr
     write_text_atomic(job.path("layout_svg"), layout_svg(layout))
     job.wrote("layout_svg")
     return layout, {**layout.params, **layout.metrics}
+
+
+def _predict_stage(job: _Job, layout: "Layout", profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
+    """Simulated prints of the layout (:func:`~freeshell_fab.fidelity.tolerances.predict_tolerances`);
+    a warning check, not a refusal, when every connector closes in fewer than 95 % of them."""
+    from freeshell_fab.fidelity.tolerances import CLOSE_WARNING, predict_tolerances
+
+    result = predict_tolerances(layout, profile, progress=progress)
+    job.prediction, job.report.prediction = result, result.metrics
+    m = result.metrics
+    job.add_check("closing", m.all_close_probability >= CLOSE_WARNING,
+                  result.warning or f"every connector closes in {m.all_close_probability:.0%} of prints", severity="warning")
+    return result, {"mean_mm": result.nominal.metrics.mean_mm, "max_mm": result.nominal.metrics.max_mm,
+                    "all_close_probability": m.all_close_probability, "expected_open": m.expected_open,
+                    "samples": m.samples}
 
 
 def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
