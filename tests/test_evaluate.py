@@ -184,7 +184,7 @@ def one_line_error(result, *needles):
 def test_cli_evaluate_json_and_error_ply(cli, files):
     tmp, target = files
     out = tmp / "error.ply"
-    result = cli("evaluate", tmp / "scan.xyz", "--target", target, "--no-remesh", "-o", out, "--json")
+    result = cli("evaluate", tmp / "scan.xyz", "--target", target, "-o", out, "--json")
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["points"] == 2000
@@ -200,7 +200,7 @@ def test_cli_evaluate_a_mesh_scan_gives_a_coloured_mesh(cli, files, lilium):
     scan = tmp / "scan.ply"
     trimesh.Trimesh(V @ rotation([1.0, 0.0, 0.0], 20.0).T + 1.5, F, process=False).export(scan)
     out = tmp / "error.ply"
-    result = cli("evaluate", scan, "--target", target, "--no-remesh", "-o", out, "--json")
+    result = cli("evaluate", scan, "--target", target, "-o", out, "--json")
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["max_mm"] < 0.01
     mesh = trimesh.load(out, process=False)
@@ -209,14 +209,14 @@ def test_cli_evaluate_a_mesh_scan_gives_a_coloured_mesh(cli, files, lilium):
 
 def test_cli_evaluate_without_alignment_sees_the_offset(cli, files):
     tmp, target = files
-    result = cli("evaluate", tmp / "scan.xyz", "--target", target, "--no-remesh", "--no-align", "--json")
+    result = cli("evaluate", tmp / "scan.xyz", "--target", target, "--no-align", "--json")
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["mean_mm"] > 1.0
 
 
 def test_cli_evaluate_table(cli, files):
     tmp, target = files
-    result = cli("evaluate", tmp / "scan.xyz", "--target", target, "--no-remesh")
+    result = cli("evaluate", tmp / "scan.xyz", "--target", target)
     assert result.exit_code == 0, result.output
     assert "mean mm" in result.stdout and "2000" in result.stdout
 
@@ -224,28 +224,28 @@ def test_cli_evaluate_table(cli, files):
 def test_cli_evaluate_errors(cli, files):
     tmp, target = files
     scan = tmp / "scan.xyz"
-    one_line_error(cli("evaluate", tmp / "missing.ply", "--target", target, "--no-remesh"), "missing.ply", "no such file")
-    one_line_error(cli("evaluate", scan, "--target", tmp / "nope.obj", "--no-remesh"), "nope.obj")
+    one_line_error(cli("evaluate", tmp / "missing.ply", "--target", target), "missing.ply", "no such file")
+    one_line_error(cli("evaluate", scan, "--target", tmp / "nope.obj"), "nope.obj")
     bad = tmp / "bad.xyz"
     bad.write_text("1 2 3\n4 5 6\n7 eight 9\n")
-    one_line_error(cli("evaluate", bad, "--target", target, "--no-remesh"), "bad.xyz", "line 3")
+    one_line_error(cli("evaluate", bad, "--target", target), "bad.xyz", "line 3")
     short = tmp / "short.xyz"
     short.write_text("1 2 3\n4 5 6\n")
-    one_line_error(cli("evaluate", short, "--target", target, "--no-remesh"), "short.xyz", "at least 3")
+    one_line_error(cli("evaluate", short, "--target", target), "short.xyz", "at least 3")
     line = tmp / "line.xyz"
     line.write_text("0 0 0\n1 1 1\n2 2 2\n3 3 3\n")
-    one_line_error(cli("evaluate", line, "--target", target, "--no-remesh"), "line.xyz", "line")
+    one_line_error(cli("evaluate", line, "--target", target), "line.xyz", "line")
     weird = tmp / "scan.vtk"
     weird.write_text("x")
-    one_line_error(cli("evaluate", weird, "--target", target, "--no-remesh"), "scan.vtk", "unsupported")
+    one_line_error(cli("evaluate", weird, "--target", target), "scan.vtk", "unsupported")
     broken = tmp / "broken.ply"
     broken.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nend_header\n1\n")
-    one_line_error(cli("evaluate", broken, "--target", target, "--no-remesh"), "broken.ply")
+    one_line_error(cli("evaluate", broken, "--target", target), "broken.ply")
     cloud = tmp / "cloud.ply"
     trimesh.PointCloud(np.random.default_rng(0).normal(size=(10, 3))).export(cloud)
-    one_line_error(cli("evaluate", scan, "--target", cloud, "--no-remesh"), "cloud.ply")
-    one_line_error(cli("evaluate", scan, "--target", target, "--no-remesh", "--clamp", "0"), "--clamp")
-    one_line_error(cli("evaluate", scan, "--target", target, "--no-remesh", "-o", tmp / "e.stl"), "e.stl", "PLY")
+    one_line_error(cli("evaluate", scan, "--target", cloud), "cloud.ply")
+    one_line_error(cli("evaluate", scan, "--target", target, "--clamp", "0"), "--clamp")
+    one_line_error(cli("evaluate", scan, "--target", target, "-o", tmp / "e.stl"), "e.stl", "PLY")
     one_line_error(cli("evaluate", scan, "--target", tmp / "layout.json"), "layout.json")
 
 
@@ -254,3 +254,26 @@ def test_load_scan_names_the_file(tmp_path):
     nan.write_text("1 2 3\n4 nan 6\n7 8 9\n")
     with pytest.raises(MeshError, match=r"nan\.xyz: point 1 has a non-finite coordinate"):
         load_scan(nan)
+
+
+def test_cli_evaluate_remeshes_the_target_only_when_asked(cli, files):
+    tmp, target = files
+    as_given = json.loads(cli("evaluate", tmp / "scan.xyz", "--target", target, "--json").stdout)
+    remeshed = json.loads(cli("evaluate", tmp / "scan.xyz", "--target", target, "--edge", "12", "--json").stdout)
+    faces = len(trimesh.load(target, process=False).faces)
+    assert as_given["target_faces"] == faces and remeshed["target_faces"] < faces / 4
+    # the scan was sampled on the mesh as given: measured against it, it is on the surface
+    assert as_given["mean_mm"] < 0.01 < remeshed["mean_mm"]
+
+
+def test_cli_evaluate_report_is_one_page_with_the_scan_in_3d(cli, files):
+    tmp, target = files
+    page = tmp / "scan.html"
+    result = cli("evaluate", tmp / "scan.xyz", "--target", target, "--report", page, "--json")
+    assert result.exit_code == 0, result.output
+    html = page.read_text()
+    assert json.loads(result.stdout)["report"] == str(page)
+    assert 'id="scan-view"' in html and "<canvas" in html and "2,000" in html
+    for external in ("<link", "src=", "url(http", "@import", "https://"):
+        assert external not in html
+    one_line_error(cli("evaluate", tmp / "scan.xyz", "--target", target, "--report", tmp / "scan.pdf"), "scan.pdf", "html")

@@ -6,10 +6,11 @@ every point of a scan of the heated shell to the target mesh. This module reprod
 1. :func:`load_scan` reads a point cloud or a mesh (PLY, OBJ, STL, OFF via trimesh; XYZ text with
    numpy); :func:`load_target` reads the target (a ``layout.json``, whose target is the exact mesh
    that was flattened, or a mesh file, optionally prepared like the flattening stage does).
-2. :func:`register` rigidly aligns the scan to the target: centroids and principal axes give the
-   start (the axes' sign choices are all tried; where two principal moments are nearly equal, as
-   on a cap, the best turn about the symmetry axis too), then trimmed point-to-plane ICP (with
-   weak point-to-point rows) with closest points from libigl (one AABB tree for all iterations).
+2. :func:`register` rigidly aligns the scan to the target: many starts (the principal axes
+   matched in all 24 ways, and turns about a near-symmetric axis), each refined by robust
+   point-to-plane ICP (Gauss-Newton on the distance, Tukey weights) with closest points from
+   libigl (one AABB tree for all queries); the pose with the least trimmed residual wins, is
+   refined on all points, and a runner-up that fits equally well elsewhere is reported.
    With ``scale=True`` a uniform scale is fitted too (for scans in other units); by default it is
    not, since a fitted scale would hide a print's real shrinkage.
 3. :func:`point_distances` and :func:`distance_stats` give the per-point distance (mm) and its
@@ -31,7 +32,7 @@ Example
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
@@ -51,8 +52,6 @@ TEXT_EXTENSIONS = (".xyz", ".txt", ".pts", ".asc", ".csv")
 MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off")
 #: The paper's colour clamp (mm): errors at or above it are drawn red.
 DEFAULT_CLAMP_MM = 5.0
-#: Weight of the point-to-point rows beside the point-to-plane ones in an ICP step.
-POINT_WEIGHT = 0.3
 
 
 @dataclass(frozen=True)
@@ -66,11 +65,22 @@ class Scan:
 
 
 @dataclass(frozen=True)
+class Ambiguity:
+    """A second pose that fits as well as the chosen one: the turn between them (degrees), how
+    far apart they put the scan points (RMS, mm) and its trimmed residual (mm)."""
+
+    angle_deg: float
+    apart_mm: float
+    rms_mm: float
+
+
+@dataclass(frozen=True)
 class Registration:
     """A similarity transform ``x -> scale * R x + t`` taking scan coordinates to target ones.
 
     ``rotation`` (3, 3), ``translation`` (3,) mm, ``scale`` (1.0 when not fitted), ``rms_mm`` the
-    point-to-plane residual of the points ICP kept, ``iterations`` of the final ICP run.
+    trimmed residual (:func:`trimmed_rms`) of the pose, ``iterations`` of its last ICP run,
+    ``starts`` the number of starts refined, ``ambiguity`` a different pose that fits equally well.
     """
 
     rotation: np.ndarray
@@ -78,10 +88,22 @@ class Registration:
     scale: float = 1.0
     rms_mm: float = 0.0
     iterations: int = 0
+    starts: int = 0
+    ambiguity: Ambiguity | None = None
 
     def apply(self, points: np.ndarray) -> np.ndarray:
         """Transform points (n, 3) mm from the scan frame into the target frame."""
         return self.scale * points @ self.rotation.T + self.translation
+
+    @property
+    def warning(self) -> str | None:
+        """One line for the user when two different poses fit equally well, else None."""
+        if self.ambiguity is None:
+            return None
+        a = self.ambiguity
+        return (f"two poses {a.angle_deg:.1f} deg apart (points {a.apart_mm:.1f} mm apart) fit equally well "
+                f"(residual {self.rms_mm:.3f} / {a.rms_mm:.3f} mm): the target is nearly symmetric, so the "
+                "error map may be turned; the distances are those of the better fit")
 
 
 IDENTITY = Registration(rotation=np.eye(3), translation=np.zeros(3))
@@ -211,11 +233,30 @@ def load_target(path: str | os.PathLike, options: "MeshOptions | None" = None) -
 
 # ------------------------------------------------------------------------------ registration
 
-
-def _skew_rows(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices (k, 3, 3) of vectors (k, 3): _skew_rows(a) @ b = a x b."""
-    z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1), np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+#: Fraction of the points the trimmed residual keeps (the rest may be outliers or misfits).
+TRIM_KEEP = 0.9
+#: Poses are compared by the RMS of the distances capped at this fraction of the target's
+#: bounding-box diagonal: outliers then weigh the same in every pose, while the part of a scan
+#: a wrong pose pushes off the target (past a cap's rim, into a pipe's slit) still counts.
+CAP_FRACTION = 0.01
+#: Tukey biweight cut-off, in robust standard deviations of the residuals ...
+TUKEY_C = 4.685
+#: ... reached from this fraction of the target's bounding-box diagonal, halving every ICP step.
+REACH_FRACTION = 0.1
+#: Robust scale floor (mm): a noise-free scan must not give every point zero weight.
+SIGMA_FLOOR_MM = 1e-4
+#: Two poses "fit equally well" when their trimmed residuals differ by less than this fraction ...
+EQUAL_FIT = 0.02
+#: ... and "differ" when they put the scan points this far apart (RMS, mm; or 2x the residual).
+DISTINCT_MM = 0.5
+#: Starts refined by coarse ICP, and of those the best distinct poses refined further on
+#: REFINE_POINTS points; the winner is refined on all points.
+COARSE_STARTS, REFINED_POSES, REFINE_POINTS = 8, 3, 5000
+#: Two principal moments this close (ratio) make the axes in their plane arbitrary (a cap, a disc).
+NEAR_SYMMETRIC = 0.8
+#: Starts turned about such an axis every this many degrees, and the best pose, each turn refined
+#: by a few ICP steps, every SPIN_STEP_DEG.
+TURN_STEP_DEG, SPIN_STEP_DEG = 45.0, 10.0
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
@@ -242,33 +283,78 @@ def surface_moments(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return mean, second / (12 * total) - np.outer(mean, mean)
 
 
-def _candidate_rotations(scan_axes: np.ndarray, target_axes: np.ndarray, eigenvalues: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Rotations taking the scan's principal axes onto the target's: the four proper sign choices.
-    Also returns the target axes about which the principal axes are ill-defined (two principal
-    moments nearly equal, ratio > 0.8: a cap, a disc)."""
-    # eigh may return left-handed axes; make both right-handed so every candidate is a rotation
-    scan_axes = scan_axes * np.array([1, 1, np.sign(np.linalg.det(scan_axes))])
-    target_axes = target_axes * np.array([1, 1, np.sign(np.linalg.det(target_axes))])
-    signs = [np.diag(d) for d in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
-    lam = np.maximum(eigenvalues, 1e-300)
-    spins = [target_axes[:, c] for a, b, c in ((0, 1, 2), (1, 2, 0)) if lam[a] / lam[b] > 0.8]
-    return [target_axes @ D @ scan_axes.T for D in signs], spins
+def trimmed_rms(squared_mm2: np.ndarray, keep: float = TRIM_KEEP) -> float:
+    """RMS (mm) of the smallest ``keep`` fraction of squared distances (n,) mm^2: the residual
+    of a pose, blind to outliers and to the part of a scan the target does not cover."""
+    k = max(1, int(round(keep * len(squared_mm2))))
+    return float(np.sqrt(np.mean(np.partition(squared_mm2, k - 1)[:k])))
 
 
-def _spin(start: Registration, axis: np.ndarray, P: np.ndarray, score: Callable[[Registration], float]) -> Registration:
-    """Turn ``start`` about ``axis`` (through the moved points' centroid) to the angle with the
-    lowest score: 3 degree steps round the circle, then 0.25 degree steps about the best. On a
-    near-symmetric shell only the boundary fixes this turn, and ICP follows it very slowly."""
-    centre = start.apply(P).mean(axis=0)
+def capped_rms(squared_mm2: np.ndarray, cap_mm: float) -> float:
+    """RMS (mm) of distances (given squared, (n,) mm^2) each capped at ``cap_mm``: how well a
+    pose fits, for comparing poses of one scan."""
+    return float(np.sqrt(np.mean(np.minimum(squared_mm2, cap_mm**2))))
 
-    def turned(angle: float) -> Registration:
-        turn = _rodrigues(axis * angle)
-        return Registration(rotation=turn @ start.rotation, translation=turn @ (start.translation - centre) + centre, scale=start.scale)
 
-    coarse = np.radians(np.arange(0.0, 360.0, 3.0))
-    best = coarse[int(np.argmin([score(turned(a)) for a in coarse]))]
-    fine = best + np.radians(np.arange(-3.0, 3.01, 0.25))
-    return turned(fine[int(np.argmin([score(turned(a)) for a in fine]))])
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle (degrees) of a rotation matrix (3, 3)."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def _proper_axes(axes: np.ndarray) -> np.ndarray:
+    """eigh's eigenvector columns made right-handed, so every candidate built from them is a rotation."""
+    return axes * np.array([1, 1, np.sign(np.linalg.det(axes))])
+
+
+def _signed_permutations() -> list[np.ndarray]:
+    """The 24 rotations mapping the coordinate axes onto themselves (the cube's turns)."""
+    import itertools
+
+    turns = []
+    for order in itertools.permutations(range(3)):
+        for signs in itertools.product((1, -1), repeat=3):
+            G = np.zeros((3, 3))
+            G[range(3), order] = signs
+            if np.linalg.det(G) > 0:
+                turns.append(G)
+    return turns
+
+
+def _start_rotations(scan_axes: np.ndarray, target_axes: np.ndarray, target_moments: np.ndarray) -> list[np.ndarray]:
+    """Rotations taking the scan's principal frame onto the target's: every one of the 24 ways
+    to match the axes (a partial scan may change the order of the moments as well as their
+    signs), and where two target moments are nearly equal, turns every TURN_STEP_DEG about
+    the third axis of the four sign choices that keep the order."""
+    S, T = _proper_axes(scan_axes), _proper_axes(target_axes)
+    rotations = [T @ G @ S.T for G in _signed_permutations()]
+    lam = np.maximum(target_moments, 1e-300)
+    for a, b, c in ((0, 1, 2), (1, 2, 0)):
+        if lam[a] / lam[b] > NEAR_SYMMETRIC:
+            for sign in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]):
+                R0 = T @ np.diag(sign) @ S.T
+                for angle in np.radians(np.arange(TURN_STEP_DEG, 360.0, TURN_STEP_DEG)):
+                    rotations.append(_rodrigues(T[:, c] * angle) @ R0)
+    return rotations
+
+
+def _closest_directions(Y: np.ndarray, C: np.ndarray, face: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient of the distance to the mesh at points Y (k, 3) with closest points C: the unit
+    vector from C to Y, or the face normal where the point lies on the surface. Returns
+    (directions (k, 3), signed residuals (k,) mm, |Y - C| up to sign). Inside a face this is
+    the face normal (point-to-plane); beyond the target's boundary or at a crease it is the
+    direction to the edge, so points past a cap's rim pull it the right way."""
+    gap = Y - C
+    d = np.linalg.norm(gap, axis=1)
+    n = normals[face]
+    off = d > 1e-9
+    n[off] = gap[off] / d[off, None]
+    return n, np.einsum("ij,ij->i", gap, n)
+
+
+def _tukey_cost(e: np.ndarray, cutoff: float) -> float:
+    """Tukey's biweight loss summed over residuals (n,) mm with cut-off ``cutoff`` mm (mm^2)."""
+    u = np.minimum((e / cutoff) ** 2, 1.0)
+    return float(np.sum(cutoff**2 / 6.0 * (1.0 - (1.0 - u) ** 3)))
 
 
 def _icp(
@@ -279,55 +365,94 @@ def _icp(
     fit_scale: bool,
     iterations: int,
     point_to_plane: bool = True,
-    keep: float = 0.98,
-    tolerance_mm: float = 1e-7,
+    reach_mm: float = 0.0,
+    tolerance_mm: float = 1e-5,
 ) -> Registration:
-    """Trimmed ICP from ``start``; the ``keep`` fraction of closest points is used each step.
+    """Robust ICP from ``start``: Levenberg-Marquardt on the point-to-surface distance with
+    Tukey's biweight.
 
-    Point-to-plane steps linearise the rotation (w x (y - ybar)), translation and optional scale
-    about the current points' centroid and solve the normal equations with lstsq, so flat or
-    symmetric targets (rank-deficient systems) take the minimum-norm step. Point-to-point steps
-    (libigl's Procrustes) are used while a scale is still far off: point-to-plane alone would let
-    the scale collapse towards 0, where every residual vanishes. ``closest(Y)`` gives libigl's
+    Each step linearises the rotation (w x (y - ybar)), translation and optional scale about the
+    weighted centroid along :func:`_closest_directions` and solves the weighted, damped normal
+    equations; a step is kept only if it lowers the Tukey loss (else the damping grows), so the
+    nearly free turn of a near-symmetric target creeps to its minimum instead of swinging about
+    it. The Tukey cut-off is TUKEY_C robust (MAD) standard deviations, so outliers stop
+    counting; it starts at ``reach_mm`` and halves every step down to that, so a start that
+    pushed part of the scan off the target (past a cap's rim) is pulled back before those points
+    are written off. Point-to-point steps (libigl's Procrustes on the closest points within the
+    trimmed fraction) are used while a scale is still far off: point-to-plane alone would let the
+    scale collapse towards 0, where every residual vanishes. ``closest(Y)`` gives libigl's
     (squared distances, faces, closest points). Stops when no point moves more than
-    ``tolerance_mm``."""
+    ``tolerance_mm``; the result's ``rms_mm`` is the trimmed residual.
+    """
     import igl
 
+    def moved(R: np.ndarray, t: np.ndarray, s: float) -> np.ndarray:
+        return s * P @ R.T + t
+
     R, t, s = start.rotation.copy(), start.translation.copy(), float(start.scale)
-    rms = np.inf
+    Y = moved(R, t, s)
+    d2, face, C = closest(Y)
+    damping = 1e-6
     done = 0
     for done in range(1, iterations + 1):
-        Y = s * P @ R.T + t
-        d2, face, C = closest(Y)
-        use = d2 <= np.quantile(d2, keep)
-        Yu, Cu, Nu = Y[use], C[use], normals[face[use]]
-        if point_to_plane:
-            ybar = Yu.mean(axis=0)
-            arm = Yu - ybar
-            gap = Yu - Cu
-            residual = np.einsum("ij,ij->i", gap, Nu)
-            # point-to-plane rows, plus weak point-to-point rows: on near-symmetric shells (a
-            # sphere cap) only points beyond the target's boundary say how to turn, and their
-            # residual lies in the tangent plane
-            plane = [np.cross(arm, Nu), Nu] + ([np.einsum("ij,ij->i", arm, Nu)[:, None]] if fit_scale else [])
-            k = len(Yu)
-            rot = -_skew_rows(arm)  # d(w x arm)/dw, (k, 3, 3)
-            point = [rot, np.broadcast_to(np.eye(3), (k, 3, 3))] + ([arm[:, :, None]] if fit_scale else [])
-            A = np.vstack([np.hstack(plane), POINT_WEIGHT * np.concatenate(point, axis=2).reshape(3 * k, -1)])
-            rhs = -np.concatenate([residual, POINT_WEIGHT * gap.ravel()])
-            step = np.linalg.lstsq(A.T @ A, A.T @ rhs, rcond=1e-12)[0]  # normal equations: 6 or 7 unknowns
+        if not point_to_plane:
+            use = d2 <= np.quantile(d2, TRIM_KEEP)
+            ds, dRT, shift = igl.procrustes(Y[use], C[use], fit_scale, False)
+            R, t, s = dRT.T @ R, ds * dRT.T @ t + shift, s * ds
+            before, Y = Y, moved(R, t, s)
+            d2, face, C = closest(Y)
+            if np.abs(Y - before).max() < tolerance_mm:
+                break
+            continue
+        n, e = _closest_directions(Y, C, face, normals)
+        sigma = max(1.4826 * float(np.median(np.abs(e))), SIGMA_FLOOR_MM)
+        cutoff = max(TUKEY_C * sigma, reach_mm * 0.5 ** (done - 1))
+        weight = np.clip(1.0 - (e / cutoff) ** 2, 0.0, None) ** 2
+        cost = _tukey_cost(e, cutoff)
+        ybar = (weight[:, None] * Y).sum(axis=0) / max(weight.sum(), 1e-300)
+        arm = Y - ybar
+        A = np.hstack([np.cross(arm, n), n] + ([np.einsum("ij,ij->i", arm, n)[:, None]] if fit_scale else []))
+        H = A.T @ (weight[:, None] * A)
+        g = A.T @ (weight * e)
+        while True:
+            step = np.linalg.lstsq(H + damping * np.diag(np.diag(H)), -g, rcond=1e-12)[0]
             ds = 1.0 + (step[6] if fit_scale else 0.0)
             dR = _rodrigues(step[:3])
-            shift = ds * dR @ (-ybar) + ybar + step[3:6]
-        else:
-            residual = np.sqrt(d2[use])
-            ds, dRT, shift = igl.procrustes(Yu, Cu, fit_scale, False)
-            dR = dRT.T
-        R, t, s = dR @ R, ds * dR @ t + shift, s * ds
-        rms = float(np.sqrt(np.mean(residual**2)))
-        if np.abs(s * P @ R.T + t - Y).max() < tolerance_mm:
+            Rn, tn, sn = dR @ R, ds * dR @ (t - ybar) + ybar + step[3:6], s * ds
+            Yn = moved(Rn, tn, sn)
+            d2n, facen, Cn = closest(Yn)
+            new_cost = _tukey_cost(_closest_directions(Yn, Cn, facen, normals)[1], cutoff)
+            if new_cost <= cost or damping > 1e8:
+                break
+            damping *= 10.0
+        damping = max(damping / 3.0, 1e-9)
+        change = np.abs(Yn - Y).max()
+        R, t, s, Y, d2, face, C = Rn, tn, sn, Yn, d2n, facen, Cn
+        # converged when the points stop moving, or (a turn the data hardly fix) the loss stops falling
+        if change < tolerance_mm or (cutoff <= TUKEY_C * sigma and cost - new_cost <= 1e-9 * cost):
             break
-    return Registration(rotation=R, translation=t, scale=s, rms_mm=rms, iterations=done)
+    return Registration(rotation=R, translation=t, scale=s, rms_mm=trimmed_rms(d2), iterations=done)
+
+
+def _turned(reg: Registration, axis: np.ndarray, centre: np.ndarray, angle: float) -> Registration:
+    """``reg`` followed by a turn of ``angle`` radians about ``axis`` through ``centre`` (mm)."""
+    turn = _rodrigues(axis * angle)
+    return Registration(rotation=turn @ reg.rotation, translation=turn @ (reg.translation - centre) + centre, scale=reg.scale)
+
+
+def _finest_turn(start: Registration, axis: np.ndarray, centre: np.ndarray, score: Callable[[Registration], float]) -> Registration:
+    """``start`` turned about ``axis`` through ``centre`` to the angle of the lowest score:
+    3 degree steps round the circle, then 0.25 degree steps about the best (no ICP between:
+    the facets' preference is narrower than ICP's reach)."""
+    coarse = np.radians(np.arange(0.0, 360.0, 3.0))
+    best = coarse[int(np.argmin([score(_turned(start, axis, centre, a)) for a in coarse]))]
+    fine = best + np.radians(np.arange(-3.0, 3.01, 0.25))
+    return _turned(start, axis, centre, fine[int(np.argmin([score(_turned(start, axis, centre, a)) for a in fine]))])
+
+
+def _apart_mm(a: Registration, b: Registration, P: np.ndarray) -> float:
+    """RMS distance (mm) between the places two poses put the points P (n, 3)."""
+    return float(np.sqrt(np.mean(np.sum((a.apply(P) - b.apply(P)) ** 2, axis=1))))
 
 
 def register(
@@ -335,75 +460,117 @@ def register(
     V: np.ndarray,
     F: np.ndarray,
     scale: bool = False,
-    max_points: int = 20000,
-    iterations: int = 80,
+    iterations: int = 100,
     seed: int = 0,
     progress: ProgressCallback | None = None,
 ) -> Registration:
     """Rigidly (``scale=True``: similarly) register scan points (n, 3) mm to the mesh (V, F) mm.
 
-    Initialisation: the scan's centroid and principal axes are matched to the target surface's
-    (area-weighted, exact); every proper sign choice of the axes is refined by a short ICP on 500
-    points and the one with the smallest mean distance is kept. Where two principal moments are
-    nearly equal (a cap: the axes in that plane are arbitrary), the best start is also turned
-    about the third axis to the angle with the smallest mean distance, and refined again. Then
-    trimmed ICP (point-to-plane with weak point-to-point rows) on up to ``max_points`` points
-    (chosen with ``seed``) converges it, ``iterations`` at most. Returns the
-    :class:`Registration` taking scan coordinates to target coordinates.
+    1. Starts: the scan's centroid and principal axes matched to the target surface's (area
+       weighted, exact) in all 24 ways, and where two target moments are nearly equal (a cap,
+       a disc) turned every TURN_STEP_DEG about the third axis. Each gets 6 robust ICP steps on
+       150 points; the best COARSE_STARTS 15 more on 400 points.
+    2. The best REFINED_POSES distinct ones are refined on REFINE_POINTS points (chosen with
+       ``seed``). Where the target is near symmetric, the best of them is also turned about the
+       symmetry axis every SPIN_STEP_DEG (each turn refined briefly) and finely (the facets'
+       preference), and the best turns are refined too.
+    3. Poses are compared by :func:`capped_rms` (outliers weigh alike in every pose, misfits do
+       not); the best is refined to convergence (``iterations`` at most) on all points.
+
+    The result's ``rms_mm`` is its trimmed residual (:func:`trimmed_rms`); ``ambiguity`` is set
+    when the runner-up pose puts the points elsewhere (more than DISTINCT_MM or twice the
+    residual, RMS) but fits within EQUAL_FIT as well: the shape is (nearly) symmetric, and the
+    error map may be turned. Returns the :class:`Registration` taking scan coordinates to target
+    coordinates.
 
     Example
     -------
     >>> reg = register(scan.points, V, F)
     >>> aligned = reg.apply(scan.points)
+    >>> reg.warning is None
+    True
     """
     import igl
 
     report = progress or no_progress
-    # one AABB tree for all of ICP's queries (point_mesh_squared_distance would rebuild it each time)
-    tree = igl.AABB()
+    tree = igl.AABB()  # one tree for every query of every start
     tree.init(V, F)
 
     def closest(Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return tree.squared_distance(V, F, np.ascontiguousarray(Y))
 
     rng = np.random.default_rng(seed)
-    P = points if len(points) <= max_points else points[rng.choice(len(points), max_points, replace=False)]
+
+    def subset(X: np.ndarray, k: int) -> np.ndarray:
+        return X if len(X) <= k else X[rng.choice(len(X), k, replace=False)]
+
+    middle = subset(points, REFINE_POINTS)
+    coarse = subset(middle, 400)
+    sparse = coarse[:150]  # the subset is already a random choice
+    spin_points = subset(middle, 1000)  # a near-symmetric turn is told by small features: more points
     normals = igl.per_face_normals(V, F, np.array([0.0, 0.0, 1.0]))
     t_mean, t_cov = surface_moments(V, F)
-    s_mean = P.mean(axis=0)
-    s_cov = np.cov(P.T, bias=True)
     t_val, t_axes = np.linalg.eigh(t_cov)
-    s_val, s_axes = np.linalg.eigh(s_cov)
+    s_val, s_axes = np.linalg.eigh(np.cov(points.T, bias=True))
     s0 = float(np.sqrt(t_val.sum() / max(s_val.sum(), 1e-300))) if scale else 1.0
-    coarse = P if len(P) <= 500 else P[rng.choice(len(P), 500, replace=False)]
-    rotations, spins = _candidate_rotations(s_axes, t_axes, t_val)
+    s_mean = points.mean(axis=0)
 
-    def mean_distance(reg: Registration) -> float:
-        return float(np.sqrt(closest(reg.apply(coarse))[0]).mean())
+    diagonal = float(np.linalg.norm(np.ptp(V, axis=0)))
+    cap = CAP_FRACTION * diagonal
 
-    best, best_score = None, np.inf
-    for k, R0 in enumerate(rotations):
-        start = Registration(rotation=R0, translation=t_mean - s0 * R0 @ s_mean, scale=s0)
-        trial = _icp(coarse, closest, normals, start, scale, iterations=12, point_to_plane=not scale)
-        # judge by the mean distance of all points: it sees misfits at the boundary too
-        score = mean_distance(trial)
-        if score < best_score:
-            best, best_score = trial, score
-        report(0.4 * (k + 1) / len(rotations), f"start {k + 1}/{len(rotations)}")
-    if spins:  # the best start's tilt is settled; find its turn, then settle again
-        trial = best
+    def fit(reg: Registration, X: np.ndarray) -> float:
+        return capped_rms(closest(reg.apply(X))[0], cap)
+
+    def settle(reg: Registration, X: np.ndarray, steps: int) -> Registration:
+        if scale:  # settle the scale point-to-point first, then refine point-to-plane
+            reg = _icp(X, closest, normals, reg, True, steps, point_to_plane=False)
+        return _icp(X, closest, normals, reg, scale, steps, reach_mm=REACH_FRACTION * diagonal)
+
+    starts = [Registration(rotation=R0, translation=t_mean - s0 * R0 @ s_mean, scale=s0)
+              for R0 in _start_rotations(s_axes, t_axes, t_val)]
+    # every start gets a few steps on a few points (a partial scan's axes are only roughly the
+    # target's, so an unrefined start says little); the best go on with more points
+    quick = sorted((settle(start, sparse, 6) for start in starts), key=lambda reg: fit(reg, coarse))
+    report(0.1, f"{len(starts)} starts")
+    trials = sorted((settle(start, coarse, 15) for start in quick[:COARSE_STARTS]), key=lambda reg: fit(reg, coarse))
+    distinct: list[Registration] = []
+    for trial in trials:
+        if all(_apart_mm(trial, kept, coarse) > DISTINCT_MM for kept in distinct):
+            distinct.append(trial)
+    report(0.3, f"{len(distinct)} distinct poses")
+    spins = [t_axes[:, c] for a, b, c in ((0, 1, 2), (1, 2, 0)) if t_val[a] / max(t_val[b], 1e-300) > NEAR_SYMMETRIC]
+    short = max(10, iterations // 4)  # the candidates; the winner is refined to convergence last
+    refined = [settle(trial, middle, short) for trial in distinct[:REFINED_POSES]]
+    report(0.6, f"{len(refined)} poses refined")
+    if spins:
+        # about a near-symmetric axis only the boundary and the facets fix the turn, and ICP follows
+        # it very slowly: try turns of the best pose every SPIN_STEP_DEG, each given a few
+        # steps (the axis through the target's centroid is only near the symmetry axis), and refine
+        # the best of them too
+        best = min(refined, key=lambda reg: fit(reg, middle))
+        angles = np.radians(np.arange(SPIN_STEP_DEG, 360.0, SPIN_STEP_DEG))
+        turns = [settle(_turned(best, axis, t_mean, angle), sparse, 4) for axis in spins for angle in angles]
+        turns.sort(key=lambda reg: fit(reg, spin_points))
+        # and where the axis does pass through the centroid (a cap), the facets' fine preference
+        fine = best
         for axis in spins:
-            trial = _spin(trial, axis, coarse, mean_distance)
-        trial = _icp(coarse, closest, normals, trial, scale, iterations=12, point_to_plane=not scale)
-        if mean_distance(trial) < best_score:
-            best = trial
-        report(0.5, "turned about the symmetry axis")
-    if scale:  # settle the scale point-to-point first, then refine point-to-plane
-        best = _icp(P, closest, normals, best, True, iterations=iterations, point_to_plane=False)
-    final = _icp(P, closest, normals, best, scale, iterations=iterations)
-    report(1.0, f"ICP rms {final.rms_mm:.3f} mm")
+            fine = _finest_turn(fine, axis, t_mean, lambda reg: fit(reg, spin_points))
+        refined += [settle(turn, middle, short) for turn in turns[:2] + [fine]]
+        report(0.9, "turned about the symmetry axis")
+    fits = [fit(reg, middle) for reg in refined]
+    order = np.argsort(fits)
+    best = _icp(points, closest, normals, refined[order[0]], scale, iterations)
+    ambiguity = None
+    for k in order[1:]:
+        other, apart = refined[k], _apart_mm(best, refined[k], middle)
+        if apart > max(DISTINCT_MM, 2 * best.rms_mm) and fits[k] <= fits[order[0]] * (1 + EQUAL_FIT):
+            ambiguity = Ambiguity(
+                angle_deg=rotation_angle_deg(other.rotation @ best.rotation.T), apart_mm=apart, rms_mm=other.rms_mm
+            )
+            break
+    final = replace(best, starts=len(starts), ambiguity=ambiguity)
+    report(1.0, f"residual {final.rms_mm:.3f} mm")
     return final
-
 
 # ---------------------------------------------------------------------------------- distances
 
