@@ -222,3 +222,116 @@ def test_cli_predict_errors(cli, tmp_path):
     X[7] = X[7, ::-1]  # same corners, clockwise: a mirrored copy of the triangle
     save_layout(with_tiles(layout, X), path)
     one_line_error(cli("predict", path), "tile 7 is mirrored")
+
+
+# ------------------------------------------------------------------ the simulated prints
+
+
+EXACT = ["material.shrink_spread.75=0", "printer.xy_tolerance_mm=0", "process.bath_tolerance_c=0"]
+
+
+@pytest.mark.parametrize("preset", ["x1-pla", "x1-polyterra"])
+def test_zero_spread_gives_todays_prediction(cap_layout, preset):
+    from freeshell_fab.fidelity.tolerances import predict_tolerances
+
+    exact = resolve_profile(preset, overrides=EXACT)
+    today = predict_layout(cap_layout, exact)
+    result = predict_tolerances(cap_layout, exact, samples=3)
+    assert result.nominal.metrics == today.metrics
+    m = result.metrics
+    for band, value in ((m.mean_mm, today.metrics.mean_mm), (m.max_mm, today.metrics.max_mm)):
+        assert [band.low_mm, band.expected_mm, band.high_mm] == pytest.approx([value] * 3, rel=1e-12)  # every print is the nominal one
+    kept = ~np.isnan(result.close_probability)
+    opened = {o.linkage for o in today.open_linkages}
+    assert {int(l) for l in np.flatnonzero(kept & (result.close_probability == 0.0))} == opened
+    assert np.all((result.close_probability[kept] == 0.0) | (result.close_probability[kept] == 1.0))
+    assert m.all_close_probability == (0.0 if opened else 1.0)
+    assert m.expected_open == pytest.approx(len(opened))
+
+
+def test_a_layout_with_margin_closes_in_every_print(pla):
+    from freeshell_fab.fidelity.tolerances import predict_tolerances
+
+    # needs 0.091, PLA gives 0.14 +- 0.01; the 7.7 mm connectors printed +-0.07 mm long add
+    # +-0.008 to the need and the bath +-0.008 to the rate: each fails beyond 3.2 sd, 1 in 1800
+    result = predict_tolerances(cylinder_strip(1.1), pla, samples=3)
+    assert 0.98 < result.metrics.all_close_probability < 0.995 and result.warning is None
+    assert result.metrics.prints_all_closed == 3 and result.metrics.max_mm.high_mm < 0.01
+
+
+def test_a_spread_that_makes_closing_impossible_predicts_open_linkages(pla):
+    from freeshell_fab.fidelity.tolerances import predict_tolerances
+
+    layout = cylinder_strip(1.1)
+    wild = resolve_profile("x1-pla", overrides=["material.shrink_spread.75=0.15"])  # +-0.15 about 0.14
+    calm = predict_tolerances(layout, pla, samples=2)
+    result = predict_tolerances(layout, wild, samples=3)
+    m = result.metrics
+    # 45 connectors each closing with P = Phi(0.049 / 0.15) = 0.63: all of them in ~1e-9 of prints
+    assert m.all_close_probability < 1e-6 and m.prints_all_closed == 0
+    assert m.expected_open == pytest.approx(45 * (1 - 0.628), rel=0.05)
+    assert len(m.likely_open) == 10 and all(0.55 < o.close_probability < 0.7 for o in m.likely_open)
+    assert m.mean_mm.low_mm > 10 * calm.metrics.mean_mm.high_mm  # open gaps show in every print
+    assert "close every connector" in result.warning and "safety margin" in result.warning
+
+
+def test_a_weak_material_leaves_its_known_linkages_open_in_every_print(cap_layout, polyterra):
+    from freeshell_fab.fidelity.tolerances import predict_tolerances
+
+    # the cap was flattened for PLA (0.14); PolyTerra shrinks 0.04 +- 0.01 at 75 C
+    result = predict_tolerances(cap_layout, polyterra, samples=3)
+    m = result.metrics
+    opened = {o.linkage for o in result.nominal.open_linkages}
+    needing = {int(l) for l in np.flatnonzero(result.nominal.needed_shrink > 0.09)}  # 4 spreads beyond 0.044 (76 C)
+    assert needing and needing <= opened
+    assert np.all(result.close_probability[sorted(needing)] < 1e-4)
+    assert m.all_close_probability < 1e-9 and m.expected_open >= len(needing)
+    assert {o.linkage for o in m.likely_open} <= opened
+    assert m.mean_mm.low_mm > 0.1 and m.max_mm.low_mm > 0.5  # mm off in every print
+    assert "shrinks too little" in result.warning
+
+
+def test_closing_probabilities_are_those_of_the_drawn_prints(cap_layout):
+    """The exact probabilities (Gauss-Legendre over the bath, normal connectors) against a brute
+    force count of the closing rule over 40,000 drawn prints."""
+    from freeshell_fab.fidelity.tolerances import close_probabilities
+
+    profile = resolve_profile("x1-pla", overrides=["material.shrink_spread.75=0.02", "printer.xy_tolerance_mm=0.3",
+                                                   "process.bath_tolerance_c=1.5"])
+    _, needed, b = _build_terms(cap_layout, 0.14, profile.process)
+    each, every = close_probabilities(needed, b, profile)
+    kept = ~np.isnan(needed)
+    rng = np.random.default_rng(0)
+    n = 40_000
+    T = 75 + rng.uniform(-1.5, 1.5, (n, 1))
+    rate = np.interp(T, [70, 75, 80], [0.10, 0.14, 0.18]) + rng.normal(0, 0.02, (n, int(kept.sum())))
+    stretch = rng.normal(0, np.sqrt(2) * 0.3, rate.shape)
+    path = (1 - needed[kept]) * b[kept]
+    closes = rate >= 1 - path / (b[kept] + stretch)
+    assert np.abs(closes.mean(axis=0) - each[kept]).max() < 0.015  # 3 binomial sd at 40,000 draws
+    assert closes.all(axis=1).mean() == pytest.approx(every, abs=0.01)
+
+
+def test_cli_predict_adds_the_monte_carlo_figures(cli, tmp_path):
+    path = tmp_path / "layout.json"
+    save_layout(cylinder_strip(1.1), path)
+    result = cli("predict", path, "--profile", "x1-pla", "--set", "material.shrink_spread.75=0.05", "--samples", "3", "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert {"mean_mm", "max_mm", "open_linkages"} <= set(summary)  # today's figures stay
+    mc = summary["monte_carlo"]
+    assert mc["samples"] == 3 and mc["seed"] == 0 and mc["shrink_spread"] == 0.05
+    for figure in ("mean_mm", "p95_mm", "max_mm"):
+        assert mc[figure]["low_mm"] <= mc[figure]["expected_mm"] <= mc[figure]["high_mm"]
+    assert len(mc["close_probability"]) == len(cylinder_strip(1.1).linkages)
+    assert 0 < mc["all_close_probability"] < 0.95 and mc["likely_open"] and mc["warning"]
+    assert "close every connector" in result.stderr
+    again = json.loads(cli("predict", path, "--profile", "x1-pla", "--set", "material.shrink_spread.75=0.05", "--samples", "3",
+                           "--json").stdout)
+    assert again["monte_carlo"] == mc  # seeded
+    nominal = json.loads(cli("predict", path, "--samples", "0", "--json").stdout)
+    assert "monte_carlo" not in nominal and nominal["mean_mm"] == summary["mean_mm"]
+    table = cli("predict", path, "--samples", "2")
+    assert table.exit_code == 0 and "simulated prints" in table.stdout
+    one_line_error(cli("predict", path, "--shrink", "0.1", "--samples", "2"), "--shrink", "--samples 0")
+    one_line_error(cli("predict", path, "--samples", "-1"), "--samples")

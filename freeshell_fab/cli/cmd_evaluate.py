@@ -213,6 +213,8 @@ def predict_command(
         }
     if output is not None:
         summary["output"] = str(output)
+    if tolerances is not None and tolerances.warning:
+        stderr_console.print(f"warning: {tolerances.warning}", highlight=False)
     if json_:
         typer.echo(json.dumps(summary, indent=1))
         return
@@ -241,8 +243,6 @@ def predict_command(
         )
     if tolerances is not None:
         console.print(_tolerance_table(tolerances.metrics))
-        if tolerances.warning:
-            stderr_console.print(f"warning: {tolerances.warning}", highlight=False)
     if not metrics.converged:
         stderr_console.print(f"note: the simulation stopped at {metrics.iterations} iterations before converging", highlight=False)
     if output is not None:

@@ -15,9 +15,8 @@ What varies from one print to the next (all drawn with one seed):
 
 A connector closes when its rate reaches the shrink it needs with that length
 (``needed = 1 - path / printed length``, see :mod:`.predict`). Given the bath temperature these
-are independent normal events, so the probability that each linkage closes, and that every one
-does, is computed exactly (Gauss-Legendre over the bath temperature, the printed length
-linearised: its effect is ~1e-5 of the rate). The shape of each simulated print is the
+are independent events, so the probability that each linkage closes, and that every one does,
+is computed by quadrature, without sampling noise (:func:`close_probabilities`). The shape of each simulated print is the
 quasi-static model of :mod:`.predict` (rigid tiles, bevels stopping each other) with that
 print's rates and lengths: a print whose connectors all close folds into the nominal shape;
 otherwise the model is solved again from the nominal shape, with the tiles of the open linkages
@@ -65,8 +64,8 @@ SAMPLE_ITERATIONS = 20
 CLOSE_WARNING = 0.95
 #: Linkages listed as the most likely to stay open.
 LIKELY_OPEN_SHOWN = 10
-#: Gauss-Legendre nodes over the bath temperature band.
-_BATH_NODES = 16
+#: Gauss-Legendre nodes over the bath temperature band, Gauss-Hermite nodes over a printed length.
+_BATH_NODES, _LENGTH_NODES = 16, 48
 
 
 class DeviationBand(BaseModel):
@@ -161,21 +160,34 @@ def close_probabilities(needed: np.ndarray, flat_b: np.ndarray, profile: Profile
     every one does, for the needed shrinks ``needed`` (L,) and flat lengths ``flat_b`` (L,) mm of
     :func:`~.predict._build_terms` and the profile's spreads (see the module docstring).
 
+    A connector printed ``delta`` longer needs ``1 - path / (b + delta)``; with its rate normal
+    (sd s) that closes with probability Phi((rate - need) / s), averaged over delta by
+    Gauss-Hermite (or, with s = 0, the closed form P(delta <= path / (1 - rate) - b)); the bath is
+    integrated by Gauss-Legendre, and given the bath the connectors are independent.
+
     Example
     -------
     >>> each, every = close_probabilities(needed, flat_b, resolve_profile("x1-pla"))
     """
     kept = ~np.isnan(needed)
     need, b = needed[kept], flat_b[kept]
+    path = (1.0 - need) * b
     temps, weights = _bath_nodes(profile)
     material = profile.material
-    rate = np.array([material.shrink_rate_near(t) for t in temps])[:, None]
-    spread = np.array([material.shrink_spread_at(t) for t in temps])[:, None]
-    # needed' = 1 - path / (b + delta) ~ needed + (1 - needed) delta / b, delta ~ N(0, 2 xy^2)
-    length_sd = (1.0 - need) * np.sqrt(2.0) * profile.printer.xy_tolerance_mm / b
-    sd = np.sqrt(spread**2 + length_sd[None] ** 2)
-    margin = rate - need[None]
-    closes = np.where(sd > 0, _normal_cdf(margin / np.where(sd > 0, sd, 1.0)), (margin >= -1e-12).astype(float))
+    rate = np.array([material.shrink_rate_near(t) for t in temps])[:, None, None]  # (T, 1, 1)
+    spread = np.array([material.shrink_spread_at(t) for t in temps])[:, None, None]
+    length_sd = np.sqrt(2.0) * profile.printer.xy_tolerance_mm
+    if length_sd > 0 and np.all(spread > 0):
+        nodes, node_weights = np.polynomial.hermite_e.hermegauss(_LENGTH_NODES)  # probabilists' Hermite
+        node_weights = node_weights / node_weights.sum()
+        printed = np.maximum(b[None, :] + length_sd * nodes[:, None], 1e-9)  # (D, L)
+        closes = (_normal_cdf((rate - (1.0 - path / printed)[None]) / spread) * node_weights[None, :, None]).sum(axis=1)
+    elif length_sd > 0:  # rates exact: the length alone decides
+        closes = _normal_cdf((path / (1.0 - rate[:, 0]) - b) / length_sd)
+    else:
+        margin = rate[:, 0] - need
+        closes = np.where(spread[:, 0] > 0, _normal_cdf(margin / np.where(spread[:, 0] > 0, spread[:, 0], 1.0)),
+                          (margin >= -1e-12).astype(float))
     each = np.full(len(needed), np.nan)
     each[kept] = weights @ closes
     return each, float(weights @ np.prod(closes, axis=1))
@@ -241,7 +253,8 @@ def predict_tolerances(
         terms, sample_needed, _ = _build_terms(layout, rates, process, stretch)
         opened = kept & (sample_needed > rates + 1e-12)
         all_closed += not opened.any()
-        if not opened.any() and not nominal_open.any():  # every connector pulls tight: the nominal shape
+        same = np.all(rates == rate) and not stretch.any()  # no spread at all: the nominal print
+        if same or (not opened.any() and not nominal_open.any()):  # or every connector pulls tight
             corners, errors = nominal.corners_mm, nominal.errors_mm
         else:
             tiles = np.unique(link_f[opened])
