@@ -1,15 +1,23 @@
-"""Benchmark of shape fidelity (issue 10): scan evaluation and folding prediction.
+"""Benchmark of shape fidelity (issues 10, 18): scan evaluation and folding prediction.
 
 Part 1, distances: libigl's point_mesh_squared_distance (tree rebuilt per call, as
 ``point_distances`` uses it once) against one prebuilt libigl AABB tree queried repeatedly (what
 ICP does), on the real face scan (face.obj, 51k faces, scaled to 200 mm): seconds per query and
 their ratio, measured in this run.
-Part 2, registration: face.obj sampled (20k points, 0.1 mm noise), moved by a known rigid motion,
-registered back: rotation / translation error and seconds.
+Part 2, registration: the issue's hemisphere scan (20,000 points, N(0, 0.2 mm) along the normal,
+0.3 rad about (0.3, 1, 0.2), shifted (5, -3, 2) mm): reported mean against the true one, tilt
+error, CPU seconds; the baseline in the same run is one robust ICP from the principal-axes start
+alone. Then every example and face.obj at 200 mm, 5000 points, noise 0.05/0.2/0.5 mm, a 30 %
+hole and 2 % outliers: how many reported means are within 5 % and how many poses fit at least as
+well as the truth, and the CPU seconds per registration.
 Part 3, prediction: the paper's four models at the paper's face counts, flattened for PLA (0.14),
 then predicted with PLA and with PolyTerra (0.04): mean / max corner distance, open linkages,
 LM iterations and seconds, and the largest exit-point mismatch left at the target pose by the
-layout's shear (beyond the slot clearance), which bounds what PLA can reach.
+layout's shear (beyond the slot clearance), which bounds what PLA can reach. Then the simulated
+prints (default samples) of each PLA layout: the chance that every connector closes, the
+deviation bands, and their CPU seconds against the nominal prediction's.
+
+CPU times (time.process_time) are printed: the machine is shared, so wall times mislead.
 
 Run: .venv/bin/python bench/fidelity.py
 """
@@ -58,13 +66,90 @@ def registration(V: np.ndarray, F: np.ndarray) -> None:
     P = np.asarray(trimesh.sample.sample_surface(trimesh.Trimesh(V, F, process=False), 20000, seed=1)[0])
     R, t = _rotation([1.0, 2.0, -0.5], 120.0), np.array([40.0, -25.0, 10.0])
     scan = P @ R.T + t + np.random.default_rng(2).normal(scale=0.1, size=P.shape)
-    start = time.perf_counter()
+    start = time.process_time()
     reg = register(scan, V, F)
-    seconds = time.perf_counter() - start
+    seconds = time.process_time() - start
     error_deg = np.degrees(np.arccos(np.clip((np.trace(reg.rotation @ R) - 1) / 2, -1, 1)))
-    print(f"registration of 20000 noisy points (0.1 mm): rotation error {error_deg:.3f} deg, "
-          f"translation error {np.linalg.norm(reg.translation + R.T @ t):.3f} mm, {seconds:.1f} s, "
-          f"{reg.iterations} ICP iterations")
+    print(f"face.obj, 20000 noisy points (0.1 mm): rotation error {error_deg:.4f} deg, "
+          f"translation error {np.linalg.norm(reg.translation + R.T @ t):.4f} mm, {seconds:.1f} s CPU, "
+          f"{reg.starts} starts, {reg.iterations} final ICP iterations")
+
+
+def issue_scan() -> None:
+    """The issue's hemisphere scan: the registration against the baseline of one ICP run."""
+    import igl
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    from freeshell_fab.examples import make_example
+    from freeshell_fab.fidelity import evaluate as E
+
+    V, F = make_example("hemisphere")
+    mesh = trimesh.Trimesh(V, F, process=False)
+    P, face = trimesh.sample.sample_surface(mesh, 20000, seed=0)
+    Q = P + np.random.default_rng(0).normal(0.0, 0.2, len(P))[:, None] * mesh.face_normals[face]
+    true = E.point_distances(Q, V, F).mean()
+    R = Rotation.from_rotvec(0.3 * np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2])).as_matrix()
+    scan = Q @ R.T + [5.0, -3.0, 2.0]
+
+    def baseline(points):
+        tree = igl.AABB()
+        tree.init(V, F)
+        t_mean, t_cov = E.surface_moments(V, F)
+        S, T = E._proper_axes(np.linalg.eigh(np.cov(points.T))[1]), E._proper_axes(np.linalg.eigh(t_cov)[1])
+        R0 = T @ S.T
+        start = E.Registration(rotation=R0, translation=t_mean - R0 @ points.mean(axis=0))
+        return E._icp(points, lambda Y: tree.squared_distance(V, F, np.ascontiguousarray(Y)),
+                      igl.per_face_normals(V, F, np.array([0.0, 0.0, 1.0])), start, False, 100)
+
+    print(f"issue scan: 20000 points, true mean {true:.4f} mm")
+    for name, method in (("one ICP run (baseline)", baseline), ("register", lambda points: E.register(points, V, F))):
+        start = time.process_time()
+        reg = method(scan)
+        seconds = time.process_time() - start
+        mean = E.point_distances(reg.apply(scan), V, F).mean()
+        tilt = np.degrees(np.arccos(np.clip((reg.rotation @ R @ [0, 0, 1.0])[2], -1, 1)))
+        print(f"  {name:<24} mean {mean:.4f} mm ({(mean / true - 1) * 100:+.1f} %), tilt {tilt:.3f} deg, {seconds:.2f} s CPU")
+
+
+def registration_matrix() -> None:
+    """Every example and face.obj at 200 mm: 5000 points, three noises, hole and outliers."""
+    import igl
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    from freeshell_fab.examples import EXAMPLES, make_example
+    from freeshell_fab.fidelity.evaluate import Registration, point_distances, register, trimmed_rms
+    from freeshell_fab.mesh import MeshOptions, prepare_mesh
+
+    shapes = {name: make_example(name) for name in EXAMPLES}
+    face = prepare_mesh(MESHES / "face.obj", MeshOptions(size_mm=200))
+    shapes["face"] = (face.vertices, face.faces)
+    within, best, total, seconds, seed = 0, 0, 0, 0.0, 0
+    for name, (V, F) in shapes.items():
+        for noise in (0.05, 0.2, 0.5):
+            seed += 1
+            rng = np.random.default_rng(seed)
+            mesh = trimesh.Trimesh(V, F, process=False)
+            P, fi = trimesh.sample.sample_surface(mesh, 5000, seed=seed)
+            Q = P + rng.normal(0, noise, len(P))[:, None] * mesh.face_normals[fi]
+            N = mesh.face_normals[fi]
+            keep = np.argsort(np.linalg.norm(P - P[rng.integers(len(P))], axis=1))[int(0.3 * len(P)):]
+            Q, N = Q[keep], N[keep]
+            k = rng.choice(len(Q), int(0.02 * len(Q)), replace=False)
+            Q[k] += (rng.uniform(2, 10, len(k)) * rng.choice([-1, 1], len(k)))[:, None] * N[k]
+            R, t = Rotation.random(random_state=seed).as_matrix(), rng.normal(0, 50, 3)
+            scan = Q @ R.T + t
+            start = time.process_time()
+            reg = register(scan, V, F, seed=seed)
+            seconds += time.process_time() - start
+            true = point_distances(Q, V, F).mean()
+            within += abs(point_distances(reg.apply(scan), V, F).mean() / true - 1) <= 0.05
+            at_truth = trimmed_rms(igl.point_mesh_squared_distance(Registration(rotation=R.T, translation=-R.T @ t).apply(scan), V, F)[0])
+            best += reg.rms_mm <= at_truth * 1.005
+            total += 1
+    print(f"{total} partial scans with outliers: mean within 5 % in {within}, a pose at least as good as the "
+          f"truth in {best}; {seconds / total:.2f} s CPU per registration")
 
 
 def prediction() -> None:
@@ -93,10 +178,41 @@ def prediction() -> None:
         print(row)
 
 
+def simulated_prints() -> None:
+    """predict_tolerances on the paper's models flattened for PLA: its cost against the nominal."""
+    from freeshell_fab.examples import PAPER_FACES, make_example
+    from freeshell_fab.fidelity.predict import predict_layout
+    from freeshell_fab.fidelity.tolerances import DEFAULT_SAMPLES, predict_tolerances
+    from freeshell_fab.flatten import flatten
+    from freeshell_fab.mesh import remesh
+    from freeshell_fab.profiles import resolve_profile
+
+    pla = resolve_profile("x1-pla")
+    print(f"{DEFAULT_SAMPLES} simulated prints with PLA (spread {pla.material.shrink_spread_at(75):g}, "
+          f"XY {pla.printer.xy_tolerance_mm:g} mm, bath +-{pla.process.bath_tolerance_c:g} C):")
+    for name, faces in PAPER_FACES.items():
+        V, F = remesh(*make_example(name), faces=faces)
+        layout = flatten(V, F, shrink_rate=pla.shrink_rate(), cutting_rate=pla.process.cutting_rate)
+        start = time.process_time()
+        predict_layout(layout, pla)
+        nominal = time.process_time() - start
+        start = time.process_time()
+        m = predict_tolerances(layout, pla).metrics
+        seconds = time.process_time() - start
+        print(f"  {name:<12}{len(F):>5} faces: every connector closes in {m.all_close_probability:6.1%}, "
+              f"{m.expected_open:4.1f} open, mean {m.mean_mm.expected_mm:.3f} ({m.mean_mm.low_mm:.3f}-{m.mean_mm.high_mm:.3f}) mm, "
+              f"max {m.max_mm.expected_mm:.3f} ({m.max_mm.low_mm:.3f}-{m.max_mm.high_mm:.3f}) mm; "
+              f"{seconds:.1f} s CPU, {seconds / max(nominal, 1e-9):.1f}x the nominal prediction")
+
+
 def main() -> None:
+    import subprocess
+
     import trimesh
 
-    print(f"load average {' / '.join(f'{v:.1f}' for v in os.getloadavg())} on {os.cpu_count()} cores")
+    cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    model = next((line.split(":", 1)[1].strip() for line in cpu.splitlines() if line.startswith("Model name")), "?")
+    print(f"CPU {model}; load average {' / '.join(f'{v:.1f}' for v in os.getloadavg())} on {os.cpu_count()} cores")
     mesh = trimesh.load(MESHES / "face.obj", force="mesh", process=False)
     V = np.asarray(mesh.vertices, dtype=float)
     V = (V - V.mean(axis=0)) * (200.0 / np.ptp(V, axis=0).max())
@@ -104,7 +220,10 @@ def main() -> None:
     P = np.asarray(trimesh.sample.sample_surface(trimesh.Trimesh(V, F, process=False), 5000, seed=0)[0]) + 0.5
     distances(V, F, P)
     registration(V, F)
+    issue_scan()
+    registration_matrix()
     prediction()
+    simulated_prints()
 
 
 if __name__ == "__main__":

@@ -245,7 +245,7 @@ TUKEY_C = 4.685
 REACH_FRACTION = 0.1
 #: Robust scale floor (mm): a noise-free scan must not give every point zero weight.
 SIGMA_FLOOR_MM = 1e-4
-#: Two poses "fit equally well" when their trimmed residuals differ by less than this fraction ...
+#: Two poses "fit equally well" when their capped residuals differ by less than this fraction ...
 EQUAL_FIT = 0.02
 #: ... and "differ" when they put the scan points this far apart (RMS, mm; or 2x the residual).
 DISTINCT_MM = 0.5
@@ -571,6 +571,7 @@ def register(
     final = replace(best, starts=len(starts), ambiguity=ambiguity)
     report(1.0, f"residual {final.rms_mm:.3f} mm")
     return final
+
 
 # ---------------------------------------------------------------------------------- distances
 

@@ -16,9 +16,10 @@ What varies from one print to the next (all drawn with one seed):
 A connector closes when its rate reaches the shrink it needs with that length
 (``needed = 1 - path / printed length``, see :mod:`.predict`). Given the bath temperature these
 are independent events, so the probability that each linkage closes, and that every one does,
-is computed by quadrature, without sampling noise (:func:`close_probabilities`). The shape of each simulated print is the
-quasi-static model of :mod:`.predict` (rigid tiles, bevels stopping each other) with that
-print's rates and lengths: a print whose connectors all close folds into the nominal shape;
+is computed by quadrature, without sampling noise (:func:`close_probabilities`). The shape of
+each simulated print is the quasi-static model of :mod:`.predict` (rigid tiles, bevels stopping
+each other) with that print's rates and lengths: a print whose connectors all close folds into
+the nominal shape, and so does a print drawn without any spread;
 otherwise the model is solved again from the nominal shape, with the tiles of the open linkages
 perturbed by a reproducible ~1 degree / 0.2 mm (an open connector is a stationary point of the
 closed shape), for at most ``sample_iterations`` Levenberg-Marquardt steps. By then the largest
@@ -32,8 +33,8 @@ simulated prints and the band holding 90 % of them (5th to 95th percentile).
 Example
 -------
 >>> result = predict_tolerances(load_layout("layout.json"), resolve_profile("x1-pla"), samples=8)
->>> result.metrics.all_close_probability, result.metrics.max_mm.high_mm
-(0.03, 0.41)
+>>> round(result.metrics.all_close_probability, 2), round(result.metrics.max_mm.high_mm, 2)
+(0.03, 0.28)
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ from freeshell_fab.layout import Layout
 from freeshell_fab.profiles import Profile
 from freeshell_fab.progress import ProgressCallback, no_progress
 
-#: Simulated prints by default: about 4 s at 250 faces on one core (bench/fidelity.py measures it).
+#: Simulated prints by default: 5.6 s CPU for the 241-face example mask, 3-4 s for the paper's
+#: smaller models (bench/fidelity.py; a shared, loaded 2-core EPYC), 4-19x the nominal prediction.
 DEFAULT_SAMPLES = 8
 #: Levenberg-Marquardt steps per simulated print (the nominal prediction takes up to 200).
 SAMPLE_ITERATIONS = 20
