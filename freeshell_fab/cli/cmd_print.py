@@ -200,6 +200,9 @@ def _summary(report: "JobReport", console: "Console") -> None:
             console.print(f"  plate {plate.plate}: {where}, parts {', '.join(map(str, plate.parts))}, "
                           f"{plate.size_mm[0]:.0f} x {plate.size_mm[1]:.0f} mm, {duration_text(plate.estimated_seconds)}",
                           highlight=False, markup=False, soft_wrap=True)
+    for check in report.checks:
+        if check.severity == "warning" and not check.passed:
+            console.print(f"  warning: {check.message}", highlight=False, markup=False, soft_wrap=True)
     if report.offline is not None:
         for step in report.offline.instructions:
             console.print(f"  - {step}", highlight=False, markup=False, soft_wrap=True)

@@ -17,6 +17,7 @@ from typing import Any, Callable, Literal
 from pydantic import BaseModel, Field
 
 from freeshell_fab import __version__
+from freeshell_fab.fidelity.tolerances import ToleranceMetrics
 from freeshell_fab.progress import ProgressCallback
 
 JOB_FORMAT = "freeshell-job/1"
@@ -43,6 +44,7 @@ PLATE_GCODE_PATTERN = "plate{}.gcode"
 STAGE_TITLES = {
     "mesh": "Mesh",
     "flatten": "Flattening",
+    "predict": "Prediction",
     "plate": "Plate",
     "slice": "Slicing",
     "send": "Printing",
@@ -54,18 +56,20 @@ ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
 class StageReport(BaseModel):
     """One finished stage: its wall time (s, file writing included), its files and metrics."""
 
-    name: Literal["mesh", "flatten", "plate", "slice", "send"]
+    name: Literal["mesh", "flatten", "predict", "plate", "slice", "send"]
     seconds: float
     files: list[str] = Field(default_factory=list)
     metrics: dict[str, Any] = Field(default_factory=dict)
 
 
 class Check(BaseModel):
-    """A check made before anything is sent to the printer."""
+    """A check made before anything is sent to the printer; a failed ``error`` check stops the
+    job, a failed ``warning`` check is reported and the job goes on."""
 
-    name: Literal["fits_bed", "shrink", "can_stream", "destination"]
+    name: Literal["fits_bed", "shrink", "can_stream", "destination", "closing"]
     passed: bool
     message: str
+    severity: Literal["error", "warning"] = "error"
 
 
 class ProfileSummary(BaseModel):
@@ -165,6 +169,7 @@ class JobReport(BaseModel):
     plates: list[PlateFile] = Field(default_factory=list, description="the G-code of every plate, in printing order")
     checks: list[Check] = Field(default_factory=list)
     heating: HeatingInstructions | None = None
+    prediction: ToleranceMetrics | None = Field(default=None, description="the simulated prints of the layout")
     printer: PrinterSession | None = None
     offline: OfflinePrint | None = None
     error: JobError | None = None
