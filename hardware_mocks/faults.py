@@ -1,17 +1,27 @@
-"""Fault injection for the mock Marlin: by rate (seeded RNG) or by line number.
+"""Fault injection for the mock Marlin: which fault hits a received line (:class:`FaultPlan`, by
+rate with a seeded RNG or by line number) and what it does to it (:class:`FaultInjector`, which
+sits on the firmware's receive path).
 
-A :class:`FaultPlan` is asked once for every numbered line the device receives and answers the
-fault to apply to it (or ``None``). Rate faults target numbered lines only: an unnumbered command
-carries no checksum, so no host could detect its corruption, and testing that would test nothing.
+Rate faults target numbered lines only: an unnumbered command carries no checksum, so no host
+could detect its corruption, and testing that would test nothing.
 
 Fault kinds
 -----------
 ``corrupt``       one byte of the received line is replaced (the checksum check catches it)
+``drop_bytes``    1 to 3 bytes after the line number are lost (never just two equal ones, which the
+                  XOR checksum cannot see); losing the newline merges the line with the next one
+                  (a loss inside the number itself would leave a checksummed line without a
+                  number, which Marlin 2.0.x runs as it is: no host can detect that)
 ``drop_line``     the line is lost on the wire; the device never sees it
 ``drop_ok``       the line is executed but its ``ok`` is lost
 ``resend_no_ok``  the line is refused (as if corrupt) and the ``ok`` after ``Resend:`` is missing
 ``garbage``       a line of noise reaches the host before the reply
 ``silent``        the device stops processing and answering for ``silent_s`` seconds
+``busy``          the firmware keeps the command ``busy_s`` seconds before running it, printing
+                  ``busy: processing`` at the M113 interval (a slow command the host must wait for)
+``drift``         the firmware's line counter jumps ``drift`` lines ahead just before the line is
+                  checked: it and every later line are refused, each request naming a line beyond
+                  the ones sent, until the host sets the counter again with M110
 ``disconnect``    the connection drops (reads and writes raise ``SerialException``)
 ``reset``         the board resets: queue, planner and line number are lost, ``start`` is printed
 ``stuck``         the firmware answers but takes no line: from this line on every received line
@@ -31,10 +41,17 @@ Example
 from __future__ import annotations
 
 import random
+import re
+from dataclasses import dataclass
 
-KINDS = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "disconnect", "reset", "stuck", "babble")
+KINDS = ("corrupt", "drop_bytes", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "busy",
+         "drift", "disconnect", "reset", "stuck", "babble")
 # The kinds a job survives without the user: the default mix for rate faults.
-RECOVERABLE = ("corrupt", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent")
+RECOVERABLE = ("corrupt", "drop_bytes", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "busy")
+# The kinds that end a session (the host must stop with the line to resume from).
+STOPPING = ("disconnect", "reset", "stuck", "babble")
+_NUMBER = re.compile(rb"N-?\d+")
+PLANTED_MARGIN = 8  # lines before a planted fault that rate faults spare
 
 
 class FaultPlan:
@@ -45,6 +62,10 @@ class FaultPlan:
     that line is received (so a corrupted line is not corrupted again on its resend), or to
     several joined by ``+`` that fire on its successive receptions (``"corrupt+drop_line"``: the
     resend of the corrupted line is lost too).
+
+    A planted fault stands alone: rate faults spare the :data:`PLANTED_MARGIN` lines before it.
+    (A lost ``ok`` of the last line run before a reset or a hang would leave that line's fate
+    unknown to any host: there is nothing left to ask.)
     """
 
     def __init__(self, rate: float = 0.0, kinds: tuple[str, ...] = RECOVERABLE, seed: int = 0,
@@ -69,7 +90,8 @@ class FaultPlan:
         kind = planned.pop(0) if planned else None
         if planned == []:
             del self.at[line_number]
-        if kind is None and self.rate and self.rng.random() < self.rate:
+        if kind is None and self.rate and self.rng.random() < self.rate \
+                and not any(0 < planted - line_number <= PLANTED_MARGIN for planted in self.at):
             kind = self.kinds[self.rng.randrange(len(self.kinds))]
         if kind is not None:
             self.counts[kind] += 1
@@ -85,7 +107,126 @@ class FaultPlan:
         body[i] = new if new != body[i] else new + 1
         return bytes(body) + b"\n"
 
+    def drop_bytes(self, line: bytes) -> bytes:
+        """``line`` with 1 to 3 consecutive bytes after its line number removed (the newline may
+        be among them), chosen among the losses Marlin's checks catch. The XOR checksum misses
+        a few: two equal bytes (``G1 X100.5`` arriving as ``G1 X1.5``), or a lost newline
+        together with the checksum digits that happen to cancel out (``*0``, ``*42``, the ``4``
+        of ``*24``...), merging two lines into one that passes. No host can notice those, so the
+        mock does not make them (one body byte is lost instead, which always shows)."""
+        number = _NUMBER.match(line)
+        start = number.end() if number else 0
+        count = self.rng.randrange(1, 4)
+        i = self.rng.randrange(start, max(len(line) - count + 1, start + 1))
+        lost = line[:i] + line[i + count:]
+        if _passes_undetected(lost, line):
+            star = line.rfind(b"*")
+            i = self.rng.randrange(start, max(star, start + 1))
+            lost = line[:i] + line[i + 1:]
+        return lost
+
     def garbage(self) -> bytes:
         """A line of line noise: bytes no Marlin reply starts with."""
         noise = bytes(self.rng.randrange(0x80, 0x100) for _ in range(self.rng.randrange(3, 12)))
         return noise + b"\n"
+
+
+def _xor(data: bytes) -> int:
+    value = 0
+    for byte in data:
+        value ^= byte
+    return value
+
+
+def _passes_undetected(lost: bytes, line: bytes) -> bool:
+    """Would ``lost`` (``line`` with bytes removed) get past Marlin's checksum check, alone or
+    merged with the next line (whose checksum then covers the rest of this one)?"""
+    if not lost.endswith(b"\n"):
+        return _xor(lost) == 0
+    star = lost.rfind(b"*")
+    if star < 0:
+        return False
+    digits = lost[star + 1:].strip()
+    return digits.isdigit() and int(digits) == _xor(lost[:star])
+
+
+@dataclass
+class Delivery:
+    """A received line as the firmware's line checks get it, with what the fault asked for."""
+
+    raw: bytes
+    drop_ok: bool = False        # run it, but lose its ok
+    no_resend_ok: bool = False   # refuse it, with no ok after the Resend
+    hold_s: float = 0.0          # stay busy this long before running it
+
+
+class FaultInjector:
+    """The receive path of the mock firmware: each received line passes :meth:`receive`.
+
+    It keeps the state faults leave behind: ``silent_until`` (simulated s), ``stuck`` and
+    ``babbling`` (cleared by :meth:`power_on`). ``device`` is the :class:`~hardware_mocks.marlin.
+    MarlinDevice` it acts on (``now``, ``last_n``, ``emit``, ``put_back``, ``reset``,
+    ``disconnect``, ``hang``)."""
+
+    def __init__(self, plan: FaultPlan, silent_s: float, busy_s: float, drift_lines: int) -> None:
+        self.plan = plan
+        self.silent_s, self.busy_s, self.drift_lines = silent_s, busy_s, drift_lines
+        self.power_on()
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Fired faults by kind."""
+        return self.plan.counts
+
+    def power_on(self) -> None:
+        """A board reset cures every lasting fault."""
+        self.silent_until = 0.0
+        self.stuck = self.babbling = False
+        self._spare_next = False  # the next line is one a fault put back: it is not hit again
+
+    def receive(self, raw: bytes, device) -> Delivery | None:
+        """What the firmware gets of the received line ``raw`` (None: nothing, for now)."""
+        if self.stuck:
+            return None
+        if raw[:1] != b"N" or self._spare_next:
+            self._spare_next = False
+            return Delivery(raw)
+        number = _NUMBER.match(raw)
+        fault = self.plan.fault_for(int(raw[1:number.end()]) if number else -1)
+        if fault is None:
+            return Delivery(raw)
+        if fault == "drop_line":
+            return None
+        if fault == "silent":
+            device.put_back(raw)
+            self._spare_next = True
+            self.silent_until = device.now + self.silent_s
+            return None
+        if fault == "drop_bytes":
+            raw = self.plan.drop_bytes(raw)
+            if not raw.endswith(b"\n"):  # the newline was lost: the line runs into the next one
+                device.put_back(raw)
+                self._spare_next = True
+                return None
+            return Delivery(raw)
+        if fault == "disconnect":
+            device.disconnect()
+            return None
+        if fault == "reset":
+            device.reset()
+            return None
+        if fault in ("stuck", "babble"):
+            self.stuck, self.babbling = True, fault == "babble"
+            device.hang()
+            return None
+        if fault == "drift":
+            device.last_n += self.drift_lines
+            return Delivery(raw)
+        if fault == "corrupt":
+            return Delivery(self.plan.corrupt(raw))
+        if fault == "garbage":
+            device.emit(self.plan.garbage().rstrip(b"\n").decode("latin-1"))
+            return Delivery(raw)
+        if fault == "busy":
+            return Delivery(raw, hold_s=self.busy_s)
+        return Delivery(raw, drop_ok=fault == "drop_ok", no_resend_ok=fault == "resend_no_ok")

@@ -7,8 +7,9 @@ keep-alive and auto-report messages, and a journal of every command it executed.
 only when the host waits for a reply, so a three-hour print streams in seconds; with ``baud`` set,
 bytes also take time on the wire (10 bits per byte) for throughput benchmarks.
 
-Reach it as the pyserial URL ``mock://?option=value&...`` (:mod:`hardware_mocks.protocol_mock`) or
-as a real pseudo-terminal: ``python -m hardware_mocks.marlin --pty`` prints the device path.
+Faults on the receive path come from :mod:`hardware_mocks.faults`. Reach the device as the pyserial
+URL ``mock://?option=value&...`` (:mod:`hardware_mocks.protocol_mock`) or as a real pseudo-terminal
+(:mod:`hardware_mocks.pty_server`): ``python -m hardware_mocks.marlin --pty`` prints the device path.
 
 Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ---------------------------------------------------------
@@ -26,6 +27,8 @@ Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ``faults=0.02&kinds=corrupt,drop_ok&seed=3``   rate faults (see :mod:`hardware_mocks.faults`)
 ``fault_at=5000:reset,7000:corrupt+drop_line`` faults by line number (``+``: on its next receptions)
 ``silent=8``            how long a ``silent`` fault lasts, s
+``hold=8``              how long a ``busy`` fault keeps its command, s
+``drift=2``             how many lines a ``drift`` fault moves the line counter ahead
 ``name=printer1``       register the device so :func:`device_for` finds it after the port closed
 
 Example
@@ -46,7 +49,7 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from urllib.parse import parse_qsl, urlsplit
 
-from hardware_mocks.faults import RECOVERABLE, FaultPlan
+from hardware_mocks.faults import RECOVERABLE, FaultInjector, FaultPlan
 
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "
@@ -55,6 +58,7 @@ ERR_NO_LINE_NUMBER = "No Line Number with checksum, Last Line: "
 MSG_KILLED = "Error:Printer halted. kill() called!"
 MSG_BUSY = "echo:busy: processing"
 MSG_COLD = "echo: cold extrusion prevented"
+MSG_UNKNOWN = "echo:Unknown command: "
 
 DEFAULT_CAPS = {
     "SERIAL_XON_XOFF": 0, "BINARY_FILE_TRANSFER": 0, "EEPROM": 1, "VOLUMETRIC": 1,
@@ -74,7 +78,6 @@ _NO_OPS = {
 }
 _HEATER_CODES = frozenset({"M104", "M109", "M140", "M190"})
 _EMERGENCY = re.compile(rb"(?:^|\n)(?:N-?\d+ +)?(M112|M108|M410)(?![0-9])")
-_LINE_NUMBER = re.compile(rb"N(-?\d+)")
 _N_WORD = re.compile(r"N\s*(-?\d+)\s*")
 _CHECKSUM_VALUE = re.compile(r"\s*(\d+)")
 _CODE = re.compile(r"\s*([GMTgmt])\s*(\d+(?:\.\d+)?)")
@@ -111,6 +114,8 @@ class MarlinConfig:
     fault_at: dict[int, str] = field(default_factory=dict)
     seed: int = 0
     silent_s: float = 8.0
+    hold_s: float = 8.0
+    drift_lines: int = 2
     name: str | None = None
     hotend_rate_c_s: float = 3.0
     bed_rate_c_s: float = 0.8
@@ -134,11 +139,11 @@ class MarlinConfig:
                     values["resend_ok"] = value == "1.1"
                 elif key in ("drop_duplicate", "start"):
                     values[key] = _flag(value)
-                elif key in ("bufsize", "planner", "rx", "seed"):
-                    values[{"planner": "planner_blocks", "rx": "rx_bytes"}.get(key, key)] = int(value)
-                elif key in ("busy", "wait", "baud", "latency", "silent", "faults"):
+                elif key in ("bufsize", "planner", "rx", "seed", "drift"):
+                    values[{"planner": "planner_blocks", "rx": "rx_bytes", "drift": "drift_lines"}.get(key, key)] = int(value)
+                elif key in ("busy", "wait", "baud", "latency", "silent", "hold", "faults"):
                     values[{"busy": "busy_interval_s", "wait": "wait_interval_s", "latency": "latency_s",
-                            "silent": "silent_s", "faults": "fault_rate"}.get(key, key)] = float(value)
+                            "silent": "silent_s", "hold": "hold_s", "faults": "fault_rate"}.get(key, key)] = float(value)
                 elif key == "bed":
                     x, y, z = (float(v) for v in value.lower().split("x"))
                     values["bed_mm"] = (x, y, z)
@@ -202,10 +207,10 @@ class _Heater:
 
 
 class _Command:
-    __slots__ = ("n", "text", "drop_ok")
+    __slots__ = ("n", "text", "drop_ok", "hold_s")
 
-    def __init__(self, n: int | None, text: str, drop_ok: bool = False) -> None:
-        self.n, self.text, self.drop_ok = n, text, drop_ok
+    def __init__(self, n: int | None, text: str, drop_ok: bool = False, hold_s: float = 0.0) -> None:
+        self.n, self.text, self.drop_ok, self.hold_s = n, text, drop_ok, hold_s
 
 
 def checksum(payload: bytes) -> int:
@@ -225,15 +230,23 @@ class MarlinDevice:
     """The simulated printer. The host side calls :meth:`connect`, :meth:`write`, :meth:`readline`.
 
     Attributes for tests: ``journal`` (list of ``(line number or None, command text)`` for every
-    executed command, without ``N`` and checksum), ``now`` (simulated seconds), ``position``
-    (``{"X","Y","Z","E"}`` in mm), ``faults.counts`` (fired faults by kind), ``halted``.
+    executed command, without ``N`` and checksum; ``journal_sink``, if set, is called with each
+    entry as it is made), ``unknown`` (the lines it answered "Unknown command" to: not executed,
+    so not in the journal), ``now`` (simulated seconds), ``position`` (``{"X","Y","Z","E"}`` in
+    mm), ``faults.counts`` (fired faults by kind), ``halted``. ``chatter_floor_s`` (simulated s,
+    default 0) is the least time between two periodic messages of one kind (``wait``, ``busy:``,
+    temperature reports): a server running the clock fast raises it so a fast clock cannot flood
+    the host.
     """
 
     def __init__(self, config: MarlinConfig | None = None) -> None:
         self.config = config or MarlinConfig()
-        self.faults = FaultPlan(self.config.fault_rate, self.config.fault_kinds, self.config.seed,
-                                self.config.fault_at)
+        plan = FaultPlan(self.config.fault_rate, self.config.fault_kinds, self.config.seed, self.config.fault_at)
+        self.faults = FaultInjector(plan, self.config.silent_s, self.config.hold_s, self.config.drift_lines)
         self.journal: list[tuple[int | None, str]] = []
+        self.journal_sink = None
+        self.unknown: list[str] = []
+        self.chatter_floor_s = 0.0
         self.now = 0.0
         self.connected = False
         self.resets = 0
@@ -260,13 +273,11 @@ class MarlinDevice:
         self._next_temp_line = math.inf
         self._planner: deque[float] = deque()
         self._planner_end = self.now
-        self._silent_until = 0.0
-        self._skip_fault = False
         self._autoreport_s = 0.0
         self._next_autoreport = math.inf
         self._wait_s = self.config.wait_interval_s
         self._next_wait = self.now + self._wait_s if self._wait_s else math.inf
-        self._stuck = self._babbling = False
+        self.faults.power_on()
         self.relative = False
         self.relative_e = False
         self.feedrate_mm_min = 1500.0
@@ -276,9 +287,9 @@ class MarlinDevice:
         self.bed.set_target(self.now, 0.0)
 
     def _boot(self) -> None:
-        self._emit("start")
-        self._emit(f"echo:{self.config.firmware}")
-        self._emit("echo: Free Memory: 4096  PlannerBufferBytes: 1792")
+        self.emit("start")
+        self.emit(f"echo:{self.config.firmware}")
+        self.emit("echo: Free Memory: 4096  PlannerBufferBytes: 1792")
 
     def reset(self) -> None:
         """Reset the board: RX, queue, planner, line number and heaters are lost; prints ``start``."""
@@ -287,6 +298,16 @@ class MarlinDevice:
         self._wire_bytes = 0
         self._power_on()
         self._boot()
+
+    def put_back(self, raw: bytes) -> None:
+        """Return received bytes to the front of the RX buffer (a fault delays or merges a line)."""
+        self._rx[:0] = raw
+
+    def hang(self) -> None:
+        """The firmware hangs (a ``stuck`` or ``babble`` fault): it keeps printing its idle message
+        (``wait``, or an error without a Resend) every ``wait`` s, 1 s if ``wait`` is 0."""
+        self._wait_s = self._wait_s or 1.0
+        self._next_wait = min(self._next_wait, self.now + self._wait_s)
 
     def connect(self) -> None:
         """Open the port; like a DTR auto-reset this resets the board if ``start`` is enabled."""
@@ -352,7 +373,8 @@ class MarlinDevice:
                 f"@:{127 if t.target else 0} B@:{127 if b.target else 0}")
 
     # -- event loop -------------------------------------------------------------------------
-    def _emit(self, text: str) -> None:
+    def emit(self, text: str) -> None:
+        """Queue one reply line (``text`` without its newline) for the host."""
         data = text.encode("latin-1") + b"\n"
         if self._bit_s:
             self._out_free = max(self.now, self._out_free) + len(data) * self._bit_s
@@ -380,8 +402,8 @@ class MarlinDevice:
         candidates = [self._out[0][0]] if self._out and self._out[0][0] > self.now else []
         if self.halted:
             return min(candidates, default=math.inf)
-        if self.now < self._silent_until:
-            return min([*candidates, self._silent_until])
+        if self.now < self.faults.silent_until:
+            return min([*candidates, self.faults.silent_until])
         if self._wire:
             candidates.append(self._wire[0][0])
         if self._block_until is not None:
@@ -391,16 +413,16 @@ class MarlinDevice:
 
     def _settle(self) -> None:
         """Do all the work that is due at ``now`` without letting time pass."""
-        if not self.connected or self.halted or self.now < self._silent_until:
+        if not self.connected or self.halted or self.now < self.faults.silent_until:
             return
         now = self.now
         if self._next_autoreport <= now:
-            self._emit(" " + self.temperatures())
-            self._next_autoreport = now + self._autoreport_s
+            self.emit(" " + self.temperatures())
+            self._next_autoreport = now + max(self._autoreport_s, self.chatter_floor_s)
         if self._next_wait <= now:
             if not self._queue and not self._rx and not self._wire:
-                self._emit(f"Error:checksum mismatch, Last Line: {self.last_n}" if self._babbling else "wait")
-            self._next_wait = now + self._wait_s
+                self.emit(f"Error:checksum mismatch, Last Line: {self.last_n}" if self.faults.babbling else "wait")
+            self._next_wait = now + max(self._wait_s, self.chatter_floor_s)
         while True:
             while self._wire and self._wire[0][0] <= now:
                 chunk = self._wire.popleft()[1]
@@ -414,7 +436,7 @@ class MarlinDevice:
             while len(self._queue) < self.config.bufsize and b"\n" in self._rx:
                 self._parse_line()
                 progress = True
-                if self.halted or not self.connected or self.now < self._silent_until:
+                if self.halted or not self.connected or self.now < self.faults.silent_until:
                     return
             if self._queue and self._execute_head():
                 progress = True
@@ -426,42 +448,10 @@ class MarlinDevice:
         i = self._rx.index(b"\n")
         raw = bytes(self._rx[: i + 1])
         del self._rx[: i + 1]
-        drop_ok = no_resend_ok = False
-        if self._stuck:
+        delivery = self.faults.receive(raw, self)
+        if delivery is None:
             return
-        if raw[:1] == b"N":
-            if self._skip_fault:
-                self._skip_fault = False
-                fault = None
-            else:
-                m = _LINE_NUMBER.match(raw)
-                fault = self.faults.fault_for(int(m.group(1)) if m else -1)
-            if fault == "drop_line":
-                return
-            if fault == "silent":
-                self._rx[:0] = raw
-                self._skip_fault = True
-                self._silent_until = self.now + self.config.silent_s
-                return
-            if fault == "disconnect":
-                self.disconnect()
-                return
-            if fault == "reset":
-                self.reset()
-                return
-            if fault in ("stuck", "babble"):
-                # a hung firmware still prints its idle "wait" (or, babbling, an error without a
-                # Resend): the host hears it but gets no line through
-                self._stuck, self._babbling = True, fault == "babble"
-                self._wait_s = self._wait_s or 1.0
-                self._next_wait = min(self._next_wait, self.now + self._wait_s)
-                return
-            if fault == "corrupt":
-                raw = self.faults.corrupt(raw)
-            elif fault == "garbage":
-                self._emit(self.faults.garbage().rstrip(b"\n").decode("latin-1"))
-            drop_ok = fault == "drop_ok"
-            no_resend_ok = fault == "resend_no_ok"
+        raw, drop_ok, no_resend_ok = delivery.raw, delivery.drop_ok, delivery.no_resend_ok
         line = raw.decode("latin-1").split(";", 1)[0].strip()
         if not line:
             return
@@ -487,7 +477,7 @@ class MarlinDevice:
             self.last_n = n
             head = _N_WORD.match(line)
             text = line[head.end() if head else 0: star].strip()
-            self._queue.append(_Command(n, text, drop_ok))
+            self._queue.append(_Command(n, text, drop_ok, delivery.hold_s))
         elif "*" in line and self.config.resend_ok:
             # Marlin 1.1 refuses a checksum without a line number; 2.0.x runs the line as it is.
             self._line_error(ERR_NO_LINE_NUMBER)
@@ -495,17 +485,17 @@ class MarlinDevice:
             self._queue.append(_Command(None, line.split("*", 1)[0].strip()))
 
     def _line_error(self, message: str, send_ok: bool = True) -> None:
-        self._emit(f"Error:{message}{self.last_n}")
+        self.emit(f"Error:{message}{self.last_n}")
         self._rx.clear()  # Marlin drains what is waiting in its RX buffer
-        self._emit(f"Resend: {self.last_n + 1}")
+        self.emit(f"Resend: {self.last_n + 1}")
         if self.config.resend_ok and send_ok:
             self._ok()
 
     def _ok(self) -> None:
         if self.config.advanced_ok:
-            self._emit(f"ok N{self.last_n} P{self._planner_free()} B{self.config.bufsize - len(self._queue)}")
+            self.emit(f"ok N{self.last_n} P{self._planner_free()} B{self.config.bufsize - len(self._queue)}")
         else:
-            self._emit("ok")
+            self.emit("ok")
 
     def caps_on(self, cap: str) -> bool:
         """Is capability ``cap`` (an M115 ``Cap:`` name) enabled in this firmware?"""
@@ -523,9 +513,14 @@ class MarlinDevice:
                 self._planner.clear()
                 self._planner_end = self.now
 
-    def _kill(self, text: str, n: int | None = None) -> None:
+    def _record(self, n: int | None, text: str) -> None:
         self.journal.append((n, text))
-        self._emit(MSG_KILLED)
+        if self.journal_sink is not None:
+            self.journal_sink(n, text)
+
+    def _kill(self, text: str, n: int | None = None) -> None:
+        self._record(n, text)
+        self.emit(MSG_KILLED)
         self.halted = True
         self._queue.clear()
         self._rx.clear()
@@ -551,11 +546,11 @@ class MarlinDevice:
         if self._block_until is not None:
             if self._block_until > now:
                 if self._next_busy <= now:
-                    self._emit(MSG_BUSY)
-                    self._next_busy = now + self.config.busy_interval_s
+                    self.emit(MSG_BUSY)
+                    self._next_busy = now + max(self.config.busy_interval_s, self.chatter_floor_s)
                 if self._next_temp_line <= now:
-                    self._emit(self.temperatures())
-                    self._next_temp_line = now + 1.0
+                    self.emit(self.temperatures())
+                    self._next_temp_line = now + max(1.0, self.chatter_floor_s)
                 return False
             kind = self._block_kind
             self._block_until = None
@@ -564,22 +559,29 @@ class MarlinDevice:
                 return self._finish(self._queue[0], [])
             if kind == "planner":
                 return self._finish(self._queue[0], self._plan(*self._waiting_move))
-            # A "sync" wait is over: run the command again, now without waiting.
+            # A "sync" or "hold" wait is over: run the command, now without waiting.
         cmd = self._queue[0]
+        if cmd.hold_s > 0:
+            self._block("hold", now + cmd.hold_s)
+            cmd.hold_s = 0.0
+            return False
         replies = self._dispatch(cmd)
         if replies is None:
             return False
         return self._finish(cmd, replies)
 
     def _finish(self, cmd: _Command, replies: list[str]) -> bool:
-        self.journal.append((cmd.n, cmd.text))
+        if replies and replies[0].startswith(MSG_UNKNOWN):
+            self.unknown.append(cmd.text)  # Marlin ran nothing: only its echo and ok
+        else:
+            self._record(cmd.n, cmd.text)
         own_ok = False
         for reply in replies:
             if reply.startswith("ok"):
                 own_ok = True
                 if cmd.drop_ok:
                     continue
-            self._emit(reply)
+            self.emit(reply)
         if not own_ok and not cmd.drop_ok:
             self._ok()
         self._queue.popleft()
@@ -593,7 +595,7 @@ class MarlinDevice:
         text = cmd.text
         m = _CODE.match(text)
         if m is None:
-            return [f'echo:Unknown command: "{text}"']
+            return [f'{MSG_UNKNOWN}"{text}"']
         number = m.group(2)
         code = m.group(1).upper() + (str(int(number)) if number.isdigit() else number)
         words = {k: float(v) for k, v in _WORD.findall(text[m.end():].upper())}
@@ -670,7 +672,7 @@ class MarlinDevice:
             return [f"echo:Invalid extruder {code[1:]}"]
         if code in _NO_OPS:
             return []
-        return [f'echo:Unknown command: "{text}"']
+        return [f'{MSG_UNKNOWN}"{text}"']
 
     def _timed(self, code: str, words: dict) -> list[str] | None:
         if code == "M400":
@@ -771,86 +773,7 @@ def forget(name: str) -> None:
     DEVICES.pop(name, None)
 
 
-# -- pseudo-terminal server ---------------------------------------------------------------------
-def open_pty() -> tuple[int, int, str]:
-    """A pseudo-terminal with its slave in raw mode: ``(master fd, slave fd, slave path)``.
+if __name__ == "__main__":  # python -m hardware_mocks.marlin --pty: see hardware_mocks.pty_server
+    from hardware_mocks.pty_server import main
 
-    Raw mode comes first: a fresh pty echoes and translates CR/LF, which would leak into the
-    stream before the host even opened it."""
-    import os
-    import tty
-
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    return master, slave, os.ttyname(slave)
-
-
-def serve_pty(device: MarlinDevice, master: int, speed: float = 1.0, stop=None, poll_s: float = 0.002) -> None:
-    """Serve ``device`` on a pty master until ``stop`` (a threading.Event) is set or the fd closes.
-
-    The simulated clock follows the real one multiplied by ``speed`` (moves and heating finish
-    ``speed`` times faster). Bytes the device's RX buffer cannot take yet stay queued here."""
-    import os
-    import select
-    import time
-
-    device.connect()
-    pending = b""
-    t0, sim0 = time.monotonic(), device.now
-    while stop is None or not stop.is_set():
-        ready, _, _ = select.select([master], [], [], poll_s)
-        if ready:
-            try:
-                data = os.read(master, 4096)
-            except OSError:
-                return
-            pending += data
-        device.run_until(sim0 + (time.monotonic() - t0) * speed)
-        if pending and device.connected:
-            taken = device.write(pending)
-            pending = pending[taken:]
-        out = device.take_output()
-        if out:
-            os.write(master, out)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hardware_mocks.marlin --pty [--speed K] [--options QUERY] [--journal FILE]``."""
-    import argparse
-    import json
-    import os
-    import signal
-    import sys
-    import tempfile
-
-    parser = argparse.ArgumentParser(prog="python -m hardware_mocks.marlin", description=__doc__.split("\n")[0])
-    parser.add_argument("--pty", action="store_true", required=True, help="serve the mock on a pseudo-terminal")
-    parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per real second")
-    parser.add_argument("--options", default="", help="mock options as a URL query, e.g. advanced_ok=1&style=2.0")
-    parser.add_argument("--journal", help="write the executed commands here (JSON lines) on exit")
-    args = parser.parse_args(argv)
-    try:
-        device = MarlinDevice(MarlinConfig.from_query(args.options))
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    master, slave, path = open_pty()
-    print(path, flush=True)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
-    try:
-        serve_pty(device, master, speed=args.speed)
-    except (KeyboardInterrupt, SystemExit):
-        pass
-    finally:
-        if args.journal:
-            fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(args.journal)) or ".")
-            with os.fdopen(fd, "w") as handle:
-                handle.writelines(json.dumps([n, text]) + "\n" for n, text in device.journal)
-            os.replace(tmp, args.journal)
-        os.close(master)
-        os.close(slave)
-    return 0
-
-
-if __name__ == "__main__":
     raise SystemExit(main())

@@ -60,8 +60,8 @@ class Serial(SerialBase):
 
     @property
     def in_waiting(self) -> int:
-        """Bytes of replies readable now."""
-        return self._device().waiting()
+        """Bytes of replies readable now (a line already half read included)."""
+        return len(getattr(self, "_spill", b"")) + self._device().waiting()
 
     def read(self, size: int = 1) -> bytes:
         """Up to ``size`` bytes, reading whole reply lines (the rest stays buffered)."""

@@ -7,7 +7,7 @@ import pytest
 import serial
 
 import hardware_mocks  # noqa: F401 - registers mock://
-from hardware_mocks.marlin import DEVICES, MarlinConfig, MarlinDevice, checksum, device_for, forget
+from hardware_mocks.marlin import DEVICES, MSG_BUSY, MarlinConfig, MarlinDevice, checksum, device_for, forget
 
 
 def framed(n: int, command: str, bad: bool = False) -> bytes:
@@ -256,7 +256,7 @@ def test_drop_line_drop_ok_silent_disconnect_and_reset_faults():
 
 def test_rate_faults_are_seeded_and_target_numbered_lines_only():
     a, b = MarlinDevice(MarlinConfig(fault_rate=0.5, seed=7)), MarlinDevice(MarlinConfig(fault_rate=0.5, seed=7))
-    assert [a.faults.fault_for(n) for n in range(50)] == [b.faults.fault_for(n) for n in range(50)]
+    assert [a.faults.plan.fault_for(n) for n in range(50)] == [b.faults.plan.fault_for(n) for n in range(50)]
     port, device = open_port("faults=1&kinds=drop_line")
     port.write(b"G90\nG91\n")
     assert lines(port, 2) == ["ok", "ok"]
@@ -293,3 +293,64 @@ def test_stuck_fault_discards_every_line_but_keeps_saying_wait():
     assert 2.0 <= device.now - t0 <= 3.1
     assert device.journal == [(1, "G90")] and device.faults.counts["stuck"] == 1
     forget("stuck1")
+
+
+def test_drop_bytes_loses_bytes_the_checks_catch_and_a_lost_newline_merges_two_lines():
+    from hardware_mocks.faults import FaultPlan, _passes_undetected
+
+    plan = FaultPlan(seed=5)
+    for n in range(1, 3000):
+        line = framed(n, f"G1 X{n % 200}.{n % 7}5 Y{(n * 7) % 200}.0 E{n * 0.02:.4f} F6000")
+        lost = plan.drop_bytes(line)
+        assert 1 <= len(line) - len(lost) <= 3 and lost.startswith(f"N{n} ".encode()[:len(f"N{n}")])
+        assert not _passes_undetected(lost, line)
+    port, device = open_port("fault_at=2:drop_bytes&seed=2")
+    port.write(framed(1, "G90"))
+    assert lines(port, 1) == ["ok"]
+    port.write(framed(2, "G91") + framed(3, "G90"))  # the loss merges 2 with 3 here, or breaks 2 alone
+    replies = lines(port, 2)
+    assert replies[0].startswith("Error:") and replies[1] == "Resend: 2" and device.journal == [(1, "G90")]
+
+
+def test_busy_fault_holds_the_command_with_busy_messages():
+    port, device = open_port("fault_at=2:busy&hold=6&busy=2", timeout=10)
+    port.write(framed(1, "G90") + framed(2, "G91"))
+    t0 = device.now
+    assert lines(port, 4) == ["ok", MSG_BUSY, MSG_BUSY, "ok"]
+    assert device.now - t0 == pytest.approx(6.0) and device.journal == [(1, "G90"), (2, "G91")]
+
+
+def test_drift_fault_moves_the_counter_past_the_lines_sent_until_m110():
+    port, device = open_port("fault_at=3:drift&drift=2", timeout=1)
+    port.write(framed(1, "G90") + framed(2, "G90"))
+    lines(port, 2)
+    port.write(framed(3, "G91"))
+    assert lines(port, 3) == ["Error:Line Number is not Last Line Number+1, Last Line: 4", "Resend: 5", "ok"]
+    port.write(framed(3, "G91"))  # still refused: the counter is off
+    assert lines(port, 3)[1:] == ["Resend: 5", "ok"]
+    port.write(framed(2, "M110 N2") + framed(3, "G91"))
+    assert lines(port, 2) == ["ok", "ok"] and port.readline() == b""
+    assert device.journal[-2:] == [(2, "M110 N2"), (3, "G91")]
+
+
+def test_unknown_commands_are_answered_but_not_journaled():
+    port, device = open_port()
+    port.write(b"14\nG90\n")
+    assert lines(port, 3) == ['echo:Unknown command: "14"', "ok", "ok"]
+    assert device.journal == [(None, "G90")] and device.unknown == ["14"]
+
+
+def test_chatter_floor_spaces_periodic_messages_on_a_fast_clock():
+    port, device = open_port("wait=1", timeout=100)
+    device.chatter_floor_s = 10.0
+    t0 = device.now
+    assert lines(port, 3) == ["wait", "wait", "wait"] and device.now - t0 == pytest.approx(21.0, abs=1.0)
+
+
+def test_rate_faults_spare_the_lines_before_a_planted_fault():
+    from hardware_mocks.faults import PLANTED_MARGIN, FaultPlan
+
+    plan = FaultPlan(rate=1.0, seed=1, at={100: "reset"})
+    hits = {n: plan.fault_for(n) for n in range(80, 101)}
+    assert all(hits[n] is None for n in range(100 - PLANTED_MARGIN, 100)) and hits[100] == "reset"
+    assert all(hits[n] is not None for n in range(80, 100 - PLANTED_MARGIN))
