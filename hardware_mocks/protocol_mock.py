@@ -66,6 +66,7 @@ class Serial(SerialBase):
     def read(self, size: int = 1) -> bytes:
         """Up to ``size`` bytes, reading whole reply lines (the rest stays buffered)."""
         data = bytearray(getattr(self, "_spill", b""))
+        self._spill = b""
         while len(data) < size:
             line = self.readline()
             if not line:

@@ -60,7 +60,8 @@ def test_100k_lines_with_2_percent_faults_of_every_kind_run_exactly_once_in_orde
     if "advanced_ok" not in query:
         assert report.timeouts > 0  # a lost ok or line in ping-pong is only noticed by its timeout
     assert report.flow_control.startswith("windowed" if "advanced_ok" in query else "ping-pong")
-    assert report.resend_sends_ok is ("1.1" in query)
+    # learnt from the barrier after a refused line in ping-pong; windowed, ADVANCED_OK says it all
+    assert report.resend_sends_ok is (None if "advanced_ok" in query else "1.1" in query)
     forget(port.split("name=")[1].split("&")[0])
 
 
@@ -232,12 +233,12 @@ def test_ctrl_c_cancels():
 
 
 def test_a_second_ctrl_c_during_the_cancel_sends_m112(monkeypatch):
-    from freeshell_fab.printer import stream
+    from freeshell_fab.printer import protocol
 
-    def impatient(self, text):
+    def impatient(self, text, collect=False):
         raise KeyboardInterrupt  # the user presses Ctrl-C again while the end sequence runs
 
-    monkeypatch.setattr(stream._Session, "_command", impatient)
+    monkeypatch.setattr(protocol.Session, "_command", impatient)
     port = port_for()
     with pytest.raises(PrinterError, match="emergency stop: M112 sent"):
         stream_gcode(make_job(3000), port, progress=interrupt_after(100))
@@ -318,13 +319,14 @@ def test_send_errors_are_one_line(cli, tmp_path, args, code, message):
 
 
 def test_timeout_during_a_resend_resends_the_right_line():
-    # Line 10 is corrupted, then its resend is lost on the wire: the ping-pong host times out,
-    # and its probe (not a blind resend of some line) finds out that 10 is still missing.
+    # Line 10 is corrupted, then its resend is lost on the wire: the ping-pong host's answer is
+    # overdue, and its probe (not a blind resend of some line) finds out that 10 is still
+    # missing, long before any timeout.
     lines = make_job(40)
     port = port_for("fault_at=10:corrupt+drop_line")
     report = stream_gcode(lines, port)
     assert executed(port) == load_job(lines).commands
-    assert report.resends == 2 and report.timeouts == 1
+    assert report.resends == 2 and report.timeouts == 0 and report.probes >= 1
 
 
 def test_endless_resend_loop_aborts_with_the_line():
@@ -400,3 +402,52 @@ def test_a_printer_that_keeps_answering_with_errors_stops_at_the_stall_guard():
     done = executed(port)
     assert len(done) < 200 and done == load_job(lines).commands[: len(done)]
     assert "--resume-from-line" in str(caught.value)
+
+
+@pytest.mark.parametrize("style", ["1.1", "2.0"])
+def test_a_counter_that_jumps_past_the_lines_sent_is_resynchronised(style, tmp_path):
+    # A peer firmware's counter drifted: it answers line 104 with "Resend: 106" while the last
+    # line sent was N104. Ping-pong knows line 104 was refused and 103 ran: M110 N103, resend.
+    lines = make_job(300)
+    port = port_for(f"fault_at=104:drift&drift=2&style={style}")
+    log = tmp_path / "session.log"
+    report = stream_gcode(lines, port, log_path=log)
+    assert executed(port) == load_job(lines).commands
+    assert report.resyncs == 1 and report.completed
+    assert (103, "M110 N103") in device_for(port).journal
+    text = log.read_text()
+    assert "< Resend: 106" in text.split("> N104 ")[1].split("\n> ")[0]  # beyond N104, the last sent
+
+
+def test_a_counter_jump_with_lines_in_flight_stops_and_names_the_uncertain_lines():
+    # Windowed, lines 104.. were in flight when the counter jumped 50 lines ahead: which of the
+    # ones before the jump ran the printer cannot say any more. The job stops and says so.
+    lines = make_job(300)
+    with pytest.raises(PrinterError, match=r"line counter jumped to N15\d, beyond the last line sent \(N10\d\); "
+                                           r"lines N\d+\.\.N10\d may or may not have run") as caught:
+        stream_gcode(lines, port_for("fault_at=104:drift&drift=50&advanced_ok=1"))
+    assert caught.value.report.resume_hint.startswith("--resume-from-line ")
+
+
+def test_the_handshake_sends_no_out_of_sequence_line(tmp_path):
+    # Plain M110, M115, M155 and their oks, as other hosts do: a firmware whose counter follows
+    # an out-of-sequence line (the old handshake probed with one) is never thrown off.
+    log = tmp_path / "session.log"
+    stream_gcode(["G28", "G1 X5"], port_for("style=2.0"), log_path=log)
+    handshake = log.read_text().split("> N1 G28")[0]
+    sent = [line.split(" > ", 1)[1] for line in handshake.splitlines() if " > " in line]
+    assert sent == ["N0 M110 N0*125", "M115", "M155 S2"]
+
+
+def test_compact_log_keeps_the_summary_every_error_in_context_and_the_tail(tmp_path):
+    lines = make_job(20_000)
+    full, compact = tmp_path / "full.log", tmp_path / "printer.log"
+    report = stream_gcode(lines, port_for("faults=0.01&kinds=corrupt,drop_ok&seed=4"), log_path=full,
+                          compact_log_path=compact)
+    text = compact.read_text()
+    assert text.startswith("# printer session on mock://") and "completed" in text.splitlines()[0]
+    assert f"resends {report.resends}, probes {report.probes}" in text
+    errors = [line for line in full.read_text().splitlines() if "< Error:" in line]
+    assert len(errors) > 100 and all(line in text for line in errors)  # every error, with its time
+    assert text.rstrip().endswith("< ok T:200.00 /200.00 B:60.00 /60.00 @:127 B@:127")  # the tail
+    assert compact.stat().st_size < full.stat().st_size / 3

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import pytest
 
-from freeshell_fab.errors import PrinterError, SliceError
+from freeshell_fab.errors import SliceError
 from freeshell_fab.printer.framing import checksum, frame, load_job, strip_command
 from freeshell_fab.printer.replies import parse_reply, parse_temperatures
-from freeshell_fab.printer.resend import ResendTracker
+from freeshell_fab.printer.resend import ResendJudge, ResendLoop
+from freeshell_fab.printer.sessionlog import CONTEXT_LINES, TAIL_LINES, SessionLog
 from freeshell_fab.printer.state import modal_state, resume_prelude
+from freeshell_fab.printer.watchdog import Allowance, ReplyTimer, command_seconds
 from freeshell_fab.printer.window import AdvancedWindow, PingPong
 
 
@@ -88,30 +90,78 @@ def test_reply_classes():
     assert parse_temperatures("T:20 B:30") == {"T": (20.0, None), "B": (30.0, None)}
 
 
-def test_resend_tracker_ignores_stale_requests_and_rewinds_on_real_ones():
-    tracker = ResendTracker(history=100)
-    assert tracker.request(7, sent_upto=10, after_line_number_error=False)  # 7 was corrupted
-    # Lines 8, 9, 10 were on the wire behind it: stale copies of the same request.
-    assert not tracker.request(7, sent_upto=7, after_line_number_error=True)
-    assert not tracker.request(7, sent_upto=8, after_line_number_error=True)
-    # The resent 7 itself fails its checksum: that is a new, real request.
-    assert tracker.request(7, sent_upto=9, after_line_number_error=False)
-    # A probe's answer is honoured even when it looks like a stale line-number error.
-    tracker.probe_sent()
-    assert tracker.request(7, sent_upto=9, after_line_number_error=True)
-    assert tracker.request(9, sent_upto=12, after_line_number_error=True)  # a new line: real
-    assert not tracker.request(8, sent_upto=12, after_line_number_error=False)  # older than the last: stale
+def test_resend_judge_rewinds_ignores_stale_requests_and_resyncs_loops():
+    judge = ResendJudge(max_repeats=25, resync_every=8, max_resyncs=3)
+    assert judge.judge(7, counter=5, sent_max=10) == "rewind"  # 7 was corrupted (the printer has 6)
+    # An answer that names a counter below one the printer named since crossed later lines.
+    assert judge.judge(6, counter=6, sent_max=10) == "stale"
+    # The same line refused again and again: every eighth time a resynchronisation, then a stop.
+    verdicts = [judge.judge(7, counter=6, sent_max=10) for _ in range(24)]
+    assert [i + 2 for i, v in enumerate(verdicts) if v == "resync"] == [8, 16, 24]  # request numbers
+    with pytest.raises(ResendLoop, match="resend loop: the printer asked for line N7 26 times in a row"):
+        judge.judge(7, counter=6, sent_max=10)
+    # Once the counter moved past the line, the count starts again.
+    judge = ResendJudge(max_repeats=3)
+    for _ in range(3):
+        judge.judge(4, counter=3, sent_max=9)
+    judge.progress(4)
+    assert judge.judge(4, counter=3, sent_max=9) == "rewind" and judge.repeats == 1
 
 
-def test_resend_tracker_aborts_hopeless_requests():
-    with pytest.raises(PrinterError, match="never sent"):
-        ResendTracker().request(20, sent_upto=10, after_line_number_error=False)
-    with pytest.raises(PrinterError, match="older than the 100 lines kept"):
-        ResendTracker(history=100).request(5, sent_upto=500, after_line_number_error=False)
-    tracker = ResendTracker(max_repeats=3)
-    with pytest.raises(PrinterError, match="resend loop: the printer asked for line N4 4 times"):
-        for _ in range(10):
-            tracker.request(4, sent_upto=4, after_line_number_error=False)
+def test_resend_judge_resyncs_a_counter_beyond_the_lines_sent_a_bounded_number_of_times():
+    judge = ResendJudge(max_resyncs=2)
+    assert judge.judge(106, counter=103, sent_max=104) == "beyond"
+    assert judge.judge(107, counter=103, sent_max=104) == "beyond"  # no progress since
+    with pytest.raises(ResendLoop, match=r"asked for line N108, beyond the last line sent \(N104\)"):
+        judge.judge(108, counter=103, sent_max=104)
+    judge = ResendJudge(max_resyncs=1)
+    assert judge.judge(106, counter=103, sent_max=104) == "beyond"
+    assert judge.judge(206, counter=180, sent_max=200) == "beyond"  # the counter moved on: a new drift
+
+
+def test_command_seconds_and_allowance_scale_with_the_commands_in_flight():
+    commands = ["G90", "M83", "G1 X100 Y0 F6000", "G1 X100 Y50 F3000", "M109 S210", "G4 P500",
+                "G91", "G1 X-10 E1 F600", "G28", "G1 E5 F300"]
+    motion, waits = command_seconds(commands)
+    assert motion.tolist() == pytest.approx([0, 0, 1.0, 1.0, 0, 0.5, 0, 1.0, 0, 1.0])
+    assert waits[4] == 900.0 and waits[8] == 240.0 and waits.sum() == 1140.0
+    allowance = Allowance(motion + waits, timeout_s=10.0)
+    assert allowance.for_lines(3, 3) == pytest.approx(11.0)  # one move
+    assert allowance.for_lines(5, 5) == pytest.approx(10.0 + 2.0 + 900.0)  # heating behind two moves
+    assert allowance.for_lines(11, 10) == pytest.approx(10.0 + motion.sum() + waits.sum())  # nothing in flight
+    assert allowance.for_command("M400") == 310.0 and allowance.for_command("G1 X5 F60") == pytest.approx(15.0)
+
+
+def test_reply_timer_learns_the_answer_time_within_its_floor_and_ceiling():
+    timer = ReplyTimer(floor_s=0.05)
+    assert timer.overdue_s(ceiling_s=10.0) == 0.05  # nothing learnt yet
+    for _ in range(50):
+        timer.sample(0.2)
+    assert timer.overdue_s(ceiling_s=10.0) == pytest.approx(0.2, abs=0.02)
+    for _ in range(5):
+        timer.sample(2.0)  # the answers slowed down: the timer follows at once
+    assert 2.0 < timer.overdue_s(ceiling_s=10.0) < 10.0
+    assert timer.overdue_s(ceiling_s=1.0) == 1.0
+    assert timer.overdue_s(ceiling_s=100.0, expected_s=30.0) == 45.0  # a long move ahead
+
+
+def test_session_log_keeps_events_with_context_and_the_tail():
+    log = SessionLog()
+    for n in range(1, 200):
+        log.sent(n, f"N{n} G1 X{n}*0")
+        log.received(n, "ok")
+    log.received(200, "Error:checksum mismatch, Last Line: 199")
+    log.received(200, "Resend: 200")
+    for n in range(200, 5000):
+        log.sent(n, f"N{n} G1 X{n}*0")
+        log.received(n, "ok")
+    log.note(5000, "probe")
+    text = log.compact(["printer session on mock://"])
+    event = log.events[0].lines
+    assert len(log.events) == 2 and event[CONTEXT_LINES].endswith("< Error:checksum mismatch, Last Line: 199")
+    assert len(event) == 2 * CONTEXT_LINES + 2 and event[-1].endswith("< ok")  # before, both, after
+    assert text.startswith("# printer session on mock://\n") and len(text.splitlines()) < TAIL_LINES + 40
+    assert text.rstrip().endswith("# probe") and "N4999 G1 X4999" in text and "N100 G1" not in text
 
 
 def test_ping_pong_allows_one_line_in_flight():
@@ -161,3 +211,35 @@ def test_modal_state_and_resume_prelude():
                                      "G92 E3.00000", "M106 S128", "G1 F1800"]
     relative = modal_state(["M83", "G1 E1", "G1 E1"])
     assert relative.relative_e and "G92" not in " ".join(resume_prelude(relative))
+
+
+def test_link_reads_whole_lines_within_its_timeout_and_never_blocks_on_a_full_printer():
+    from freeshell_fab.printer.framing import frame
+    from freeshell_fab.printer.link import Link, LinkStalled
+
+    loop = Link("loop://")  # pyserial's loopback: what is written comes back
+    loop.write(b"ok\nok N3 P15 B3\npart", timeout_s=1.0)
+    assert loop.read_line(1.0) == "ok" and loop.read_line(1.0) == "ok N3 P15 B3"
+    assert loop.read_line(0.2) is None  # a cut line is kept until its end arrives
+    loop.write(b"ial\n", timeout_s=1.0)
+    assert loop.read_line(1.0) == "partial"
+    loop.close()
+    # A printer that went silent with a full input buffer takes no more bytes: the write gives up.
+    stalled = Link("mock://?start=0&fault_at=1:silent&silent=1000")
+    with pytest.raises(LinkStalled):
+        for n in range(1, 20):
+            stalled.write(frame(n, "G1 X10 Y10 E0.5 F3000"), timeout_s=5.0)
+    assert stalled.elapsed() >= 5.0
+
+
+def test_advanced_window_settled_after_a_barrier_sends_at_once():
+    flow = AdvancedWindow()
+    flow.sent(1)
+    flow.ok(parse_reply("ok N1 P15 B3"))
+    for n in range(2, 6):
+        flow.sent(n)
+    assert not flow.can_send(5)
+    flow.settle(5)  # an M105's ok T: came after every line's ok: nothing is in the printer
+    assert flow.in_flight == 0 and flow.device_line == 5 and flow.queued == 0
+    flow.sent(6)
+    assert flow.can_send(6)  # the last snapshot no longer holds the window shut

@@ -7,6 +7,8 @@ Example
 """
 
 from freeshell_fab.printer.framing import GcodeJob, checksum, frame, load_job
-from freeshell_fab.printer.stream import StreamControl, StreamReport, StreamStatus, stream_gcode
+from freeshell_fab.printer.control import StreamControl
+from freeshell_fab.printer.report import StreamReport, StreamStatus
+from freeshell_fab.printer.stream import stream_gcode
 
 __all__ = ["GcodeJob", "StreamControl", "StreamReport", "StreamStatus", "checksum", "frame", "load_job", "stream_gcode"]

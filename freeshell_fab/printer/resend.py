@@ -1,73 +1,75 @@
-"""Deciding what to do with a resend request (``Resend: n`` / ``rs n``).
+"""Judging a resend request (``Resend: r``): what it says about the printer, and what to do.
 
-Marlin answers a bad line with ``Error:...Last Line: L`` and ``Resend: L+1``, then drops what is
-waiting in its RX buffer. Lines that were already on their way behind the bad one arrive after
-the drop and each draws another "Line Number is not Last Line Number+1" error with the same
-request: those are stale and must not rewind the stream again, or every rewind would send a
-window of lines that draw more stale requests. So once the stream went back to line ``n``, a
-*line-number* error asking for ``n`` again is taken as stale; a checksum error for ``n`` is real
-(the resent copy was corrupted). The rare real line-number failure of the resent copy (it was
-lost on the wire) shows up as an overdue reply, and the probe's answer is always honoured. The
-printer's counter never goes back (short of a reset, which prints ``start``), so an older
-request is stale too.
+A request for line ``r`` says the printer's line counter is ``r - 1``: it has every line up to
+``r - 1`` and refuses every other until ``r`` arrives. Marlin's counter only moves forward (short
+of a reset, which prints ``start``, or the host's own M110), so a request naming a counter below
+one already seen is an old one that crossed the host's later lines: *stale*, nothing to do.
+Lines already on their way behind a refused one draw the same request again; the streamer waits
+until the link is quiet before it resends, so those are absorbed, not acted on.
 
-A request for a line that was never sent, or one older than the kept history, or the same line
-asked for again and again without progress, aborts the job with a clear message.
+A request naming a line beyond any sent (a firmware whose counter drifted) or the same line
+asked for again and again (a resend loop: every copy refused) calls for a resynchronisation:
+the streamer waits until nothing is in flight and sets the counter with ``M110 N<last line the
+printer confirmed>``. Both are bounded: a loop ends the job after ``max_repeats`` requests for
+one line, a counter that keeps drifting after ``max_resyncs`` resynchronisations.
 
 Example
 -------
->>> tracker = ResendTracker(history=1000)
->>> tracker.request(7, sent_upto=9, after_line_number_error=False)  # line 7 was corrupted
-True
->>> tracker.request(7, sent_upto=9, after_line_number_error=True)   # stale: line 8 arrived late
-False
+>>> judge = ResendJudge(max_repeats=25, resync_every=8)
+>>> judge.judge(7, counter=5, sent_max=9)    # line 7 was corrupted
+'rewind'
+>>> judge.judge(6, counter=6, sent_max=9)    # older than what the printer said since
+'stale'
+>>> judge.judge(20, counter=6, sent_max=9)   # beyond N9: the counter drifted
+'beyond'
 """
 
 from __future__ import annotations
 
-from freeshell_fab.errors import PrinterError
+
+class ResendLoop(Exception):
+    """The same line was refused too often, or the counter kept drifting: the job must stop."""
 
 
-class ResendTracker:
-    """Classify resend requests as a rewind (True) or stale (False); raise on hopeless ones.
+class ResendJudge:
+    """Classify resend requests as ``"rewind"``, ``"stale"``, ``"resync"`` or ``"beyond"``.
 
-    ``history`` is how many lines before the newest sent one are kept for resending;
-    ``max_repeats`` how often the same line may be requested in a row."""
+    ``max_repeats``: requests for one line (without the counter moving past it) before the job
+    stops; ``resync_every``: every how many of them the link is resynchronised instead of simply
+    resending; ``max_resyncs``: resynchronisations without progress before the job stops."""
 
-    def __init__(self, history: int = 10_000, max_repeats: int = 25) -> None:
-        self.history = history
-        self.max_repeats = max_repeats
-        self.reset()
-
-    def reset(self, first: int = 1) -> None:
-        """Forget all requests (after a handshake set the printer's line counter to ``first - 1``)."""
-        self.last = first - 1
-        self.honour_next = False
+    def __init__(self, max_repeats: int = 25, resync_every: int = 8, max_resyncs: int = 3) -> None:
+        self.max_repeats, self.resync_every, self.max_resyncs = max_repeats, resync_every, max_resyncs
+        self.line: int | None = None
         self.repeats = 0
+        self.resyncs = 0
+        self._mark = -(1 << 62)  # the counter at the last resynchronisation
 
-    def probe_sent(self) -> None:
-        """A probe went out: the next request is its answer and must never be taken for stale."""
-        self.honour_next = True
+    def judge(self, r: int, counter: int, sent_max: int) -> str:
+        """The printer asks for line ``r``; ``counter`` is the highest line it is known to have,
+        ``sent_max`` the highest line sent. Raises ResendLoop when the job must stop."""
+        if r - 1 > sent_max:
+            self._resynced(counter, f"the printer asked for line N{r}, beyond the last line sent "
+                                    f"(N{sent_max}), after {self.resyncs} resynchronisations")
+            return "beyond"
+        if r - 1 < counter:
+            return "stale"
+        self.repeats = self.repeats + 1 if r == self.line else 1
+        self.line = r
+        if self.repeats > self.max_repeats:
+            raise ResendLoop(f"resend loop: the printer asked for line N{r} {self.repeats} times in a row")
+        if self.repeats % self.resync_every == 0:
+            self._resynced(counter, f"resend loop: the printer asked for line N{r} {self.repeats} times in a row")
+            return "resync"
+        return "rewind"
 
-    def request(self, n: int, sent_upto: int, after_line_number_error: bool) -> bool:
-        """The printer asks for line ``n``; ``sent_upto`` is the highest line sent so far.
+    def _resynced(self, counter: int, reason: str) -> None:
+        self.resyncs = self.resyncs + 1 if counter <= self._mark else 1
+        self._mark = counter
+        if self.resyncs > self.max_resyncs:
+            raise ResendLoop(reason)
 
-        Returns True when the stream must continue from ``n``, False for a stale request."""
-        if n > sent_upto + 1:
-            raise PrinterError(f"the printer asked for line N{n}, which was never sent (last sent: N{sent_upto})")
-        honour, self.honour_next = self.honour_next, False
-        # a probe's answer is the printer's own line counter: authoritative even if older
-        if n < self.last and not honour:
-            return False
-        if n == self.last:
-            if after_line_number_error and not honour:
-                return False
-            self.repeats += 1
-            if self.repeats > self.max_repeats:
-                raise PrinterError(f"resend loop: the printer asked for line N{n} {self.repeats} times in a row")
-        else:
-            self.repeats = 0
-        if n < sent_upto - self.history:
-            raise PrinterError(f"the printer asked for line N{n}, older than the {self.history} lines kept for resending")
-        self.last = n
-        return True
+    def progress(self, counter: int) -> None:
+        """The printer's counter reached ``counter``: a line asked for before is through."""
+        if self.line is not None and counter >= self.line:
+            self.line, self.repeats = None, 0

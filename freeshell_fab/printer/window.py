@@ -62,6 +62,10 @@ class PingPong:
             done.append(self.pending.popleft())
         return done
 
+    def settle(self, counter: int) -> None:
+        """The printer has run every line up to ``counter`` and holds nothing else."""
+        self.pending.clear()
+
 
 class AdvancedWindow(PingPong):
     """Several lines in flight, paced by ADVANCED_OK snapshots.
@@ -101,6 +105,12 @@ class AdvancedWindow(PingPong):
         self.queued = max(self.bufsize - reply.buffer_free - executing, 0)
         done = self.clear_before(reply.line - self.queued + 1)
         return done[-1] if done else None
+
+    def settle(self, counter: int) -> None:
+        """The printer has run every line up to ``counter`` and holds nothing else: its queue is
+        empty, whatever the last snapshot said."""
+        super().settle(counter)
+        self.device_line, self.queued = counter, 0
 
     def discard_from(self, n: int) -> None:
         """Lines ``>= n`` will be sent anew: they are not in the printer, whatever N said."""

@@ -1,0 +1,106 @@
+"""The record of a printer session, kept two ways.
+
+The *full* log (``send --log FILE``) is every line sent (``>``) and received (``<``) and every
+note of the streamer (``#``), with the link-clock time in seconds, written as it happens (line
+buffered: a killed or hung session still leaves it on disk). The *compact* log is what a job
+folder keeps as ``printer.log``: a summary of the session, every error, resend request, probe,
+timeout and resynchronisation with the lines around it, and the last :data:`TAIL_LINES` lines
+— kilobytes where the full log of a print is tens of megabytes.
+
+Example
+-------
+>>> log = SessionLog()
+>>> log.sent(0.0, "N1 G28*18"); log.received(0.1, "Error:checksum mismatch, Last Line: 0")
+>>> log.events[0].lines[-1]
+'       0.100 < Error:checksum mismatch, Last Line: 0'
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from dataclasses import dataclass, field
+
+from freeshell_fab.fileio import write_text_atomic
+
+TAIL_LINES = 3000   # lines at the end of the session kept in the compact log
+CONTEXT_LINES = 6   # lines kept before and after each event
+MAX_EVENTS = 3000   # events kept with their context (the count of the rest is given)
+_EVENT_STARTS = ("error", "resend", "rs ", "!!", "start")
+
+
+@dataclass
+class Event:
+    """One error, resend request or streamer note, with the lines around it."""
+
+    lines: list[str] = field(default_factory=list)
+    after: int = CONTEXT_LINES  # lines still to add after the last event line
+
+
+class SessionLog:
+    """Collects a session; ``full_path`` (optional) receives the full log as it happens."""
+
+    def __init__(self, full_path: str | os.PathLike | None = None) -> None:
+        self.tail: deque[str] = deque(maxlen=TAIL_LINES)
+        self.events: list[Event] = []
+        self.events_dropped = 0
+        self.lines = 0
+        self._open: Event | None = None
+        self._full = open(full_path, "w", encoding="utf-8", buffering=1) if full_path is not None else None
+
+    def sent(self, t: float, text: str) -> None:
+        """A line the host wrote (without its newline)."""
+        self._add(f"{t:12.3f} > {text}", event=False)
+
+    def received(self, t: float, text: str) -> None:
+        """A line the printer sent; errors, resend requests and ``start`` become events."""
+        self._add(f"{t:12.3f} < {text}", event=text.strip().lower().startswith(_EVENT_STARTS))
+
+    def note(self, t: float, text: str) -> None:
+        """A decision of the streamer (probe, timeout, resynchronisation, stop): always an event."""
+        self._add(f"{t:12.3f} # {text}", event=True)
+
+    def _add(self, line: str, event: bool) -> None:
+        self.lines += 1
+        if self._full is not None:
+            self._full.write(line + "\n")
+        current = self._open
+        if event:
+            if current is None:
+                if len(self.events) >= MAX_EVENTS:
+                    self.events_dropped += 1
+                else:
+                    current = Event(list(self.tail)[-CONTEXT_LINES:])
+                    self.events.append(current)
+            if current is not None:
+                current.after = CONTEXT_LINES
+        if current is not None:
+            current.lines.append(line)
+            if not event:
+                current.after -= 1
+            self._open = current if current.after > 0 else None
+        self.tail.append(line)
+
+    def close(self) -> None:
+        """Close the full log file (the compact record stays in memory)."""
+        if self._full is not None:
+            self._full.close()
+            self._full = None
+
+    def compact(self, summary: list[str]) -> str:
+        """The compact log: ``summary`` lines, the events with their context, the tail."""
+        out = [f"# {line}" for line in summary]
+        dropped = f" (and {self.events_dropped} more not kept)" if self.events_dropped else ""
+        out.append(f"# --- {len(self.events)} errors, resend requests and streamer notes, each with the "
+                   f"lines around it{dropped} ---")
+        for event in self.events:
+            out += event.lines
+            out.append("#")
+        shown = len(self.tail)
+        out.append(f"# --- the last {shown} of {self.lines} lines ---")
+        out += self.tail
+        return "\n".join(out) + "\n"
+
+    def write_compact(self, path: str | os.PathLike, summary: list[str]) -> None:
+        """Write :meth:`compact` atomically to ``path``."""
+        write_text_atomic(path, self.compact(summary))
