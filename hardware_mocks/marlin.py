@@ -388,7 +388,7 @@ class MarlinDevice:
             self._settle()
             if stop_on_output and self._out and self._out[0][0] <= self.now:
                 return
-            t = self._next_event()
+            t = self.next_event()
             if t > until:
                 if until > self.now:
                     self.now = until
@@ -396,7 +396,9 @@ class MarlinDevice:
                 return
             self.now = t
 
-    def _next_event(self) -> float:
+    def next_event(self) -> float:
+        """Simulated time of the next thing the device does by itself (a byte arriving, a reply
+        due, a command finishing, a periodic message), ``inf`` if none."""
         if not self.connected:
             return math.inf
         candidates = [self._out[0][0]] if self._out and self._out[0][0] > self.now else []

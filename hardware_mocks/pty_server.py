@@ -62,7 +62,10 @@ def serve_pty(device: MarlinDevice, master: int, speed: float = 1.0, stop=None, 
     outbound = bytearray()
     while stop is None or not stop.is_set():
         poller.register(master, select.POLLIN | (select.POLLOUT if outbound else 0))
-        events = poller.poll(poll_s * 1000.0)
+        # wake for the host's bytes, or when the device has something to do (a reply's latency,
+        # a byte's time on the simulated wire), at the latest after poll_s
+        due_s = (device.next_event() - device.now) / speed if device.connected else poll_s
+        events = poller.poll(min(max(due_s, 0.0), poll_s) * 1000.0)
         flags = events[0][1] if events else 0
         if flags & select.POLLHUP:  # no host has the device open
             if host_open:

@@ -5,6 +5,7 @@ log, and the ``send`` command. Everything runs on the mock's simulated clock."""
 from __future__ import annotations
 
 import random
+import re
 
 import pytest
 
@@ -102,10 +103,17 @@ def test_disconnect_or_reset_mid_job_then_resume_completes_with_nothing_repeated
     assert resume <= job.file_lines[2500 - 1]  # nothing from the fault on was acknowledged
     done = executed(port)
     assert done == job.commands[: len(done)]  # a clean prefix, in order
-    assert int(job.file_lines[len(done)]) == resume  # resumes exactly after the last executed line
+    first = job.index_of_file_line(resume)  # 0-based index of the first command to resend
+    if kind == "disconnect" and windowed:
+        # A pulled cable takes the oks on their way with it: the lines after the last one
+        # acknowledged may have run, and the message names them (here some did).
+        named = re.search(r"lines N(\d+)\.\.N(\d+) had been sent and may have run: check the print", message)
+        assert named and int(named.group(1)) == first + 1 <= len(done) <= int(named.group(2))
+    else:
+        assert first == len(done)  # resumes exactly after the last executed line
     second = stream_gcode(path, port, resume_from_line=resume)
-    assert second.completed and second.lines_total == len(job) - len(done)
-    assert executed(port) == job.commands  # across both sessions: every command exactly once
+    assert second.completed and second.lines_total == len(job) - first
+    assert executed(port) == job.commands[:len(done)] + job.commands[first:]  # nothing else repeated
     assert any(t == "M109 S200" for n, t in device_for(port).journal[-second.lines_total - 40:] if n is None)
 
 

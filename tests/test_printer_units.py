@@ -179,7 +179,7 @@ def test_ping_pong_allows_one_line_in_flight():
 
 
 def test_advanced_window_follows_the_printer_snapshots():
-    flow = AdvancedWindow()
+    flow = AdvancedWindow(spare_bytes=0)
     assert flow.can_send(0)
     flow.sent(1)
     assert not flow.can_send(1)  # no snapshot yet: one line at a time
@@ -192,6 +192,16 @@ def test_advanced_window_follows_the_printer_snapshots():
     assert not flow.can_send(5)  # lines 4, 5 in transit + 2 queued = 4
     flow.ok(parse_reply("ok N5 P15 B3"))
     assert flow.can_send(5) and list(flow.pending) == []
+    # By default up to 64 bytes more wait in the printer's serial input behind a full queue.
+    spare = AdvancedWindow()
+    spare.sent(1, 45)
+    spare.ok(parse_reply("ok N1 P15 B3"))
+    for n in range(2, 6):
+        spare.sent(n, 45)
+    assert spare.can_send(5, 45) and not spare.can_send(5, 70)
+    spare.sent(6, 45)
+    assert spare.can_send(6, 19) and not spare.can_send(6, 20)  # 45 + 19 = 64 bytes waiting at most
+    assert AdvancedWindow(limit=4).can_send(0)
     after_resend = AdvancedWindow()
     after_resend.ok(parse_reply("ok N0 P16 B4"), after_resend=True)  # empty queue: B = BUFSIZE
     after_resend.ok(parse_reply("ok N1 P16 B3"))
@@ -233,7 +243,7 @@ def test_link_reads_whole_lines_within_its_timeout_and_never_blocks_on_a_full_pr
 
 
 def test_advanced_window_settled_after_a_barrier_sends_at_once():
-    flow = AdvancedWindow()
+    flow = AdvancedWindow(spare_bytes=0)
     flow.sent(1)
     flow.ok(parse_reply("ok N1 P15 B3"))
     for n in range(2, 6):

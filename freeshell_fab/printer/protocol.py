@@ -284,12 +284,15 @@ class Session:
         """Send every line from ``next`` up to ``limit`` the flow control lets go, in one write
         (one system call instead of one per line)."""
         batch = []
-        while self.next <= limit and self.flow.can_send(self.next - 1):
-            n = self.next
-            batch.append(frame(n, self.job.commands[n - 1]))
-            self.flow.sent(n)
-            self.sent_max = max(self.sent_max, n)
-            self.next = n + 1
+        data = frame(self.next, self.job.commands[self.next - 1])
+        while self.flow.can_send(self.next - 1, len(data)):
+            batch.append(data)
+            self.flow.sent(self.next, len(data))
+            self.sent_max = max(self.sent_max, self.next)
+            self.next += 1
+            if self.next > limit:
+                break
+            data = frame(self.next, self.job.commands[self.next - 1])
         self._write(b"".join(batch))
 
     def _note(self, text: str) -> None:
@@ -359,7 +362,8 @@ class Session:
                 self._controls()
             if controls:
                 self._maybe_poll()
-            if self.next <= limit and not self.poll_outstanding and self.flow.can_send(self.next - 1):
+            if self.next <= limit and not self.poll_outstanding and self.flow.can_send(
+                    self.next - 1, len(frame(self.next, self.job.commands[self.next - 1]))):
                 self._send_lines(limit)
                 continue
             if self.next > limit and self.counter >= limit and not self.poll_outstanding:

@@ -93,7 +93,11 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
             except Stop as stop:
                 failure = _failure(stop.reason, session, job, report)
             except LinkLost as lost:
-                failure = _failure(f"the connection to {port} was lost ({lost})", session, job, report)
+                reason = f"the connection to {port} was lost ({lost})"
+                if session.sent_max > session.acked:  # their oks may have been on the wire
+                    reason += (f"; lines N{session.acked + 1}..N{session.sent_max} had been sent and may have run: "
+                               f"check the print")
+                failure = _failure(reason, session, job, report)
             report.seconds = link.clock() - session.t_start
             report.temperatures = session.temps
             report.lines_acked = session.acked - first + 1

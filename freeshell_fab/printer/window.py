@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import deque
 
+from freeshell_fab.printer.framing import MAX_LINE_BYTES
 from freeshell_fab.printer.replies import OK, Reply
 
 __all__ = ["PingPong", "AdvancedWindow", "OK"]
@@ -37,12 +38,12 @@ class PingPong:
         """Numbered lines sent and not yet known to be acknowledged."""
         return len(self.pending)
 
-    def can_send(self, sent_upto: int) -> bool:
-        """May the next line go out now? ``sent_upto`` is the highest line number sent."""
+    def can_send(self, sent_upto: int, size: int = 0) -> bool:
+        """May the next line (``size`` bytes) go out now? ``sent_upto`` is the highest line sent."""
         return not self.pending
 
-    def sent(self, n: int) -> None:
-        """Line ``n`` went out."""
+    def sent(self, n: int, size: int = 0) -> None:
+        """Line ``n`` (``size`` bytes framed) went out."""
         self.pending.append(n)
 
     def ok(self, reply: Reply, after_resend: bool = False) -> int | None:
@@ -75,25 +76,38 @@ class AdvancedWindow(PingPong):
     ``BUFSIZE``. Hence ``bufsize`` is learnt as the larger of (normal B + 1) and (resend B), and
     the commands still waiting in the printer are ``bufsize - B - 1`` (``bufsize - B`` after a
     resend). Outstanding work is those plus the lines sent after the snapshot's ``N``: commands
-    not yet executed. A line may go out while it is below ``limit`` (default ``bufsize``: all of
-    them fit in the printer's queue even if none finishes, so it can never overflow)."""
+    not yet executed. A line may go out while it is below ``limit``; by default while all fit in
+    the printer's queue even if none finishes, plus at most ``spare_bytes`` of lines waiting in
+    its serial input behind a full queue (Marlin's smallest RX buffer holds 128 bytes), so it can
+    never overflow: on a link whose answers come late, those lines keep the wire busy."""
 
-    def __init__(self, limit: int | None = None) -> None:
+    def __init__(self, limit: int | None = None, spare_bytes: int = 64) -> None:
         super().__init__()
-        self.limit = limit
+        self.limit, self.spare_bytes = limit, spare_bytes
         self.bufsize = 0
         self.device_line: int | None = None
         self.queued = 0
+        self._sizes: dict[int, int] = {}
 
-    def can_send(self, sent_upto: int) -> bool:
-        """May the next line go out? One at a time until the first snapshot arrived; always
-        when nothing is pending (a snapshot older than the last resync must not stall)."""
+    def sent(self, n: int, size: int = 0) -> None:
+        """Line ``n`` (``size`` bytes framed) went out."""
+        super().sent(n, size)
+        self._sizes[n] = size
+
+    def can_send(self, sent_upto: int, size: int = 0) -> bool:
+        """May the next line (``size`` bytes) go out? One at a time until the first snapshot
+        arrived; always when nothing is pending (a snapshot older than the last resync must not
+        stall)."""
         if not self.pending:
             return True
         if self.device_line is None or self.bufsize < 2:
             return False
         outstanding = max(sent_upto - self.device_line, 0) + self.queued
-        return outstanding < (self.limit or self.bufsize)
+        if self.limit is not None or outstanding < self.bufsize:
+            return outstanding < (self.limit or self.bufsize)
+        beyond_queue = outstanding - self.bufsize  # lines already waiting behind a full queue
+        waiting = sum(self._sizes.get(n) or MAX_LINE_BYTES for n in range(sent_upto - beyond_queue + 1, sent_upto + 1))
+        return waiting + (size or MAX_LINE_BYTES) <= self.spare_bytes  # an unknown size counts as the longest
 
     def ok(self, reply: Reply, after_resend: bool = False) -> int | None:
         """Take the snapshot of an ADVANCED_OK reply; returns the newest line it acknowledges."""
@@ -104,6 +118,8 @@ class AdvancedWindow(PingPong):
         self.device_line = reply.line
         self.queued = max(self.bufsize - reply.buffer_free - executing, 0)
         done = self.clear_before(reply.line - self.queued + 1)
+        for n in done:
+            self._sizes.pop(n, None)
         return done[-1] if done else None
 
     def settle(self, counter: int) -> None:
@@ -111,9 +127,12 @@ class AdvancedWindow(PingPong):
         empty, whatever the last snapshot said."""
         super().settle(counter)
         self.device_line, self.queued = counter, 0
+        self._sizes.clear()
 
     def discard_from(self, n: int) -> None:
         """Lines ``>= n`` will be sent anew: they are not in the printer, whatever N said."""
         super().discard_from(n)
         if self.device_line is not None and self.device_line >= n:
             self.device_line = n - 1
+        for line in [line for line in self._sizes if line >= n]:
+            del self._sizes[line]
