@@ -41,7 +41,7 @@ def register(app: typer.Typer) -> None:
         port: Annotated[str, typer.Option("--port", metavar="URL", help="Serial device or pyserial URL; mock:// is the simulated Marlin.")] = "mock://",
         baud: Annotated[Optional[int], typer.Option("--baud", help="Baud rate of a real port: 115200 or 250000 (default 115200).")] = None,
         resume_from_line: Annotated[Optional[int], typer.Option("--resume-from-line", metavar="N", help="Start at line N of the file (from a stopped job's message).")] = None,
-        log: Annotated[Optional[Path], typer.Option("--log", metavar="FILE", help="Write the session log (every line sent and received, timed) here.")] = None,
+        log: Annotated[Optional[Path], typer.Option("--log", metavar="FILE", help="Write the full session log (every line sent and received, timed) here, as it happens.")] = None,
         window: Annotated[Optional[int], typer.Option("--window", metavar="K", help="At most K lines in flight (1 = ping-pong; default: the printer's reported buffer).")] = None,
         json: JsonOpt = False,
     ) -> None:
@@ -85,6 +85,7 @@ def register(app: typer.Typer) -> None:
         for warning in report.warnings:
             typer.echo(f"warning: {warning}", err=True)
         typer.echo(f"sent {report.lines_acked} lines to {port} in {_format_s(report.seconds)} (printer clock), "
-                   f"{report.flow_control}: {report.resends} resends, {report.timeouts} timeouts", err=True)
+                   f"{report.flow_control}: {report.resends} resends, {report.probes} probes, {report.timeouts} timeouts, "
+                   f"{report.resyncs} resyncs", err=True)
         if json:
             typer.echo(report.model_dump_json(indent=2))

@@ -383,7 +383,8 @@ def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
         progress(status.percent / 100.0, f"layer {status.layer}/{status.layers}{eta}")
 
     try:
-        result = stream_gcode(gcode, port, baud=baud, progress=on_status, log_path=job.path("printer_log"))
+        # the compact session log: summary, every error and resend in context, the last lines
+        result = stream_gcode(gcode, port, baud=baud, progress=on_status, compact_log_path=job.path("printer_log"))
     except PrinterError as error:
         stopped = getattr(error, "report", None)  # absent when the port never opened
         session.error = str(error)
