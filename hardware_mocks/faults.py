@@ -17,7 +17,7 @@ Fault kinds
 ``resend_no_ok``  the line is refused (as if corrupt) and the ``ok`` after ``Resend:`` is missing
 ``garbage``       a line of noise reaches the host before the reply
 ``silent``        the device stops processing and answering for ``silent_s`` seconds
-``busy``          the firmware keeps the command ``busy_s`` seconds before running it, printing
+``busy``          the firmware keeps the command ``hold`` seconds (option) before running it, printing
                   ``busy: processing`` at the M113 interval (a slow command the host must wait for)
 ``drift``         the firmware's line counter jumps ``drift`` lines ahead just before the line is
                   checked: it and every later line are refused, each request naming a line beyond
@@ -168,9 +168,9 @@ class FaultInjector:
     MarlinDevice` it acts on (``now``, ``last_n``, ``emit``, ``put_back``, ``reset``,
     ``disconnect``, ``hang``)."""
 
-    def __init__(self, plan: FaultPlan, silent_s: float, busy_s: float, drift_lines: int) -> None:
+    def __init__(self, plan: FaultPlan, silent_s: float, hold_s: float, drift_lines: int) -> None:
         self.plan = plan
-        self.silent_s, self.busy_s, self.drift_lines = silent_s, busy_s, drift_lines
+        self.silent_s, self.hold_s, self.drift_lines = silent_s, hold_s, drift_lines
         self.power_on()
 
     @property
@@ -228,5 +228,5 @@ class FaultInjector:
             device.emit(self.plan.garbage().rstrip(b"\n").decode("latin-1"))
             return Delivery(raw)
         if fault == "busy":
-            return Delivery(raw, hold_s=self.busy_s)
+            return Delivery(raw, hold_s=self.hold_s)
         return Delivery(raw, drop_ok=fault == "drop_ok", no_resend_ok=fault == "resend_no_ok")
