@@ -29,7 +29,7 @@ from hardware_mocks.faults import RECOVERABLE
 
 SOAK_LINES = 30_000
 SPEED = 100           # simulated seconds per real second: heating, silences and busy commands pass fast
-TIMEOUT_S = 0.5       # the streamer's timeout on top of what commands take: a hang is found in seconds
+TIMEOUT_S = 1.0       # the streamer's timeout on top of what commands take: a hang is found in seconds
 HOST_COMMANDS = {"M105", "M115", "M155 S2", "M400"}
 
 

@@ -59,7 +59,8 @@ def test_100k_lines_with_2_percent_faults_of_every_kind_run_exactly_once_in_orde
     assert report.completed and report.lines_acked == report.lines_total == len(commands)
     assert report.resends > 0
     if "advanced_ok" not in query:
-        assert report.timeouts > 0  # a lost ok or line in ping-pong is only noticed by its timeout
+        # a lost ok or line in ping-pong is noticed when its answer is overdue: a probe, not a timeout
+        assert report.probes > 200 and report.timeouts < 5
     assert report.flow_control.startswith("windowed" if "advanced_ok" in query else "ping-pong")
     # learnt from the barrier after a refused line in ping-pong; windowed, ADVANCED_OK says it all
     assert report.resend_sends_ok is (None if "advanced_ok" in query else "1.1" in query)

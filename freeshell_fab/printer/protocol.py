@@ -59,6 +59,7 @@ MAX_TIMEOUTS = 5        # waits in a row that may run out; the next one stops th
 BOOT_WAIT_S = 3.0       # how long a board may take to print its banner after the port opened
 BOOT_QUIET_S = 0.3      # the banner is over after this much silence
 QUIET_FLOOR_S = 0.02    # least silence that makes a windowed link quiet after a refused line
+BUSY_GRACE_S = 2.0      # Marlin's default keep-alive interval (M113): a long command says busy this often
 POLL_TEMPS_S = 5.0      # M105 polling interval when the firmware cannot auto-report
 # Replies that show the printer is working on what it was sent. Auto-reported temperatures,
 # "wait" and noise do not: they must not keep a lost command's deadline from expiring.
@@ -112,7 +113,7 @@ class Session:
         self.window, self.timeout_s = window, timeout_s
         self.report, self.control, self.progress, self.log = report, control, progress, log
         motion, waits = command_seconds(job.commands)
-        self.motion_s = motion
+        self.motion_s, self.wait_s = motion, waits
         self.allowance = Allowance(motion + waits, timeout_s)
         self.timer = ReplyTimer()
         self.judge = ResendJudge()
@@ -261,9 +262,14 @@ class Session:
         return self.allowance.for_lines(*self._in_flight())
 
     def _overdue_s(self) -> float:
+        """When to ask the printer where it is: the learnt answer time, or the longest move that
+        may be ahead of the lines in flight, or, behind a long command (heating, homing), the
+        first ``busy:`` keep-alive that says the printer is working on it (M113: every 2 s)."""
         first, last = self._in_flight()
         lo, hi = max(first - 1 - PLANNER_DEPTH, 0), max(min(last, self.last), 0)
         expected = float(np.max(self.motion_s[lo:hi])) if hi > lo else 0.0
+        if first <= last and self.wait_s[first - 1:last].any():
+            expected = max(expected, BUSY_GRACE_S)
         return self.timer.overdue_s(self._hard_s(), expected)
 
     # -- writing -----------------------------------------------------------------------------
