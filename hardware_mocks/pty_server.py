@@ -8,7 +8,8 @@ the host. The journal file gets one JSON line ``[line number or null, command]``
 command as it runs, so it is complete however the server ends.
 
 The host may close and reopen the device: opening it resets the board, as the DTR line of a USB
-serial adapter does (``start`` is printed), which is how a user cures a hung printer. A
+serial adapter does (``start`` is printed), which is how a user cures a hung printer; the server
+says on stderr when the host opened and closed it. A
 ``disconnect`` fault ends :func:`serve_pty` (its caller closes the master, so the host's next
 read or write fails, as when the cable is pulled).
 
@@ -47,12 +48,15 @@ def open_pty() -> tuple[int, str]:
     return master, path
 
 
-def serve_pty(device: MarlinDevice, master: int, speed: float = 1.0, stop=None, poll_s: float = 0.002) -> str:
+def serve_pty(device: MarlinDevice, master: int, speed: float = 1.0, stop=None, poll_s: float = 0.002,
+              on_host=None) -> str:
     """Serve ``device`` on the pty ``master`` until ``stop`` (a threading.Event) is set.
 
     Returns why it ended: ``"stopped"``, or ``"disconnected"`` after a ``disconnect`` fault.
     Bytes the device's RX buffer cannot take yet wait here; replies the pty cannot take yet wait
-    too and go out in order (a reply is never lost because the host reads slowly)."""
+    too and go out in order (a reply is never lost because the host reads slowly). ``on_host``
+    is called with True when a host opened the device (the board was reset), False when it
+    closed it; a host that reopens the device must wait for the False to be sure of the reset."""
     os.set_blocking(master, False)
     device.chatter_floor_s = max(device.chatter_floor_s, CHATTER_REAL_S * speed)
     poller = select.poll()
@@ -71,10 +75,14 @@ def serve_pty(device: MarlinDevice, master: int, speed: float = 1.0, stop=None, 
             if host_open:
                 host_open, inbound = False, b""
                 outbound.clear()
+                if on_host is not None:
+                    on_host(False)
             time.sleep(poll_s)  # POLLHUP stays set: do not spin
         elif not host_open:
             host_open = True
             device.connect()  # opening the port resets the board, like DTR
+            if on_host is not None:
+                on_host(True)
         if host_open and flags & select.POLLIN:
             try:
                 inbound += os.read(master, 4096)
@@ -110,6 +118,7 @@ class PtyPrinter:
         self.device, self.speed = device, speed
         self.master, self.path = open_pty()
         self.ended: str | None = None
+        self.closed_by_host = threading.Event()  # set each time the host closed the device
         self._stop = threading.Event()
         self._closed = False
         self._lock = threading.Lock()
@@ -117,9 +126,15 @@ class PtyPrinter:
         self._thread.start()
 
     def _serve(self) -> None:
-        self.ended = serve_pty(self.device, self.master, self.speed, self._stop)
+        self.ended = serve_pty(self.device, self.master, self.speed, self._stop, on_host=self._on_host)
         if self.ended == "disconnected":
             self._close_master()
+
+    def _on_host(self, opened: bool) -> None:
+        if opened:
+            self.closed_by_host.clear()
+        else:
+            self.closed_by_host.set()
 
     def _close_master(self) -> None:
         with self._lock:
@@ -171,8 +186,13 @@ def main(argv: list[str] | None = None) -> int:
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, end)
     how = "stopped"
+
+    def on_host(opened: bool) -> None:
+        print("the host opened the device: board reset" if opened else "the host closed the device",
+              file=sys.stderr, flush=True)
+
     try:
-        how = serve_pty(device, master, speed=args.speed)
+        how = serve_pty(device, master, speed=args.speed, on_host=on_host)
     except (KeyboardInterrupt, SystemExit):
         pass
     finally:

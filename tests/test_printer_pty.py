@@ -127,7 +127,7 @@ def test_reopening_the_device_resets_a_hung_board_and_the_job_resumes():
         resume = caught.value.report.stopped_at_line
         done = [t for n, t in device.journal if n is not None and n >= 1]
         assert done == job.commands[: len(done)] and int(job.file_lines[len(done)]) == resume
-        time.sleep(0.05)  # the user plugs the cable back in: the server sees the device closed
+        assert printer.closed_by_host.wait(10)  # the cable is out (the server saw it), then back in
         report = stream_gcode(lines, port=printer.path, resume_from_line=resume, timeout_s=0.5)
     assert report.completed and device.resets == 2  # the first open, then the reopening
     assert [t for n, t in device.journal if n is not None and n >= 1 and not t.startswith("M110")] == job.commands

@@ -16,9 +16,12 @@ Each test is bounded by the timeouts of the streamer and by its pytest timeout.
 from __future__ import annotations
 
 import json
+import os
 import random
+import select
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -57,18 +60,32 @@ class MockProcess:
         self.process = subprocess.Popen(
             [sys.executable, "-m", "hardware_mocks.marlin", "--pty", "--speed", str(SPEED),
              "--options", options, "--journal", str(journal)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.path = self.process.stdout.readline().strip()
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0)
+        self.path = self.process.stdout.readline().decode().strip()
+        self.console = ""  # what the mock printed on stderr so far
+        self._closes_seen = 0
+
+    def wait_closed(self, timeout_s: float = 30.0) -> None:
+        """Wait until the mock saw the host close the device (so opening it again resets the
+        board, which cures a hang), reading its console."""
+        deadline = time.monotonic() + timeout_s
+        while self.console.count("the host closed the device") <= self._closes_seen:
+            left = deadline - time.monotonic()
+            ready, _, _ = select.select([self.process.stderr], [], [], max(left, 0))
+            if not ready:
+                raise AssertionError(f"the mock did not see the device closed: {self.console}")
+            self.console += os.read(self.process.stderr.fileno(), 4096).decode()
+        self._closes_seen += 1
 
     def executed(self) -> list[tuple[int | None, str]]:
         """The journal so far (the mock writes it line by line as commands run)."""
         return [tuple(json.loads(line)) for line in self.journal.read_text().splitlines()]
 
     def stop(self) -> str:
-        """SIGTERM; returns the mock's closing line (faults fired)."""
+        """SIGTERM; returns what the mock printed (its last line: the faults fired)."""
         self.process.terminate()
         _, err = self.process.communicate(timeout=30)
-        return err
+        return self.console + err.decode()
 
 
 def job_lines(entries) -> list[str]:
@@ -106,6 +123,7 @@ def test_soak_over_a_pty_every_line_exactly_once(seed, windowed, style, tmp_path
                 resumed.append(resume)
                 assert resume == int(job.file_lines[len(done)]), message  # right after the last line run
                 assert len(stops) <= len(planted)
+                mock.wait_closed()
     finally:
         closing = mock.stop()
     assert stops == list(planted.values()), closing
