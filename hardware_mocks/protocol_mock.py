@@ -60,12 +60,13 @@ class Serial(SerialBase):
 
     @property
     def in_waiting(self) -> int:
-        """Bytes of replies readable now."""
-        return self._device().waiting()
+        """Bytes of replies readable now (a line already half read included)."""
+        return len(getattr(self, "_spill", b"")) + self._device().waiting()
 
     def read(self, size: int = 1) -> bytes:
         """Up to ``size`` bytes, reading whole reply lines (the rest stays buffered)."""
         data = bytearray(getattr(self, "_spill", b""))
+        self._spill = b""
         while len(data) < size:
             line = self.readline()
             if not line:
