@@ -39,8 +39,8 @@ def _umask() -> int:
     return mask
 
 
-def _reason(error: OSError) -> str:
-    """The OS's reason in lower case ('permission denied'), as the one-line errors spell it."""
+def os_reason(error: OSError) -> str:
+    """The OS's reason in lower case ('no space left on device'), as the one-line errors spell it."""
     text = error.strerror or str(error)
     return text[:1].lower() + text[1:]
 
@@ -56,7 +56,7 @@ def make_folder(path: str | os.PathLike, what: str | os.PathLike | None = None) 
     except OSError as error:
         failed = Path(error.filename) if error.filename else folder
         where = "" if what is None or Path(what) == failed else f"cannot create folder {failed}: "
-        raise OutputError(f"{what or folder}: {where}{_reason(error)}") from None
+        raise OutputError(f"{what or folder}: {where}{os_reason(error)}") from None
     return folder
 
 
@@ -92,7 +92,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
     except OSError as error:
-        raise OutputError(f"{target}: {_reason(error)}") from None
+        raise OutputError(f"{target}: {os_reason(error)}") from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -101,11 +101,25 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         os.replace(tmp_path, target)
     except OSError as error:
         if error.errno in _WRITE_ERRNOS or error.filename in (str(tmp_path), str(target)):
-            raise OutputError(f"{target}: {_reason(error)}") from None
+            raise OutputError(f"{target}: {os_reason(error)}") from None
         raise
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def open_live_text(path: str | os.PathLike) -> IO[str]:
+    """Open ``path`` for a text log written as it happens (line buffered, so a session that is
+    killed still leaves what it wrote). The checks of :func:`atomic_path` come first (OutputError
+    for a read-only file, a folder in the way, a folder that cannot be made); a write the file
+    system refuses later is for the caller to handle (:func:`os_reason` words its cause)."""
+    target = Path(path)
+    check_writable(target)
+    make_folder(target.parent, target)
+    try:
+        return open(target, "w", encoding="utf-8", newline="\n", buffering=1)
+    except OSError as error:
+        raise OutputError(f"{target}: {os_reason(error)}") from None
 
 
 @contextmanager

@@ -59,7 +59,7 @@ def inputs(tmp_path_factory):
         result = CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
         assert result.exit_code == 0, result.output
     gcode = folder / "short.gcode"
-    gcode.write_text("G90\nM83\n" + "".join(f"G1 X{10 + i} Y10 E0.05 F3000\n" for i in range(100)))
+    gcode.write_text("G90\n" + "".join(f"G1 X{10 + i} Y10 F3000\n" for i in range(100)))  # cold: moves only
     return {"mesh": folder / "cap.obj", "layout": folder / "cap.layout.json", "gcode": gcode,
             "sliced": folder / "cap.gcode"}
 
@@ -129,7 +129,11 @@ def test_a_read_only_file_of_an_earlier_job_is_kept(cli, inputs, tmp_path):
     assert earlier.read_text() == "G28\n"
 
 
-@pytest.mark.parametrize("command", sorted(ALL))
+#: outputs written as they happen, where a refused write must not stop the print (tested below)
+LIVE = {"send --log"}
+
+
+@pytest.mark.parametrize("command", sorted(set(ALL) - LIVE))
 def test_a_write_the_file_system_cuts_short(cli, inputs, tmp_path, command):
     build, name = ALL[command]
     out = tmp_path / "out" / name
@@ -160,3 +164,17 @@ def test_a_file_where_a_folder_should_go(cli, inputs, tmp_path, command):
     result = cli(*build({**inputs, "scratch": tmp_path}, out))
     _one_error_line(result, out, f"{blocker} is a file, not a folder")
     assert blocker.read_text() == "a file\n"
+
+
+def test_a_full_disk_stops_the_session_log_not_the_print(cli, inputs, tmp_path):
+    """The full log is written as the print goes: when the disk refuses it, every line still
+    reaches the printer, the half log is removed and one warning says where it stopped."""
+    out = tmp_path / "out" / "session.log"
+    with _file_size_limit(200):
+        result = cli("send", inputs["gcode"], "--log", out)
+    assert result.exit_code == 0, result.output[-1500:]
+    assert "sent 101 lines" in result.output
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning: ")]
+    assert len(warnings) == 1 and warnings[0].startswith(f"warning: {out}: file too large"), warnings
+    assert "the print went on" in warnings[0]
+    assert not out.exists() and not _leftovers(tmp_path)

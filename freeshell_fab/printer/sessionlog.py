@@ -2,7 +2,8 @@
 
 The *full* log (``send --log FILE``) is every line sent (``>``) and received (``<``) and every
 note of the streamer (``#``), with the link-clock time in seconds, written as it happens (line
-buffered: a killed or hung session still leaves it on disk). The *compact* log is what a job
+buffered: a killed or hung session still leaves it on disk). If the file system refuses a write
+(a full disk), the full log is removed and :attr:`SessionLog.full_error` says so: the print goes on. The *compact* log is what a job
 folder keeps as ``printer.log``: a summary of the session, every error, resend request, probe,
 timeout and resynchronisation with the lines around it, and the last :data:`TAIL_LINES` lines
 — kilobytes where the full log of a print is tens of megabytes.
@@ -19,9 +20,10 @@ from __future__ import annotations
 
 import os
 from collections import deque
+from pathlib import Path
 from dataclasses import dataclass, field
 
-from freeshell_fab.fileio import write_text_atomic
+from freeshell_fab.fileio import open_live_text, os_reason, write_text_atomic
 
 TAIL_LINES = 3000   # lines at the end of the session kept in the compact log
 CONTEXT_LINES = 6   # lines kept before and after each event
@@ -46,7 +48,10 @@ class SessionLog:
         self.events_dropped = 0
         self.lines = 0
         self._open: Event | None = None
-        self._full = open(full_path, "w", encoding="utf-8", buffering=1) if full_path is not None else None
+        self._full_path = full_path
+        self._full = open_live_text(full_path) if full_path is not None else None
+        #: why the full log stopped, when the file system refused a write (the session goes on)
+        self.full_error: str | None = None
 
     def sent(self, t: float, text: str) -> None:
         """A line the host wrote (without its newline)."""
@@ -63,7 +68,10 @@ class SessionLog:
     def _add(self, line: str, event: bool) -> None:
         self.lines += 1
         if self._full is not None:
-            self._full.write(line + "\n")
+            try:
+                self._full.write(line + "\n")
+            except OSError as error:  # a full disk must not stop the print: drop the log, say so
+                self._drop_full(error)
         current = self._open
         if event:
             if current is None:
@@ -81,10 +89,24 @@ class SessionLog:
             self._open = current if current.after > 0 else None
         self.tail.append(line)
 
+    def _drop_full(self, error: OSError) -> None:
+        """Stop the full log and remove its half: a final name holds only a whole log."""
+        self.full_error = (f"{self._full_path}: {os_reason(error)}; the session log stopped at line "
+                           f"{self.lines} and was removed (the print went on)")
+        try:
+            self._full.close()
+        except OSError:
+            pass
+        self._full = None
+        Path(self._full_path).unlink(missing_ok=True)
+
     def close(self) -> None:
         """Close the full log file (the compact record stays in memory)."""
         if self._full is not None:
-            self._full.close()
+            try:
+                self._full.close()
+            except OSError as error:  # the last buffered lines did not fit
+                self._drop_full(error)
             self._full = None
 
     def compact(self, summary: list[str]) -> str:

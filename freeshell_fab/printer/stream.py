@@ -108,6 +108,8 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
     finally:
         if log is not None:
             log.close()
+            if log.full_error is not None:
+                report.warnings.append(log.full_error)
             if compact_log_path is not None:
                 log.write_compact(compact_log_path, _summary(report, baud, session, failure))
     if failure is not None:
