@@ -66,12 +66,7 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     report = progress or no_progress
     started = time.perf_counter()
     process, printer = profile.process, profile.printer
-    link_faces, link_verts, retained = layout.linkage_arrays()
-
-    report(0.05, "tiles")
-    geom = tile_geometry(
-        layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts, process.tile_thickness_mm
-    )
+    link_faces, retained, geom = _layout_tiles(layout, process, report)
     rotation_deg, geom = _place_on_bed(geom, printer, strict)
     band = connector_band(process)
     centroids = geom.mid_triangles.mean(axis=1)
@@ -90,6 +85,16 @@ def build_plate(layout, profile, progress: ProgressCallback | None = None, stric
     plate.metrics.seconds = round(time.perf_counter() - started, 3)
     report(1.0, f"{plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors")
     return plate
+
+
+def _layout_tiles(layout, process, report: ProgressCallback):
+    """The layout's linkages (faces, retained mask) and its bevelled tiles where the layout puts them."""
+    link_faces, link_verts, retained = layout.linkage_arrays()
+    report(0.05, "tiles")
+    geom = tile_geometry(
+        layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts, process.tile_thickness_mm
+    )
+    return link_faces, retained, geom
 
 
 def build_plates(layout, profile, progress: ProgressCallback | None = None, strict: bool = True) -> list[Plate]:
@@ -111,11 +116,7 @@ def build_plates(layout, profile, progress: ProgressCallback | None = None, stri
     report = progress or no_progress
     started = time.perf_counter()
     process, printer = profile.process, profile.printer
-    link_faces, link_verts, retained = layout.linkage_arrays()
-    report(0.05, "tiles")
-    geom = tile_geometry(
-        layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts, process.tile_thickness_mm
-    )
+    link_faces, retained, geom = _layout_tiles(layout, process, report)
     folded = folded_checks(geom, link_faces)  # the whole shell, wherever the parts are printed
     part = layout.part_array()
     split = layout.split
@@ -272,12 +273,7 @@ def fold_tiles(plate_or_layout, profile=None):
     else:
         if profile is None:
             raise PlateError("fold_tiles: a layout needs the profile whose tile thickness to use")
-        layout = plate_or_layout
-        link_faces, link_verts, _ = layout.linkage_arrays()
-        geom = tile_geometry(
-            layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts,
-            profile.process.tile_thickness_mm,
-        )
+        geom = _layout_tiles(plate_or_layout, profile.process, no_progress)[2]
     faces = prism_faces(len(geom.folded_vertices), geom.orientation)
     return trimesh.Trimesh(geom.folded_vertices.reshape(-1, 3), faces, process=False)
 
