@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hardware_mocks.klippy import FakeKlippy
-from hardware_mocks.venvs import free_port, tool_bin
+from hardware_mocks.venvs import free_port, serve_until_interrupted, tool_bin
 
 MOONRAKER_VERSION = "0.11.0"
 START_TIMEOUT_S = 90.0
@@ -148,10 +148,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     server = start_moonraker(print_seconds=args.print_seconds)
     print(f"{server.url} (api key {server.api_key}); data folder {server.datadir}; Ctrl-C stops it", flush=True)
-    try:
-        server.process.wait()
-    except KeyboardInterrupt:
-        server.stop()
+    serve_until_interrupted(server)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from hardware_mocks.venvs import free_port, tool_bin
+from hardware_mocks.venvs import free_port, serve_until_interrupted, tool_bin
 
 OCTOPRINT_VERSION = "1.11.8"
 START_TIMEOUT_S = 180.0
@@ -167,10 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     bed = tuple(float(v) for v in args.bed.split("x"))
     server = start_octoprint(args.api_key, bed, port=args.port)
     print(f"{server.url} (api key from --api-key), base folder {server.basedir}; Ctrl-C stops it", flush=True)
-    try:
-        server.process.wait()
-    except KeyboardInterrupt:
-        server.stop()
+    serve_until_interrupted(server)
 
 
 if __name__ == "__main__":

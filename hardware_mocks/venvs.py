@@ -42,3 +42,12 @@ def free_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+def serve_until_interrupted(server) -> None:
+    """Wait on a started server's ``process`` until it ends; Ctrl-C calls ``server.stop()``
+    (the ``python -m hardware_mocks.*`` entry points for manual use)."""
+    try:
+        server.process.wait()
+    except KeyboardInterrupt:
+        server.stop()
