@@ -113,7 +113,11 @@ class Session:
         self.window, self.timeout_s = window, timeout_s
         self.report, self.control, self.progress, self.log = report, control, progress, log
         motion, waits = command_seconds(job.commands)
-        self.motion_s, self.wait_s = motion, waits
+        # plain lists: the deadlines are asked for on every reply, over runs of a few lines,
+        # where numpy's per-call cost is most of the time
+        self.motion_s = motion.tolist()
+        self._waits_before = np.concatenate([[0], np.cumsum(waits > 0)]).tolist()  # long commands among lines 1..n
+        self._framed: tuple[int, bytes] = (0, b"")
         self.allowance = Allowance(motion + waits, timeout_s)
         self.timer = ReplyTimer()
         self.judge = ResendJudge()
@@ -267,8 +271,8 @@ class Session:
         first ``busy:`` keep-alive that says the printer is working on it (M113: every 2 s)."""
         first, last = self._in_flight()
         lo, hi = max(first - 1 - PLANNER_DEPTH, 0), max(min(last, self.last), 0)
-        expected = float(np.max(self.motion_s[lo:hi])) if hi > lo else 0.0
-        if first <= last and self.wait_s[first - 1:last].any():
+        expected = max(self.motion_s[lo:hi]) if hi > lo else 0.0
+        if first <= last and self._waits_before[last] > self._waits_before[first - 1]:
             expected = max(expected, BUSY_GRACE_S)
         return self.timer.overdue_s(self._hard_s(), expected)
 
@@ -286,11 +290,17 @@ class Session:
         self.last_write = self.clock()
         return True
 
+    def _frame(self, n: int) -> bytes:
+        """The bytes of job line ``n``; the streaming loop asks for the next line's several times."""
+        if self._framed[0] != n:
+            self._framed = (n, frame(n, self.job.commands[n - 1]))
+        return self._framed[1]
+
     def _send_lines(self, limit: int) -> None:
         """Send every line from ``next`` up to ``limit`` the flow control lets go, in one write
         (one system call instead of one per line)."""
         batch = []
-        data = frame(self.next, self.job.commands[self.next - 1])
+        data = self._frame(self.next)
         while self.flow.can_send(self.next - 1, len(data)):
             batch.append(data)
             self.flow.sent(self.next, len(data))
@@ -298,7 +308,7 @@ class Session:
             self.next += 1
             if self.next > limit:
                 break
-            data = frame(self.next, self.job.commands[self.next - 1])
+            data = self._frame(self.next)
         self._write(b"".join(batch))
 
     def _note(self, text: str) -> None:
@@ -369,7 +379,7 @@ class Session:
             if controls:
                 self._maybe_poll()
             if self.next <= limit and not self.poll_outstanding and self.flow.can_send(
-                    self.next - 1, len(frame(self.next, self.job.commands[self.next - 1]))):
+                    self.next - 1, len(self._frame(self.next))):
                 self._send_lines(limit)
                 continue
             if self.next > limit and self.counter >= limit and not self.poll_outstanding:

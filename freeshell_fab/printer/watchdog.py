@@ -92,7 +92,7 @@ class Allowance:
 
     def __init__(self, seconds: np.ndarray, timeout_s: float) -> None:
         self.timeout_s = timeout_s
-        self._cumulative = np.concatenate([[0.0], np.cumsum(seconds)])
+        self._cumulative = np.concatenate([[0.0], np.cumsum(seconds)]).tolist()  # a list: asked for per reply
 
     def for_lines(self, first: int, last: int) -> float:
         """``timeout_s`` plus the time of lines ``first..last`` and of the moves that may still
