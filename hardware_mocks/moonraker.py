@@ -26,13 +26,12 @@ import os
 import socket
 import subprocess
 import tempfile
-import time
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
 from hardware_mocks.klippy import FakeKlippy
-from hardware_mocks.venvs import free_port, serve_until_interrupted, tool_bin
+from hardware_mocks.venvs import await_ready, end_process, free_port, serve_until_interrupted, spawn_logged, tool_bin
 
 MOONRAKER_VERSION = "0.11.0"
 START_TIMEOUT_S = 90.0
@@ -79,13 +78,7 @@ class MoonrakerServer:
             return json.loads(reply.read())["result"]
 
     def stop(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        end_process(self.process)
         self.klippy.stop()
 
 
@@ -102,29 +95,17 @@ def start_moonraker(print_seconds: float = 2.0, klippy_state: str = "ready",
     (datadir / "config" / "moonraker.conf").write_text(CONFIG.format(port=port, klippy=socket_path))
     klippy = FakeKlippy(socket_path, datadir / "gcodes", print_seconds=print_seconds, state=klippy_state,
                         axis_maximum=axis_maximum).start()
-    log = open(datadir / "serve.out", "wb")
     # its own TMPDIR: Moonraker names an upload's temporary file after the whole-second monotonic
     # clock, shared by every process, so two servers uploading in the same second clashed (HTTP 500)
-    process = subprocess.Popen([str(moonraker), "-d", str(datadir), "-n"], stdout=log, stderr=subprocess.STDOUT,
-                               stdin=subprocess.DEVNULL, env={**os.environ, "TMPDIR": str(datadir / "tmp")})
-    log.close()
+    process = spawn_logged([str(moonraker), "-d", str(datadir), "-n"], datadir, env={**os.environ, "TMPDIR": str(datadir / "tmp")})
     server = MoonrakerServer(port=port, api_key="", datadir=datadir, process=process, klippy=klippy)
-    try:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline and process.poll() is None:
-            try:
-                server.api_key = _api_key(datadir / "comms" / "moonraker.sock")
-                if server.get("/server/info").get("klippy_state") == klippy_state:
-                    return server
-            except (OSError, http.client.HTTPException, KeyError, ValueError):
-                pass
-            time.sleep(0.3)
-    except BaseException:  # Ctrl-C while waiting: no server left behind
-        server.stop()
-        raise
-    server.stop()
-    tail = (datadir / "serve.out").read_text(errors="replace")[-2000:]
-    raise RuntimeError(f"Moonraker did not start on port {port}:\n{tail}")
+
+    def ready(_: float) -> bool:
+        server.api_key = _api_key(datadir / "comms" / "moonraker.sock")
+        return server.get("/server/info").get("klippy_state") == klippy_state
+
+    return await_ready(server, ready, (OSError, http.client.HTTPException, KeyError, ValueError), START_TIMEOUT_S, 0.3,
+                       f"Moonraker did not start on port {port}", datadir)
 
 
 def _api_key(uds: Path) -> str:

@@ -30,7 +30,7 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from hardware_mocks.venvs import free_port, serve_until_interrupted, tool_bin
+from hardware_mocks.venvs import await_ready, end_process, free_port, serve_until_interrupted, spawn_logged, tool_bin
 
 OCTOPRINT_VERSION = "1.11.8"
 START_TIMEOUT_S = 180.0
@@ -117,13 +117,7 @@ class OctoPrintServer:
 
     def stop(self) -> None:
         """End the server (and wait for it)."""
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        end_process(self.process)
 
 
 def start_octoprint(api_key: str, bed_mm: tuple[float, float, float] = (250.0, 210.0, 220.0),
@@ -137,25 +131,15 @@ def start_octoprint(api_key: str, bed_mm: tuple[float, float, float] = (250.0, 2
     command = [str(exe), "serve", "--basedir", str(basedir), "--host", "127.0.0.1", "--port", str(port)]
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         command.append("--iknowwhatimdoing")  # OctoPrint refuses to run as root without it
-    log = open(basedir / "serve.out", "wb")
-    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    log.close()
-    server = OctoPrintServer(port=port, api_key=api_key, basedir=basedir, process=process)
-    try:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline and process.poll() is None:
-            try:
-                server.api("GET", "/api/version", timeout=2.0)
-                server.wait_operational(max(deadline - time.monotonic(), 1.0))
-                return server
-            except (OSError, http.client.HTTPException, TimeoutError):  # URLError is an OSError
-                time.sleep(0.5)
-    except BaseException:  # Ctrl-C while waiting: no server left behind
-        server.stop()
-        raise
-    server.stop()
-    tail = (basedir / "serve.out").read_text(errors="replace")[-2000:]
-    raise RuntimeError(f"OctoPrint did not start on port {port}:\n{tail}")
+    server = OctoPrintServer(port=port, api_key=api_key, basedir=basedir, process=spawn_logged(command, basedir))
+
+    def ready(seconds_left: float) -> bool:
+        server.api("GET", "/api/version", timeout=2.0)
+        server.wait_operational(max(seconds_left, 1.0))
+        return True
+
+    return await_ready(server, ready, (OSError, http.client.HTTPException, TimeoutError),  # URLError is an OSError
+                       START_TIMEOUT_S, 0.5, f"OctoPrint did not start on port {port}", basedir)
 
 
 def main(argv: list[str] | None = None) -> None:
