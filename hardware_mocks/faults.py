@@ -48,8 +48,6 @@ KINDS = ("corrupt", "drop_bytes", "drop_line", "drop_ok", "resend_no_ok", "garba
          "drift", "disconnect", "reset", "stuck", "babble")
 # The kinds a job survives without the user: the default mix for rate faults.
 RECOVERABLE = ("corrupt", "drop_bytes", "drop_line", "drop_ok", "resend_no_ok", "garbage", "silent", "busy")
-# The kinds that end a session (the host must stop with the line to resume from).
-STOPPING = ("disconnect", "reset", "stuck", "babble")
 _NUMBER = re.compile(rb"N-?\d+")
 PLANTED_MARGIN = 8  # lines before a planted fault that rate faults spare
 
@@ -131,23 +129,18 @@ class FaultPlan:
         return noise + b"\n"
 
 
-def _xor(data: bytes) -> int:
-    value = 0
-    for byte in data:
-        value ^= byte
-    return value
-
-
 def _passes_undetected(lost: bytes, line: bytes) -> bool:
     """Would ``lost`` (``line`` with bytes removed) get past Marlin's checksum check, alone or
     merged with the next line (whose checksum then covers the rest of this one)?"""
+    from hardware_mocks.marlin import checksum  # the firmware's own check (marlin imports this module)
+
     if not lost.endswith(b"\n"):
-        return _xor(lost) == 0
+        return checksum(lost) == 0
     star = lost.rfind(b"*")
     if star < 0:
         return False
     digits = lost[star + 1:].strip()
-    return digits.isdigit() and int(digits) == _xor(lost[:star])
+    return digits.isdigit() and int(digits) == checksum(lost[:star])
 
 
 @dataclass
