@@ -122,7 +122,6 @@ class Session:
         self.timer = ReplyTimer()
         self.judge = ResendJudge()
         self.flow: PingPong = PingPong()
-        self.advanced = False  # the firmware reports ADVANCED_OK
         self.phase = Phase.HANDSHAKE
         self.state = "connecting"  # what the user sees: printing, pausing, paused, cancelling, done
         self.next = first
@@ -231,7 +230,7 @@ class Session:
         """Read until ``done(reply)`` (True), or until ``allowance_s`` pass without an answer
         (False). Answers (ok, errors, busy...) restart the allowance; chatter does not."""
         while True:
-            self._check_stall()
+            self._check_stall(self._hard_s())
             left = allowance_s - (self.clock() - max(self.last_answer, self.last_write))
             if left <= 0:
                 return False
@@ -243,9 +242,10 @@ class Session:
             if reply.kind == "ok":
                 self._absorb_ok(reply)
 
-    def _check_stall(self) -> None:
+    def _check_stall(self, hard_s: float) -> None:
+        """Stop when no line got through for ``2 MAX_TIMEOUTS`` allowances (``hard_s``, :meth:`_hard_s`)."""
         stalled = self.clock() - self.last_progress
-        if stalled > 2 * MAX_TIMEOUTS * self._hard_s():
+        if stalled > 2 * MAX_TIMEOUTS * hard_s:
             # replies keep coming (so no wait runs out) but no line gets through: stop, never hang
             raise Stop(f"no line was acknowledged for {stalled:.0f} s although the printer keeps answering")
 
@@ -265,16 +265,17 @@ class Session:
         """How long the printer may stay silent about the lines in flight."""
         return self.allowance.for_lines(*self._in_flight())
 
-    def _overdue_s(self) -> float:
+    def _overdue_s(self, hard_s: float) -> float:
         """When to ask the printer where it is: the learnt answer time, or the longest move that
         may be ahead of the lines in flight, or, behind a long command (heating, homing), the
-        first ``busy:`` keep-alive that says the printer is working on it (M113: every 2 s)."""
+        first ``busy:`` keep-alive that says the printer is working on it (M113: every 2 s); never
+        later than ``hard_s``, the allowance of the lines in flight (:meth:`_hard_s`)."""
         first, last = self._in_flight()
         lo, hi = max(first - 1 - PLANNER_DEPTH, 0), max(min(last, self.last), 0)
         expected = max(self.motion_s[lo:hi]) if hi > lo else 0.0
         if first <= last and self._waits_before[last] > self._waits_before[first - 1]:
             expected = max(expected, BUSY_GRACE_S)
-        return self.timer.overdue_s(self._hard_s(), expected)
+        return self.timer.overdue_s(hard_s, expected)
 
     # -- writing -----------------------------------------------------------------------------
     def _write(self, data: bytes) -> None:
@@ -331,7 +332,7 @@ class Session:
             answered = []
             if self._wait_for(lambda r: answered.append(r) or r.kind == "ok", self.timeout_s):
                 if not any(r.kind in ("resend", "error") for r in answered):
-                    self.advanced = answered[-1].buffer_free is not None
+                    advanced = answered[-1].buffer_free is not None  # the firmware reports ADVANCED_OK
                     break
                 self._wait_quiet(1.0)  # a refused M110: let the rest of the refusal pass, try again
                 continue
@@ -352,7 +353,7 @@ class Session:
             self._command("M155 S2")
         else:
             self.poll_s, self.next_poll = POLL_TEMPS_S, self.clock()
-        if self.advanced and (self.window is None or self.window > 1):
+        if advanced and (self.window is None or self.window > 1):
             self.flow = AdvancedWindow(self.window)
             self.report.flow_control = f"windowed ({self.window or 'printer buffer'})"
         if self.first > 1:
@@ -384,9 +385,10 @@ class Session:
                 continue
             if self.next > limit and self.counter >= limit and not self.poll_outstanding:
                 return
-            self._check_stall()
+            hard = self._hard_s()
+            self._check_stall(hard)
             quiet_since = max(self.last_answer, self.last_write)
-            overdue = self._overdue_s()
+            overdue = self._overdue_s(hard)
             reply = self._read(overdue - (self.clock() - quiet_since))
             if reply is None:
                 if self.clock() - quiet_since >= overdue:
@@ -484,7 +486,7 @@ class Session:
         printer that takes no more bytes has not answered either."""
         while True:
             hard = self._hard_s()
-            quick = min(max(8 * self._overdue_s(), 0.5), hard / 2)
+            quick = min(max(8 * self._overdue_s(hard), 0.5), hard / 2)
             for wait_s in (quick, hard) if self.timeouts_in_row == 0 else (hard,):
                 if not self._try_write(frame(self.first - 2, "M105")):
                     break  # the printer's input is full: it reads nothing

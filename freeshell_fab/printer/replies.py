@@ -48,7 +48,7 @@ class Reply:
     position: dict | None = None
 
 
-OK = Reply("ok", "ok")
+OK = Reply("ok", "ok")  # what parse_reply("ok") gives, shared
 
 
 def parse_temperatures(text: str) -> dict[str, tuple[float, float | None]]:
@@ -66,6 +66,8 @@ def parse_temperatures(text: str) -> dict[str, tuple[float, float | None]]:
 
 def parse_reply(text: str) -> Reply:
     """Classify one printer line (``text`` without the line ending)."""
+    if text == "ok":  # most replies of a print: no parsing
+        return OK
     text = text.strip()
     low = text.lower()
     if low.startswith("ok"):
