@@ -313,6 +313,7 @@ def test_send_command(cli, tmp_path):
     (["job.gcode", "--port", "mock://?nonsense=1"], 1, "error: cannot open printer port mock://?nonsense=1: mock option nonsense='1': unknown option"),
     (["job.gcode", "--port", "/dev/no-such-printer"], 1, "error: cannot open printer port /dev/no-such-printer:"),
     (["job.gcode", "--baud", "12345"], 1, "error: --baud 12345: not a serial baud rate (use 115200 or 250000)"),
+    (["job.gcode", "--plate", "2"], 2, "error: --plate picks the plates of a .gcode.3mf a network printer prints; mock:// streams job.gcode as it is"),
     (["job.gcode", "--resume-from-line", "999"], 1, "error: --resume-from-line 999: {tmp}/job.gcode has no command at or after that line"),
     (["empty.gcode"], 2, "error: {tmp}/empty.gcode: no G-code commands in the file"),
     (["job.gcode", "--port", "mock://?fault_at=5:reset"], 1, "error: the printer reset itself (it printed 'start') and lost its queue and position at line 5 of {tmp}/job.gcode (N5); continue with --resume-from-line 5"),

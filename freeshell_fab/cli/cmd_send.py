@@ -56,7 +56,7 @@ def register(app: typer.Typer) -> None:
         from rich.progress import BarColumn, Progress, TextColumn
 
         from freeshell_fab.cli.progress import stderr_console
-        from freeshell_fab.errors import PrinterError, SliceError
+        from freeshell_fab.errors import DestinationError, PrinterError, SliceError
         from freeshell_fab.printer import load_job, stream_gcode
 
         from freeshell_fab.cli.network import open_fleet, send_network, uses_network
@@ -66,6 +66,9 @@ def register(app: typer.Typer) -> None:
             serial_only = {"--baud": baud, "--resume-from-line": resume_from_line, "--window": window}
             return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json, serial_only, plate)
         port = ports[0]
+        if plate:
+            raise DestinationError(f"--plate picks the plates of a .gcode.3mf a network printer prints; {port} streams "
+                                   f"{file.name} as it is (send plateK.gcode for plate K)")
         if baud is not None and baud not in BAUD_RATES:
             raise PrinterError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")
         if window is not None and window < 1:
