@@ -392,6 +392,8 @@ def _icp(
     R, t, s = start.rotation.copy(), start.translation.copy(), float(start.scale)
     Y = moved(R, t, s)
     d2, face, C = closest(Y)
+    # directions and residuals at the current points; an accepted trial brings its own along
+    n, e = _closest_directions(Y, C, face, normals) if point_to_plane else (None, None)
     damping = 1e-6
     done = 0
     for done in range(1, iterations + 1):
@@ -404,7 +406,6 @@ def _icp(
             if np.abs(Y - before).max() < tolerance_mm:
                 break
             continue
-        n, e = _closest_directions(Y, C, face, normals)
         sigma = max(1.4826 * float(np.median(np.abs(e))), SIGMA_FLOOR_MM)
         cutoff = max(TUKEY_C * sigma, reach_mm * 0.5 ** (done - 1))
         weight = np.clip(1.0 - (e / cutoff) ** 2, 0.0, None) ** 2
@@ -421,13 +422,14 @@ def _icp(
             Rn, tn, sn = dR @ R, ds * dR @ (t - ybar) + ybar + step[3:6], s * ds
             Yn = moved(Rn, tn, sn)
             d2n, facen, Cn = closest(Yn)
-            new_cost = _tukey_cost(_closest_directions(Yn, Cn, facen, normals)[1], cutoff)
+            n_new, e_new = _closest_directions(Yn, Cn, facen, normals)
+            new_cost = _tukey_cost(e_new, cutoff)
             if new_cost <= cost or damping > 1e8:
                 break
             damping *= 10.0
         damping = max(damping / 3.0, 1e-9)
         change = np.abs(Yn - Y).max()
-        R, t, s, Y, d2, face, C = Rn, tn, sn, Yn, d2n, facen, Cn
+        R, t, s, Y, d2, face, C, n, e = Rn, tn, sn, Yn, d2n, facen, Cn, n_new, e_new
         # converged when the points stop moving, or (a turn the data hardly fix) the loss stops falling
         if change < tolerance_mm or (cutoff <= TUKEY_C * sigma and cost - new_cost <= 1e-9 * cost):
             break
