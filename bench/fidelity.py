@@ -61,7 +61,7 @@ def distances(V: np.ndarray, F: np.ndarray, P: np.ndarray, repeats: int = 5) -> 
 def registration(V: np.ndarray, F: np.ndarray) -> None:
     import trimesh
 
-    from freeshell_fab.fidelity.evaluate import register
+    from freeshell_fab.fidelity.evaluate import register, rotation_angle_deg
 
     P = np.asarray(trimesh.sample.sample_surface(trimesh.Trimesh(V, F, process=False), 20000, seed=1)[0])
     R, t = _rotation([1.0, 2.0, -0.5], 120.0), np.array([40.0, -25.0, 10.0])
@@ -69,7 +69,7 @@ def registration(V: np.ndarray, F: np.ndarray) -> None:
     start = time.process_time()
     reg = register(scan, V, F)
     seconds = time.process_time() - start
-    error_deg = np.degrees(np.arccos(np.clip((np.trace(reg.rotation @ R) - 1) / 2, -1, 1)))
+    error_deg = rotation_angle_deg(reg.rotation @ R)
     print(f"face.obj, 20000 noisy points (0.1 mm): rotation error {error_deg:.4f} deg, "
           f"translation error {np.linalg.norm(reg.translation + R.T @ t):.4f} mm, {seconds:.1f} s CPU, "
           f"{reg.starts} starts, {reg.iterations} final ICP iterations")

@@ -66,7 +66,8 @@ def evaluate_command(
 
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import MeshError
-    from freeshell_fab.fidelity.evaluate import check_registrable, evaluate_scan, load_scan, load_target, save_error_ply
+    from freeshell_fab.fidelity.evaluate import (check_registrable, evaluate_scan, load_scan, load_target, rotation_angle_deg,
+                                                 save_error_ply)
 
     if not clamp > 0:
         raise MeshError(f"--clamp must be a positive distance in mm, got {clamp:g}")
@@ -131,7 +132,7 @@ def evaluate_command(
     table.add_row(str(stats.points), f"{stats.mean_mm:.3f}", f"{stats.p95_mm:.3f}", f"{stats.max_mm:.3f}", f"{stats.rms_mm:.3f}")
     Console().print(table)
     if align:
-        angle = float(np.degrees(np.arccos(np.clip((np.trace(reg.rotation) - 1) / 2, -1.0, 1.0))))
+        angle = rotation_angle_deg(reg.rotation)
         stderr_console.print(
             f"registration: rotated {angle:.2f} deg, moved {np.linalg.norm(reg.translation):.2f} mm"
             + (f", scaled x{reg.scale:.5g}" if fit_scale else "")

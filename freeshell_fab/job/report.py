@@ -459,12 +459,12 @@ def render_scan_report(evaluation: "ScanEvaluation", V: np.ndarray, F: np.ndarra
     -------
     >>> html = render_scan_report(evaluate_scan(scan, V, F), V, F, "scan.ply against face.obj", 5.0)
     """
-    from freeshell_fab.fidelity.evaluate import error_colors
+    from freeshell_fab.fidelity.evaluate import error_colors, rotation_angle_deg
 
     stats, reg = evaluation.stats, evaluation.registration
     rows = [("Points", f"{stats.points:,}"), ("Mean", f"{stats.mean_mm:.3f} mm"), ("95th percentile", f"{stats.p95_mm:.3f} mm"),
             ("Max", f"{stats.max_mm:.3f} mm"), ("RMS", f"{stats.rms_mm:.3f} mm")]
-    angle = float(np.degrees(np.arccos(np.clip((np.trace(reg.rotation) - 1) / 2, -1.0, 1.0))))
+    angle = rotation_angle_deg(reg.rotation)
     moves = [("Rotated", f"{angle:.2f} deg"), ("Moved", f"{np.linalg.norm(reg.translation):.2f} mm"),
              ("Scale", f"{reg.scale:.5g}"), ("Residual (trimmed)", f"{reg.rms_mm:.3f} mm"), ("Starts tried", str(reg.starts))]
     table = "".join(f"<tr><td>{escape(k)}</td><td class=\"num\">{escape(v)}</td></tr>" for k, v in rows)
