@@ -111,12 +111,14 @@ class PredictionMetrics(BaseModel):
 class Prediction:
     """The folded shell: ``corners_mm`` (m, 3, 3) predicted tile corners aligned to the target,
     ``errors_mm`` (m, 3) each corner's distance to its target position, ``needed_shrink`` (L,)
-    per linkage (NaN for cut ones), the open linkages, the metrics and the solver's final
-    state (6 m,): rotation vectors * LENGTH_MM, then translations (mm)."""
+    and the flat connector length ``flat_connector_mm`` (L,) mm per linkage (NaN for cut ones),
+    the open linkages, the metrics and the solver's final state (6 m,): rotation vectors *
+    LENGTH_MM, then translations (mm)."""
 
     corners_mm: np.ndarray
     errors_mm: np.ndarray
     needed_shrink: np.ndarray
+    flat_connector_mm: np.ndarray
     open_linkages: list[OpenLinkage]
     metrics: PredictionMetrics
     state: np.ndarray
@@ -503,7 +505,8 @@ def predict_layout(
     )
     report(1.0, f"mean {metrics.mean_mm:.2f} mm, {len(open_list)} open")
     return Prediction(
-        corners_mm=aligned, errors_mm=errors, needed_shrink=needed, open_linkages=open_list, metrics=metrics, state=x
+        corners_mm=aligned, errors_mm=errors, needed_shrink=needed, flat_connector_mm=flat_b, open_linkages=open_list,
+        metrics=metrics, state=x
     )
 
 

@@ -148,6 +148,12 @@ def _normal_cdf(z: np.ndarray) -> np.ndarray:
     return ndtr(z)
 
 
+def _length_sd(profile: Profile) -> float:
+    """Standard deviation (mm) of a printed connector's length: both anchors off by the printer's
+    XY tolerance."""
+    return float(np.sqrt(2.0) * profile.printer.xy_tolerance_mm)
+
+
 def _bath_nodes(profile: Profile) -> tuple[np.ndarray, np.ndarray]:
     """Bath temperatures (C) and weights (summing to 1) integrating over the uniform band."""
     T0, tol = profile.process.bath_temperature_c, profile.process.bath_tolerance_c
@@ -178,7 +184,7 @@ def close_probabilities(needed: np.ndarray, flat_b: np.ndarray, profile: Profile
     material = profile.material
     rate = np.array([material.shrink_rate_near(t) for t in temps])[:, None, None]  # (T, 1, 1)
     spread = np.array([material.shrink_spread_at(t) for t in temps])[:, None, None]
-    length_sd = np.sqrt(2.0) * profile.printer.xy_tolerance_mm
+    length_sd = _length_sd(profile)
     if length_sd > 0 and np.all(spread > 0):
         nodes, node_weights = np.polynomial.hermite_e.hermegauss(_LENGTH_NODES)  # probabilists' Hermite
         node_weights = node_weights / node_weights.sum()
@@ -234,8 +240,7 @@ def predict_tolerances(
     nominal = predict_layout(layout, profile, max_iterations=max_iterations, seed=seed,
                              progress=lambda f, m: report(0.3 * f, f"nominal: {m}"))
     rate = nominal.metrics.shrink_rate
-    _, needed, flat_b = _build_terms(layout, rate, profile.process)
-    each, every = close_probabilities(needed, flat_b, profile)
+    each, every = close_probabilities(nominal.needed_shrink, nominal.flat_connector_mm, profile)
 
     V, F = layout.vertex_array(), layout.face_array()
     link_f, link_v, kept = layout.linkage_arrays()
@@ -251,7 +256,7 @@ def predict_tolerances(
         temperature = process.bath_temperature_c + rng.uniform(-1.0, 1.0) * process.bath_tolerance_c
         rates = np.clip(material.shrink_rate_near(temperature)
                         + rng.normal(size=L) * material.shrink_spread_at(temperature), 0.0, 0.999)
-        stretch = rng.normal(size=L) * np.sqrt(2.0) * profile.printer.xy_tolerance_mm
+        stretch = rng.normal(size=L) * _length_sd(profile)
         terms, sample_needed, _ = _build_terms(layout, rates, process, stretch)
         opened = kept & (sample_needed > rates + 1e-12)
         all_closed += not opened.any()
@@ -283,7 +288,7 @@ def predict_tolerances(
     order = retained[np.argsort(each[retained], kind="stable")]
     likely = [
         LinkageOdds(linkage=int(l), faces=(int(link_f[l, 0]), int(link_f[l, 1])), vertices=(int(link_v[l, 0]), int(link_v[l, 1])),
-                    needed_shrink=float(needed[l]), close_probability=float(each[l]))
+                    needed_shrink=float(nominal.needed_shrink[l]), close_probability=float(each[l]))
         for l in order[:LIKELY_OPEN_SHOWN] if each[l] < 1.0 - 1e-9
     ]
     metrics = ToleranceMetrics(
