@@ -399,17 +399,17 @@ def _flatten(V: np.ndarray, F: np.ndarray, graph: TileGraph, groups: int, level:
 
     report(0.1, "alignment")
     mag = magnification(d, graph.mean_edge_mm)
-    centre = level.corners.reshape(-1, 2).mean(axis=0)
-    X = centre + (level.corners - centre) * mag
     bevel_flat = bevel_flat_mm(graph, tile_thickness_mm)
     n = len(V)
     on_seam = np.isin(np.sort(graph.link_vertices, axis=1) @ [n, 1], level.seam_edges @ [n, 1])
-    # where the bevels need more gap than the rate can close, no connector can ever hold the pair:
-    # cut those linkages from the start (as far as the plate stays in one piece)
-    retained = cut_selected(graph.n_tiles, graph.link_faces, ~on_seam,
-                            np.maximum(bevel_flat - graph.chord_mm / (1.0 - shrink_rate), 0.0))
     tolerance = float(limit_mm.mean()) / d - 1.0
     if "aligned" not in shared:  # the alignment does not cut (see align), so no rate enters it
+        centre = level.corners.reshape(-1, 2).mean(axis=0)
+        X = centre + (level.corners - centre) * mag
+        # where the bevels need more gap than the rate can close, no connector can ever hold the
+        # pair: cut those linkages from the start (as far as the plate stays in one piece)
+        retained = cut_selected(graph.n_tiles, graph.link_faces, ~on_seam,
+                                np.maximum(bevel_flat - graph.chord_mm / (1.0 - shrink_rate), 0.0))
         aligned, retained = align(X, graph, d, retained, cutting_rate, solve, tolerance, rigid=rigid)
         shared["aligned"] = contract_start(aligned, graph), retained
     X, retained = shared["aligned"]

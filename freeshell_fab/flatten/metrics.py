@@ -90,14 +90,20 @@ def overlapping_pairs(X: np.ndarray, tolerance_mm: float = 1e-6) -> np.ndarray:
     """
     from scipy.spatial import cKDTree
 
-    c = X.mean(axis=1)
-    reach = np.linalg.norm(X - c[:, None], axis=2).max(axis=1)  # each tile's centroid-corner radius
+    c, reach = _centroid_discs(X)
     pairs = cKDTree(c).query_pairs(2.0 * float(reach.max(initial=0.0)) + tolerance_mm, output_type="ndarray")
     if pairs.size:  # keep only pairs whose bounding discs meet
         pairs = pairs[np.linalg.norm(c[pairs[:, 0]] - c[pairs[:, 1]], axis=1) < reach[pairs[:, 0]] + reach[pairs[:, 1]] + tolerance_mm]
     if pairs.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
     return pairs[_interiors_overlap(X[pairs[:, 0]], X[pairs[:, 1]], tolerance_mm)].astype(np.int64)
+
+
+def _centroid_discs(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each tile's centroid (m, 2) mm and its reach, the centroid-corner radius (m,) mm: the
+    disc that holds the tile, for the candidate search of the overlap tests."""
+    c = X.mean(axis=1)
+    return c, np.linalg.norm(X - c[:, None], axis=2).max(axis=1)
 
 
 class OverlapIndex:
@@ -113,9 +119,7 @@ class OverlapIndex:
         from scipy.spatial import cKDTree
 
         self.X = X
-        self.centroids = X.mean(axis=1)
-        # a rigid move keeps each tile's centroid-corner radius
-        self.reach = np.linalg.norm(X - self.centroids[:, None], axis=2).max(axis=1)
+        self.centroids, self.reach = _centroid_discs(X)  # a rigid move keeps each tile's reach
         self.tree = cKDTree(self.centroids)
 
     def between(self, tiles: np.ndarray, moved: np.ndarray, tolerance_mm: float = 1e-6) -> int:

@@ -144,9 +144,9 @@ def _iter_seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float, max_seams
     G = _edge_graph(V, F)
     UV, Fc, original = initial_map(V, F), F, np.arange(len(V))
     seams = np.zeros((0, 2), dtype=np.int64)
-    uncut = len(overlapping_pairs(UV[F])), float(area_ratios(V, F, UV[F]).min())
     loops = boundary_loops(F)
-    if len(loops) > 1 and (uncut[0] or uncut[1] < stop_ratio):  # the loops may wrap around each other
+    uncut = (len(overlapping_pairs(UV[F])), float(area_ratios(V, F, UV[F]).min())) if len(loops) > 1 else None
+    if uncut is not None and (uncut[0] or uncut[1] < stop_ratio):  # the loops may wrap around each other
         cuts = disc_cuts(G, loops)
         Vc, Fc_cut, original_cut = igl.cut_mesh(V, F, _face_edge_flags(F, cuts))
         UV_cut = arap_from(Vc, Fc_cut, lscm_map(Vc, Fc_cut))
