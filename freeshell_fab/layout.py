@@ -146,6 +146,15 @@ class Layout(BaseModel):
         kept = np.array([link.retained for link in self.linkages], dtype=bool)
         return faces, verts, kept
 
+    def linkage_shrink(self) -> np.ndarray:
+        """The shrink each linkage's connector needs, 1 - |c_f - c_g|_3D / |c_f - c_g|_2D over the
+        tile centroids: (L,) fractions, in ``linkages`` order."""
+        link_faces, _, _ = self.linkage_arrays()
+        c2 = self.tile_array().mean(axis=1)
+        c3 = self.vertex_array()[self.face_array()].mean(axis=1)
+        flat = np.linalg.norm(c2[link_faces[:, 0]] - c2[link_faces[:, 1]], axis=1)
+        return 1.0 - np.linalg.norm(c3[link_faces[:, 0]] - c3[link_faces[:, 1]], axis=1) / np.maximum(flat, 1e-12)
+
 
 def _check_split(split: Split, n_faces: int, linkages: list[Linkage]) -> None:
     """Every tile in exactly one part; joins are exactly the cut linkages between parts."""

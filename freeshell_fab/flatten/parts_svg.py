@@ -63,9 +63,8 @@ def parts_svg(layout: Layout) -> str:
     part_centres = part_centres + shift
 
     rate = float(layout.params.get("shrink_rate", 0.14))
-    c2, c3 = X.mean(axis=1), layout.vertex_array()[F].mean(axis=1)
-    flat = np.linalg.norm(c2[link_faces[:, 0]] - c2[link_faces[:, 1]], axis=1)
-    shrink = 1.0 - np.linalg.norm(c3[link_faces[:, 0]] - c3[link_faces[:, 1]], axis=1) / np.maximum(flat, 1e-12)
+    c2 = X.mean(axis=1)
+    shrink = layout.linkage_shrink()  # retained linkages lie inside a part: the shift leaves them as they are
 
     steps = snap_steps(layout)
     lo, hi = X.reshape(-1, 2).min(axis=0), X.reshape(-1, 2).max(axis=0)

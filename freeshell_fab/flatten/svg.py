@@ -42,15 +42,11 @@ def layout_svg(layout: Layout) -> str:
 
         return parts_svg(layout)
     X = layout.tile_array()
-    V, F = layout.vertex_array(), layout.face_array()
+    F = layout.face_array()
     link_faces, link_vertices, retained = layout.linkage_arrays()
     rate = float(layout.params.get("shrink_rate", 0.14))
     c2 = X.mean(axis=1)
-    c3 = V[F].mean(axis=1)
-    shrink = np.zeros(len(link_faces))
-    if len(link_faces):
-        flat = np.linalg.norm(c2[link_faces[:, 0]] - c2[link_faces[:, 1]], axis=1)
-        shrink = 1.0 - np.linalg.norm(c3[link_faces[:, 0]] - c3[link_faces[:, 1]], axis=1) / np.maximum(flat, 1e-12)
+    shrink = layout.linkage_shrink()
 
     lo, hi = X.reshape(-1, 2).min(axis=0), X.reshape(-1, 2).max(axis=0)
     margin = 0.04 * float(max(hi - lo)) + 2.0

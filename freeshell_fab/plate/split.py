@@ -579,20 +579,10 @@ def _with_split(layout: Layout, label: np.ndarray, area: PartArea, link_faces: n
     return Layout.model_validate(updated.model_dump())
 
 
-def linkage_shrink(layout: Layout) -> np.ndarray:
-    """The shrink each linkage's connector needs, 1 - |c_f - c_g|_3D / |c_f - c_g|_2D over the
-    tile centroids: (L,) fractions, in ``layout.linkages`` order."""
-    link_faces, _, _ = layout.linkage_arrays()
-    c2 = layout.tile_array().mean(axis=1)
-    c3 = layout.vertex_array()[layout.face_array()].mean(axis=1)
-    flat = np.linalg.norm(c2[link_faces[:, 0]] - c2[link_faces[:, 1]], axis=1)
-    return 1.0 - np.linalg.norm(c3[link_faces[:, 0]] - c3[link_faces[:, 1]], axis=1) / np.maximum(flat, 1e-12)
-
-
 def _split_metrics(layout: Layout, links: list[Linkage], split: Split) -> dict:
     """The layout's metrics after the split: linkage counts and the retained linkages' needed shrink."""
     retained = np.array([link.retained for link in links], dtype=bool)
-    shrink = linkage_shrink(layout)[retained]
+    shrink = layout.linkage_shrink()[retained]
     metrics = dict(layout.metrics)
     metrics.update(
         retained=int(retained.sum()),
