@@ -129,7 +129,7 @@ def slice_command(
 
         save_layout(layout, f"{base}.layout.json")
         save_plates(plates, f"{base}.plate.3mf")
-    programs, all_toolpaths = [], []
+    all_toolpaths = []
     for plate in plates:
         title = "Slicing" if len(plates) == 1 else f"Slicing plate {plate.index}"
         with stage_progress(title) as report:

@@ -113,11 +113,6 @@ def thumbnail(program, size: int = THUMBNAIL_PX) -> np.ndarray:
     return image
 
 
-def slice_info(program, profile) -> str:
-    """``Metadata/slice_info.config``: the plate's printer, prediction (s), weight (g), filament."""
-    return slice_info_plates([program], profile)
-
-
 def slice_info_plates(programs, profile) -> str:
     """``Metadata/slice_info.config`` of a multi-plate archive: one ``<plate>`` per program, ``index`` 1, 2, ..."""
     plates = "".join(_plate_info(program, profile, index) for index, program in enumerate(programs, 1))
