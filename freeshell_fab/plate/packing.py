@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from freeshell_fab.errors import PlateError
-from freeshell_fab.plate.split import SLACK_MM, PartArea, overflow_mm
+from freeshell_fab.plate.split import SLACK_MM, PartArea, _extents, overflow_mm
 
 #: Free space (mm) between two parts on one plate, beyond their tabs' slack.
 PART_SPACING_MM = 4.0
@@ -57,7 +57,7 @@ def pack_parts(parts: list[np.ndarray], printer, area: PartArea, slack_mm: float
     if printer.bed_shape == "circular":
         plates = [[(box, np.zeros(2))] for box in boxes]
     else:
-        plates = _shelves(boxes, usable, slack_mm, spacing_mm)
+        plates = _shelves(boxes, usable, spacing_mm)
     placements = []
     centre = np.array([printer.bed_x_mm, printer.bed_y_mm]) / 2.0
     for plate, content in enumerate(plates):
@@ -78,24 +78,24 @@ def _turn(points: np.ndarray, area: PartArea, slack_mm: float, long_along_x: boo
     over, _ = overflow_mm(points, area, slack_mm, 1.0)
     if over > 1e-6:
         raise PlateError(f"a part is {over:.1f} mm too large for its {area.short:.0f} x {area.long:.0f} mm plate at any rotation")
+    degrees = np.arange(0.0, 360.0, 1.0)
+    # the turned points' x and y ranges at every angle: R p = (x c - y s, x s + y c)
+    extents = _extents(points[None], -np.radians(degrees))[0]
+    lo, hi = extents[:, [0, 2]] - slack_mm, extents[:, [1, 3]] + slack_mm
+    size = hi - lo
+    oriented = ((size[:, 0] >= size[:, 1]) == long_along_x) | (np.abs(size[:, 0] - size[:, 1]) <= 1e-9)
+    fits = (size.min(axis=1) <= area.short + 1e-6) & (size.max(axis=1) <= area.long + 1e-6)
+    if area.diameter is not None:
+        fits &= np.hypot(size[:, 0], size[:, 1]) <= area.diameter + 1e-6
+    area_mm2 = size[:, 0] * size[:, 1]
     best = None
-    for degrees in np.arange(0.0, 360.0, 1.0):
-        a = np.radians(degrees)
-        rotated = points @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])  # row form of R p
-        lo, hi = rotated.min(axis=0) - slack_mm, rotated.max(axis=0) + slack_mm
-        size = hi - lo
-        if (size[0] >= size[1]) != long_along_x and abs(size[0] - size[1]) > 1e-9:
-            continue
-        short, long = sorted(size)
-        fits = short <= area.short + 1e-6 and long <= area.long + 1e-6
-        if area.diameter is not None:
-            fits = fits and float(np.hypot(*size)) <= area.diameter + 1e-6
-        if fits and (best is None or size.prod() < best[2].prod() - 1e-9):
-            best = (float(degrees), lo, size)
-    return best
+    for k in np.flatnonzero(oriented & fits):  # the first of the smallest (within 1e-9 mm^2)
+        if best is None or area_mm2[k] < area_mm2[best] - 1e-9:
+            best = k
+    return None if best is None else (float(degrees[best]), lo[best], size[best])
 
 
-def _shelves(boxes, usable: np.ndarray, slack_mm: float, spacing_mm: float) -> list[list]:
+def _shelves(boxes, usable: np.ndarray, spacing_mm: float) -> list[list]:
     """Shelf packing of the boxes (tallest first) into plates of ``usable`` size: a list per plate
     of (box, lower-left corner relative to the plate's group)."""
     plates: list[dict] = []  # each: rows [(y, height, x_end)], content
