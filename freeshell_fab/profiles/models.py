@@ -250,8 +250,7 @@ class MaterialProfile(_Strict):
 
     def shrink_rate_at(self, temperature_c: float) -> float:
         """Shrink rate at a bath temperature (degrees C), interpolated; refuses to extrapolate."""
-        temps = np.array(list(self.shrink_rate.keys()))
-        rates = np.array(list(self.shrink_rate.values()))
+        temps = list(self.shrink_rate)
         if not temps[0] <= temperature_c <= temps[-1]:
             measured = ", ".join(f"{t:g}" for t in temps)
             raise ProfileError(
@@ -259,13 +258,12 @@ class MaterialProfile(_Strict):
                 f"(measured at {measured} C); choose a bath temperature in that range or record a "
                 f"measurement with 'freeshell-fab calibrate record'"
             )
-        return float(np.interp(temperature_c, temps, rates))
+        return self.shrink_rate_near(temperature_c)
 
     def shrink_rate_near(self, temperature_c: float) -> float:
         """Shrink rate at a bath temperature (degrees C) that may stray a little outside the measured
         range (a bath held to +-1 C): interpolated, held at the end values beyond the measurements."""
-        temps = np.array(list(self.shrink_rate.keys()))
-        return float(np.interp(temperature_c, temps, np.array(list(self.shrink_rate.values()))))
+        return _interpolate(self.shrink_rate, temperature_c)
 
     def shrink_spread_at(self, temperature_c: float) -> float:
         """Standard deviation of one connector's shrink rate at a bath temperature (degrees C):
@@ -277,8 +275,13 @@ class MaterialProfile(_Strict):
         """
         if not self.shrink_spread:
             return DEFAULT_SHRINK_SPREAD
-        temps = np.array(list(self.shrink_spread.keys()))
-        return float(np.interp(temperature_c, temps, np.array(list(self.shrink_spread.values()))))
+        return _interpolate(self.shrink_spread, temperature_c)
+
+
+def _interpolate(table: dict[float, float], temperature_c: float) -> float:
+    """A temperature table (sorted by its validator) read at ``temperature_c``: linear between
+    the entries, held at the end values beyond them."""
+    return float(np.interp(temperature_c, list(table), list(table.values())))
 
 
 class ProcessProfile(_Strict):
