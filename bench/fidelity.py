@@ -24,7 +24,6 @@ Run: .venv/bin/python bench/fidelity.py
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -206,13 +205,11 @@ def simulated_prints() -> None:
 
 
 def main() -> None:
-    import subprocess
-
     import trimesh
 
-    cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    model = next((line.split(":", 1)[1].strip() for line in cpu.splitlines() if line.startswith("Model name")), "?")
-    print(f"CPU {model}; load average {' / '.join(f'{v:.1f}' for v in os.getloadavg())} on {os.cpu_count()} cores")
+    from machine import cpu_model, load_average
+
+    print(f"CPU {cpu_model()}; load average {load_average()}")
     mesh = trimesh.load(MESHES / "face.obj", force="mesh", process=False)
     V = np.asarray(mesh.vertices, dtype=float)
     V = (V - V.mean(axis=0)) * (200.0 / np.ptp(V, axis=0).max())

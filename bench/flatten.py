@@ -21,11 +21,11 @@ Run: .venv/bin/python bench/flatten.py [--quick]   (--quick: one run per model, 
 
 from __future__ import annotations
 
-import os
-import platform
 import statistics
 import sys
 import time
+
+from machine import cpu_model, load_average
 
 PAPER_SECONDS = {"hemisphere": 64.05, "hyperboloid": 17.02, "car": 36.24, "mask": 49.36}
 #: issue 19's goals (s), >= 200x Table 1 on a 2-core 2.0 GHz Xeon
@@ -33,24 +33,6 @@ GOAL_SECONDS = {"hemisphere": 0.32, "hyperboloid": 0.085, "car": 0.18, "mask": 0
 GROWTH_FACES = [250, 1000, 4000, 16000]
 GROWTH_GOAL_S = 15.0
 REPEATS = 5
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as info:
-            names = [line.split(":", 1)[1].strip() for line in info if line.startswith("model name")]
-        if names:
-            return f"{names[0]} ({len(names)} logical CPUs)"
-    except OSError:
-        pass
-    return f"{platform.processor() or platform.machine()} ({os.cpu_count()} logical CPUs)"
-
-
-def _load_average() -> str:
-    try:
-        return " / ".join(f"{v:.1f}" for v in os.getloadavg())
-    except OSError:
-        return "unknown"
 
 
 def _hemisphere(faces: int):
@@ -148,7 +130,7 @@ def main(quick: bool = False) -> None:
     rate, thickness = profile.shrink_rate(), profile.process.tile_thickness_mm
     repeats = 1 if quick else REPEATS
     print(f"freeshell-fab flatten benchmark: x1-pla shrink rate {rate:.3f}")
-    print(f"CPU: {_cpu_model()}; load average {_load_average()}; numpy {np.__version__}, scipy {scipy.__version__}, one BLAS thread")
+    print(f"CPU: {cpu_model()}; load average {load_average()}; numpy {np.__version__}, scipy {scipy.__version__}, one BLAS thread")
     # warm-up: imports, numpy/scipy first-call costs are start-up, not flattening
     V, F = make_example("hyperboloid")
     flatten(*remesh(V, F, faces=60), shrink_rate=rate)
@@ -187,7 +169,7 @@ def main(quick: bool = False) -> None:
              f"{m['seconds']:>9.2f}{m['cpu_seconds']:>8.2f}{m['cpu_seconds'] / base[0]:>8.1f}{len(F) / base[1]:>9.1f}")
         if target_faces == 16000:
             print(f"16k faces: {m['seconds']:.1f} s wall, {m['cpu_seconds']:.1f} s cpu (goal <= {GROWTH_GOAL_S:g} s on the 2.0 GHz Xeon)")
-    print(f"load average at the end {_load_average()}")
+    print(f"load average at the end {load_average()}")
 
 
 if __name__ == "__main__":

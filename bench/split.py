@@ -14,7 +14,6 @@ Run: ``.venv/bin/python bench/split.py``
 from __future__ import annotations
 
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,16 +30,9 @@ from freeshell_fab.flatten import flatten_mesh  # noqa: E402
 from freeshell_fab.mesh import MeshOptions, prepare_mesh, save_mesh  # noqa: E402
 from freeshell_fab.plate.split import SLACK_MM, footprint_points, overflow_mm, part_area, split_layout  # noqa: E402
 from freeshell_fab.profiles import resolve_profile  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "meshes"
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        return next(line.split(":", 1)[1].strip() for line in out.splitlines() if line.startswith("Model name"))
-    except Exception:
-        return platform.processor() or "unknown"
 
 
 def grid_split(layout, points, area) -> tuple[int, int, int, int]:

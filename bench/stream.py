@@ -18,7 +18,6 @@ Run: ``.venv/bin/python bench/stream.py [lines per throughput run] [latency_s] [
 from __future__ import annotations
 
 import json
-import platform
 import random
 import subprocess
 import sys
@@ -29,17 +28,7 @@ from pathlib import Path
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.printer import frame, load_job, stream_gcode
 from hardware_mocks.faults import RECOVERABLE
-
-
-def cpu_model() -> str:
-    """The CPU model from /proc/cpuinfo (or what the platform says)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from machine import cpu_model
 
 
 def serpentine_job(n: int) -> list[str]:
