@@ -112,7 +112,7 @@ def _fast_path(name: str, V, F, layout, rate: float, tile_thickness_mm: float) -
         calls = max(20, int(4e5 / max(fused.a.size, 1)))
         t_ref, t_fast = _evaluation_seconds(reference, x, calls), _evaluation_seconds(fused, x, calls)
         speedups.append(t_ref / t_fast)
-        print(f"{name:<12}{len(F):>7}  {case:<12}{fused.a.size + fused.points.size:>8}{t_ref * 1e6:>12.1f}{t_fast * 1e6:>10.1f}"
+        print(f"{name:<12}{len(F):>7}  {case:<12}{fused.a.size + fused.points.size:>8}{t_ref * 1e6:>13.1f}{t_fast * 1e6:>10.1f}"
               f"{t_ref / t_fast:>9.1f}x{error:>11.1e}", flush=True)
     return min(speedups)
 
@@ -139,7 +139,7 @@ def main(quick: bool = False) -> None:
     runs = {name: [flatten(V, F, shrink_rate=rate, tile_thickness_mm=thickness) for _ in range(repeats)] for name, (V, F) in models.items()}
 
     print("\n1. fast path (FusedEnergy) against the reference terms, one energy + gradient evaluation, CPU time")
-    print(f"{'model':<12}{'faces':>7}  {'terms':<12}{'entries':>8}{'reference us':>12}{'fused us':>10}{'speed-up':>10}{'max error':>11}")
+    print(f"{'model':<12}{'faces':>7}  {'terms':<12}{'entries':>8}{'reference us':>13}{'fused us':>10}{'speed-up':>10}{'max error':>11}")
     fast = min(_fast_path(name, V, F, runs[name][0], rate, thickness) for name, (V, F) in models.items())
     print(f"smallest speed-up of the fast path over the reference: {fast:.1f}x (goal >= 5x)")
 
