@@ -16,7 +16,7 @@ DEMO_DIR ?= demo-job
 
 .PHONY: demo test test-latest test-oldest lock clean
 
-$(STAMP): pyproject.toml $(LOCK)
+$(STAMP): pyproject.toml setup.py freeshell_fab/flatten/_fused.c $(LOCK)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c $(LOCK) -e '.[test]'

@@ -1,8 +1,9 @@
 """Benchmark of the discrete flattening (issues 3 and 19).
 
 Part 1: the fast path against the reference in the same run: one energy-and-gradient evaluation
-of :class:`~freeshell_fab.flatten.fused.FusedEnergy` against the reference terms of
-:mod:`~freeshell_fab.flatten.energies` (the same numbers to 1e-10), on each paper model's
+of :class:`~freeshell_fab.flatten.fused.FusedEnergy` (its compiled loops, and its numpy form)
+against the reference terms of :mod:`~freeshell_fab.flatten.energies` (the same numbers to
+1e-10), on each paper model's
 contraction terms (free corners) and polish terms (centroid window, bevel clearance), at its
 flattened layout. Median of REPEATS timings of a batch of calls, CPU time.
 Part 2: the paper's four models at the paper's face counts; the flattening's own ``seconds``
@@ -83,7 +84,8 @@ def _evaluation_seconds(energy, x, calls: int) -> float:
 
 
 def _fast_path(name: str, V, F, layout, rate: float, tile_thickness_mm: float) -> float:
-    """Part 1 for one model: prints reference and fused microseconds; returns the smallest speed-up."""
+    """Part 1 for one model: prints reference, numpy and compiled microseconds; returns the smallest
+    speed-up of the compiled loops over the reference."""
     import numpy as np
 
     from freeshell_fab.flatten.core import W_RIGID, contraction_terms
@@ -106,14 +108,19 @@ def _fast_path(name: str, V, F, layout, rate: float, tile_thickness_mm: float) -
     }
     speedups = []
     for case, reference in cases.items():
-        fused = FusedEnergy.of(reference, graph.n_tiles)
-        (e_ref, g_ref), (e_fast, g_fast) = reference(x), fused(x)
-        error = max(abs(e_fast - e_ref) / max(abs(e_ref), 1e-300), float(np.abs(g_fast - g_ref).max() / max(np.abs(g_ref).max(), 1e-300)))
-        calls = max(20, int(4e5 / max(fused.a.size, 1)))
-        t_ref, t_fast = _evaluation_seconds(reference, x, calls), _evaluation_seconds(fused, x, calls)
+        (e_ref, g_ref) = reference(x)
+        row = []
+        for compiled in (False, True):
+            fused = FusedEnergy.of(reference, graph.n_tiles, compiled=compiled)
+            e_fast, g_fast = fused(x)
+            error = max(abs(e_fast - e_ref) / max(abs(e_ref), 1e-300), float(np.abs(g_fast - g_ref).max() / max(np.abs(g_ref).max(), 1e-300)))
+            calls = max(20, int(4e5 / max(fused.a.size, 1)))
+            row.append((_evaluation_seconds(fused, x, calls), error))
+        t_ref = _evaluation_seconds(reference, x, calls)
+        (t_numpy, e_numpy), (t_fast, e_fast) = row
         speedups.append(t_ref / t_fast)
-        print(f"{name:<12}{len(F):>7}  {case:<12}{fused.a.size + fused.points.size:>8}{t_ref * 1e6:>13.1f}{t_fast * 1e6:>10.1f}"
-              f"{t_ref / t_fast:>9.1f}x{error:>11.1e}", flush=True)
+        print(f"{name:<12}{len(F):>7}  {case:<12}{fused.a.size + fused.points.size:>8}{t_ref * 1e6:>13.1f}{t_numpy * 1e6:>10.1f}"
+              f"{t_fast * 1e6:>13.1f}{t_ref / t_numpy:>9.1f}x{t_ref / t_fast:>11.1f}x{max(e_numpy, e_fast):>11.1e}", flush=True)
     return min(speedups)
 
 
@@ -123,9 +130,13 @@ def main(quick: bool = False) -> None:
 
     from freeshell_fab.examples import PAPER_FACES, make_example
     from freeshell_fab.flatten import flatten
+    from freeshell_fab.flatten.fused import COMPILED
     from freeshell_fab.mesh import remesh
     from freeshell_fab.profiles import resolve_profile
 
+    if not COMPILED:
+        sys.exit("bench/flatten.py: the compiled energy (freeshell_fab/flatten/_fused.c) is not built: "
+                 "pip install -e . with a C compiler")
     profile = resolve_profile("x1-pla")
     rate, thickness = profile.shrink_rate(), profile.process.tile_thickness_mm
     repeats = 1 if quick else REPEATS
@@ -138,8 +149,10 @@ def main(quick: bool = False) -> None:
     models = {name: remesh(*make_example(name), faces=faces) for name, faces in PAPER_FACES.items()}
     runs = {name: [flatten(V, F, shrink_rate=rate, tile_thickness_mm=thickness) for _ in range(repeats)] for name, (V, F) in models.items()}
 
-    print("\n1. fast path (FusedEnergy) against the reference terms, one energy + gradient evaluation, CPU time")
-    print(f"{'model':<12}{'faces':>7}  {'terms':<12}{'entries':>8}{'reference us':>13}{'fused us':>10}{'speed-up':>10}{'max error':>11}")
+    print("\n1. fast path (FusedEnergy, compiled loops) against the reference terms and FusedEnergy's numpy form, "
+          "one energy + gradient evaluation, CPU time")
+    print(f"{'model':<12}{'faces':>7}  {'terms':<12}{'entries':>8}{'reference us':>13}{'numpy us':>10}{'compiled us':>13}"
+          f"{'numpy':>10}{'compiled':>12}{'max error':>11}")
     fast = min(_fast_path(name, V, F, runs[name][0], rate, thickness) for name, (V, F) in models.items())
     print(f"smallest speed-up of the fast path over the reference: {fast:.1f}x (goal >= 5x)")
 

@@ -1,9 +1,11 @@
-"""The fused energy against the reference terms, the time budget, the overlap index and the disc
-cut of a tube: the pieces of the fast flattening (issue 19)."""
+"""The fused energy (its compiled loops and its numpy form) against the reference terms, the time
+budget, the overlap index and the disc cut of a tube: the pieces of the fast flattening (issue 19)."""
 
 from __future__ import annotations
 
 import math
+import shutil
+import sysconfig
 
 import numpy as np
 import pytest
@@ -11,9 +13,10 @@ import pytest
 from freeshell_fab.flatten import flatten
 from freeshell_fab.flatten.core import contraction_terms
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
+from freeshell_fab.flatten import fused as fused_module
 from freeshell_fab.flatten.fused import FusedEnergy
 from freeshell_fab.flatten.metrics import OverlapIndex, overlapping_pairs
-from freeshell_fab.flatten.rigid import congruence_error
+from freeshell_fab.flatten.rigid import RigidPoses, congruence_error
 from freeshell_fab.flatten.seams import SeamLevels, iter_trial_order, seam_levels, trial_order
 from freeshell_fab.flatten.targets import linkage_gaps_mm
 from freeshell_fab.flatten.tiles import build_tile_graph
@@ -46,11 +49,26 @@ def _relative(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(np.max(np.abs(b)), 1e-300))
 
 
+FORMS = [pytest.param(True, id="compiled"), pytest.param(False, id="numpy")]
+
+
+def test_the_compiled_loops_are_built():
+    # the install builds them wherever a C compiler is (setup.py); without one flattening runs
+    # the numpy form, which passes every other test here at a quarter of the speed
+    compiler = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    if not fused_module.COMPILED and shutil.which(compiler) is None:
+        pytest.skip(f"no C compiler ({compiler}): flattening runs the numpy form of the energy")
+    assert fused_module.COMPILED, "freeshell_fab/flatten/_fused.c was not built: pip install -e . (a C compiler is here)"
+    assert FusedEnergy(2, [0], [1], [1.0], [1.0], [1.0], np.zeros((0, 3)), [], [], []).compiled
+
+
+@pytest.mark.parametrize("compiled", FORMS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_fused_energy_equals_the_reference_to_1e_10(cap, seed):
+def test_fused_energy_equals_the_reference_to_1e_10(cap, seed, compiled):
     V, F, graph = cap
     reference = _every_term(graph)
-    fused = FusedEnergy.of(reference, graph.n_tiles)
+    fused = FusedEnergy.of(reference, graph.n_tiles, compiled=compiled)
+    assert fused.compiled == compiled
     x = _perturbed_tiles(V, F, graph, scale=1.5, seed=seed)
     (e_ref, g_ref), (e_fast, g_fast) = reference(x), fused(x)
     assert e_ref > 0 and np.count_nonzero(g_ref) > 0.5 * g_ref.size
@@ -62,7 +80,8 @@ def test_fused_energy_equals_the_reference_to_1e_10(cap, seed):
     assert fused(x)[0] == e_fast and np.array_equal(fused(x)[1], g_fast)
 
 
-def test_fused_energy_equals_the_reference_on_a_paper_model_contraction():
+@pytest.mark.parametrize("compiled", FORMS)
+def test_fused_energy_equals_the_reference_on_a_paper_model_contraction(compiled):
     from freeshell_fab.examples import PAPER_FACES, make_example
     from freeshell_fab.flatten.initial import initial_map
     from freeshell_fab.flatten.tiles import split_tiles
@@ -73,17 +92,19 @@ def test_fused_energy_equals_the_reference_on_a_paper_model_contraction():
     retained = np.arange(graph.n_links) % 7 != 0
     reference = contraction_terms(graph, linkage_gaps_mm(graph, 0.112, 2.4), retained, 2, rigid=False)
     x = split_tiles(initial_map(V, F), F).ravel()
-    (e_ref, g_ref), (e_fast, g_fast) = reference(x), FusedEnergy.of(reference, graph.n_tiles)(x)
+    (e_ref, g_ref), (e_fast, g_fast) = reference(x), FusedEnergy.of(reference, graph.n_tiles, compiled=compiled)(x)
     assert e_fast == pytest.approx(e_ref, rel=1e-10) and _relative(g_fast, g_ref) < 1e-10
 
 
-def test_fused_terms_on_the_moving_tiles_keep_their_gradient_and_energy_changes(cap):
+@pytest.mark.parametrize("compiled", FORMS)
+def test_fused_terms_on_the_moving_tiles_keep_their_gradient_and_energy_changes(cap, compiled):
     V, F, graph = cap
     reference = _every_term(graph)
     x = _perturbed_tiles(V, F, graph, scale=1.5)
     moving = np.zeros(graph.n_tiles, dtype=bool)
     moving[[0, 3, 5, 8, 20]] = True
-    local, tiles = FusedEnergy.of(reference, graph.n_tiles).for_tiles(moving)
+    local, tiles = FusedEnergy.of(reference, graph.n_tiles, compiled=compiled).for_tiles(moving)
+    assert local.compiled == compiled
     k = int(moving.sum())
     assert np.array_equal(tiles[:k], np.flatnonzero(moving)) and not moving[tiles[k:]].any()
     X = x.reshape(-1, 3, 2)
@@ -96,6 +117,60 @@ def test_fused_terms_on_the_moving_tiles_keep_their_gradient_and_energy_changes(
     moved = X + step
     whole = reference(moved.ravel())[0] - reference(x)[0]
     assert local(moved[tiles].ravel())[0] - e_local == pytest.approx(whole, rel=1e-9)
+
+
+@pytest.mark.parametrize("compiled", FORMS)
+def test_the_energy_of_tile_poses_is_the_corner_energy_and_its_chain_rule(cap, compiled):
+    V, F, graph = cap
+    reference = _every_term(graph)
+    X = _perturbed_tiles(V, F, graph, scale=1.5).reshape(-1, 3, 2)
+    moving = np.zeros(graph.n_tiles, dtype=bool)
+    moving[[1, 4, 6, 9, 17, 30]] = True
+    local, tiles = FusedEnergy.of(reference, graph.n_tiles, compiled=compiled).for_tiles(moving)
+    k = int(moving.sum())
+    poses = RigidPoses(graph.canonical[tiles[:k]])
+    fun = local.on_poses(poses, X[tiles])
+    p = poses.fit(X[tiles[:k]]) + np.random.default_rng(3).normal(scale=[0.05, 0.4, 0.4], size=(k, 3))
+    value, grad = fun(p.ravel())
+    posed = X.copy()
+    posed[tiles[:k]] = poses.corners(p)
+    # the same energy as the whole reference at those corners, up to the terms no move reaches
+    e_whole = reference(posed.ravel())[0]
+    e_other = reference(X.ravel())[0] - local(X[tiles].ravel())[0]
+    assert value == pytest.approx(e_whole - e_other, rel=1e-10)
+    # the pose gradient against central differences of the reference
+    h = 1e-6
+    numeric = np.empty(3 * k)
+    for i in range(3 * k):
+        step = np.zeros(3 * k)
+        step[i] = h
+        up, down = X.copy(), X.copy()
+        up[tiles[:k]] = poses.corners((p.ravel() + step).reshape(-1, 3))
+        down[tiles[:k]] = poses.corners((p.ravel() - step).reshape(-1, 3))
+        numeric[i] = (reference(up.ravel())[0] - reference(down.ravel())[0]) / (2 * h)
+    assert np.abs(grad).max() > 1.0 and _relative(grad, numeric) < 1e-6
+    # only the fixed tiles' corners are read from the corners given: the moving ones come from p
+    given = X[tiles].copy()
+    given[:k] = 1e6
+    assert local.on_poses(poses, given)(p.ravel())[0] == pytest.approx(value, rel=1e-12)
+
+
+def test_the_compiled_loops_refuse_arrays_of_the_wrong_size_or_kind():
+    if not fused_module.COMPILED:
+        pytest.skip("the compiled loops are not built (test_the_compiled_loops_are_built fails)")
+    Kernel = fused_module._Kernel
+    ids, values, none = np.array([0, 1]), np.ones(2), np.zeros(0)
+    with pytest.raises(ValueError, match="b: expected 2 contiguous int64"):
+        Kernel(1, ids, ids[:1], values, values, values, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), none, none)
+    with pytest.raises(ValueError, match="lower: expected 2 contiguous float64"):
+        Kernel(1, ids, ids, ids, values, values, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), none, none)
+    with pytest.raises(ValueError, match="beyond the tiles"):
+        Kernel(1, ids, np.array([0, 9]), values, values, values, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), none, none)
+    kernel = Kernel(1, ids, ids[::-1].copy(), values, values, values, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), none, none)
+    with pytest.raises(ValueError, match="x: expected 6 float64"):
+        kernel.corners(np.zeros(5), np.zeros(6))
+    with pytest.raises(ValueError, match="fixed: expected 6 float64"):
+        kernel.poses(np.zeros(3), np.zeros(6), np.zeros(5), np.zeros(3))
 
 
 def test_overlap_index_counts_what_a_rigid_move_changes():

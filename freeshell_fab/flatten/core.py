@@ -87,14 +87,8 @@ def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
             energy, tiles = energy.for_tiles(moving)
             k = int(np.count_nonzero(moving))
         poses = RigidPoses(shape[tiles[:k]])
-        corners = X[tiles]  # the moving tiles first, then the fixed ones their terms reach
-
-        def fun(flat: np.ndarray) -> tuple[float, np.ndarray]:
-            p = flat.reshape(-1, 3)
-            corners[:k] = poses.corners(p)
-            value, grad = energy(corners.reshape(-1))
-            return value, poses.pull_back(p, corners[:k], grad.reshape(corners.shape)[:k]).ravel()
-
+        # the moving tiles first, then the fixed ones their terms reach
+        fun = energy.on_poses(poses, X[tiles])
         result = minimize(fun, poses.fit(X[tiles[:k]]).ravel(), jac=True, method="L-BFGS-B", options=options)
         out = X.copy()
         out[tiles[:k]] = poses.corners(result.x.reshape(-1, 3))

@@ -16,19 +16,21 @@ of whole-array operations on buffers kept between calls, and the gradient with t
 product; the edge clearances likewise, with the gradient formed only for the few that are
 short. A move of a few tiles (the polish) gets its own small problem (:meth:`for_tiles`).
 
-Measured (AMD EPYC, 2 cores, loaded; CPU time, ``bench/flatten.py``): 1.3-2.1x the speed of the
-reference on the paper models' terms (hyperboloid contraction 72 against 98-123 us, polish 180
-against 380 us), 1.4-1.5x at 4k-16k faces. What is left is numpy's per-element gather and
-scatter and its per-call overhead; a numba kernel of the pair loop ran 4.6-5.1x the reference
-at 166-241 faces and 3.4-4x at 4k-16k, but importing numba and loading its cached kernel cost
-0.25 + 0.4 s of CPU per process, more than a whole paper-model flattening (0.04-0.17 s), and
-scipy's L-BFGS-B itself costs ~75 us an evaluation at 1000 unknowns: it was not adopted.
+The loops themselves are compiled (``_fused.c``, built with the package; the numpy form below is
+the same evaluation where it could not be built): numpy's per-element gathers and scatters and
+its per-call dispatch cost ~100 us an evaluation at the paper models' sizes, the loops a few.
+Where the unknowns are tile poses, :meth:`FusedEnergy.on_poses` maps poses to corners and the
+corner gradient back to the poses in the same compiled call. A numba kernel of the pair loop was
+measured first: 4.6-5.1x the reference, but importing numba and loading its cached kernel cost
+0.65 s of CPU per process, more than a whole paper-model flattening; a C extension loads in
+well under a millisecond.
 
 Example
 -------
 >>> energy = FusedEnergy.of(Energy((pairs, centroids, bevels)), graph.n_tiles)
 >>> value, grad = energy(X.ravel())           # the same as Energy(...)(X.ravel()) to 1e-10
 >>> local, tiles = energy.for_tiles(moving)   # only the moving tiles vary: tiles[:moving.sum()]
+>>> fun = local.on_poses(RigidPoses(shape[tiles[:k]]), X[tiles])  # poses (3 k,) -> (energy, gradient)
 """
 
 from __future__ import annotations
@@ -36,8 +38,15 @@ from __future__ import annotations
 import numpy as np
 
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
+from freeshell_fab.flatten.rigid import RigidPoses
+
+try:
+    from freeshell_fab.flatten._fused import Kernel as _Kernel
+except ImportError:  # not built (no C compiler at install): the numpy form of the same loops
+    _Kernel = None
 
 _INT = np.int64
+COMPILED = _Kernel is not None
 
 
 class FusedEnergy:
@@ -47,10 +56,15 @@ class FusedEnergy:
     ``upper`` mm (the window of lengths that costs nothing) and ``weight`` (already divided by
     E^2). Edge clearances (K,): ``lines`` (K, 3) corner ids (a, b, apex), ``points`` (K,) corner
     ids, ``target`` mm, ``edge_weight``. Build it with :meth:`of` from reference terms.
+    ``compiled`` picks the compiled loops (default: where they were built, :data:`COMPILED`) or
+    the numpy form.
     """
 
     def __init__(self, n_tiles: int, a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, weight: np.ndarray,
-                 lines: np.ndarray, points: np.ndarray, target: np.ndarray, edge_weight: np.ndarray):
+                 lines: np.ndarray, points: np.ndarray, target: np.ndarray, edge_weight: np.ndarray, compiled: bool | None = None):
+        if compiled and _Kernel is None:
+            raise RuntimeError("the compiled flattening energy was not built (freeshell_fab/flatten/_fused.c): reinstall with a C compiler")
+        self.compiled = COMPILED if compiled is None else bool(compiled)
         self.n_tiles = int(n_tiles)
         a, b = np.asarray(a, dtype=_INT), np.asarray(b, dtype=_INT)
         # pairs in the order of their first point: gathers and scatters then walk the points
@@ -64,6 +78,15 @@ class FusedEnergy:
         n_corners = 3 * self.n_tiles
         self._centroids = bool(self.a.size) and bool(max(self.a.max(), self.b.max()) >= n_corners)
         self._n_points = n_corners + (self.n_tiles if self._centroids else 0)
+        if self.compiled:
+            self._kernel = _Kernel(self.n_tiles, self.a, self.b, self.lower, self.upper, self.weight, np.ascontiguousarray(self.lines),
+                                   self.points, self.target, self.edge_weight)
+        else:
+            self._kernel = None
+            self._prepare_numpy()
+
+    def _prepare_numpy(self) -> None:
+        """The sparse products and buffers of the numpy form."""
         P, n = self.a.size, self._n_points
         # each pair's difference Q_a - Q_b as one sparse product on the interleaved point vector,
         # rows [d_x (P), d_y (P)], and the gradient scatter as its transpose: one product each for
@@ -86,7 +109,7 @@ class FusedEnergy:
         self._edge_grad = np.zeros(4 * K)
 
     @classmethod
-    def of(cls, terms, n_tiles: int) -> "FusedEnergy":
+    def of(cls, terms, n_tiles: int, compiled: bool | None = None) -> "FusedEnergy":
         """Fuse reference terms: a :class:`PairTerms`, :class:`CentroidDistance`,
         :class:`EdgeClearance`, an :class:`Energy` of them, or a sequence of any of these."""
         pairs, edges = [], []
@@ -103,7 +126,7 @@ class FusedEnergy:
         a, b, lower, upper, weight = (np.concatenate([p[k] for p in pairs]) if pairs else np.zeros(0) for k in range(5))
         lines, points, target, edge_weight = (np.concatenate([e[k] for e in edges]) if edges else np.zeros((0, 3) if k == 0 else 0)
                                               for k in range(4))
-        return cls(n_tiles, a, b, lower, upper, weight, lines, points, target, edge_weight)
+        return cls(n_tiles, a, b, lower, upper, weight, lines, points, target, edge_weight, compiled)
 
     def _tile_of(self, ids: np.ndarray) -> np.ndarray:
         """Tile of each point id (corner or centroid)."""
@@ -136,12 +159,41 @@ class FusedEnergy:
 
         fused = FusedEnergy(k, renumber(self.a[keep]), renumber(self.b[keep]), self.lower[keep], self.upper[keep], self.weight[keep],
                             renumber(self.lines[keep_edge].reshape(-1)).reshape(-1, 3), renumber(self.points[keep_edge]),
-                            self.target[keep_edge], self.edge_weight[keep_edge])
+                            self.target[keep_edge], self.edge_weight[keep_edge], self.compiled)
         return fused, tiles
+
+    def on_poses(self, poses: RigidPoses, corners: np.ndarray):
+        """The energy as a function of the poses of the first k tiles, the others held at ``corners``.
+
+        Input: ``poses`` the :class:`RigidPoses` of tiles ``0 .. k-1``, ``corners`` (n, 3, 2) mm of
+        all the tiles (those of the first k are not read). Output: ``fun(p (3 k,)) -> (energy,
+        gradient (3 k,))``, p as in :class:`RigidPoses` (angle rad, x mm, y mm per tile)."""
+        k = len(poses.local)
+        if self._kernel is not None:
+            local, fixed = np.ascontiguousarray(poses.local, dtype=float).ravel(), np.ascontiguousarray(corners, dtype=float).ravel()
+            kernel = self._kernel
+
+            def compiled(flat: np.ndarray) -> tuple[float, np.ndarray]:
+                grad = np.empty(3 * k)
+                return kernel.poses(np.ascontiguousarray(flat, dtype=float), local, fixed, grad), grad
+
+            return compiled
+        X = np.array(corners, dtype=float)
+
+        def fun(flat: np.ndarray) -> tuple[float, np.ndarray]:
+            p = flat.reshape(-1, 3)
+            X[:k] = poses.corners(p)
+            value, grad = self(X.reshape(-1))
+            return value, poses.pull_back(p, X[:k], grad.reshape(X.shape)[:k]).ravel()
+
+        return fun
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and gradient (6 m,) at tile corners x (6 m,) mm."""
         n_corner_values = 6 * self.n_tiles
+        if self._kernel is not None:
+            grad = np.empty(n_corner_values)
+            return self._kernel.corners(np.ascontiguousarray(x, dtype=float), grad), grad
         Q = self._points  # interleaved (x, y) per point: corners, then centroids
         Q[:n_corner_values] = x
         if self._centroids:
