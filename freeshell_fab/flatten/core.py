@@ -235,8 +235,9 @@ def flatten(
     t tan(phi/2) + clearance; ``max_iterations`` outer iterations; ``solver_iterations``
     L-BFGS-B iterations per solve (default: :func:`default_solver_iterations`); ``rigid`` optimise rigid tile poses in the alignment and
     contraction too (default False: the paper's free corners held by E_rigid, then a rigid snap).
-    Measured on the four paper models: both meet the acceptance; rigid poses cut 1-2 fewer
-    linkages (24/11/0/14 against 25/13/0/15) at 0.85-2.1x the time. The final polish always
+    Measured on the four paper models (hemisphere/hyperboloid/car/mask, compiled energy): both
+    meet the acceptance; rigid poses cut 44/9/0/15 linkages against 26/15/0/15 at 0.73-1.7x the
+    time, so neither is better on all four. The final polish always
     uses rigid poses, so tiles are congruent to ~1e-13 mm either way. ``time_limit_s`` the
     wall-time budget (default :func:`~freeshell_fab.flatten.budget.default_time_limit_s`,
     ``math.inf`` for none): when it runs out, the run stops where it is and returns the best

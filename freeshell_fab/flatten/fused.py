@@ -16,14 +16,16 @@ of whole-array operations on buffers kept between calls, and the gradient with t
 product; the edge clearances likewise, with the gradient formed only for the few that are
 short. A move of a few tiles (the polish) gets its own small problem (:meth:`for_tiles`).
 
-The loops themselves are compiled (``_fused.c``, built with the package; the numpy form below is
-the same evaluation where it could not be built): numpy's per-element gathers and scatters and
-its per-call dispatch cost ~100 us an evaluation at the paper models' sizes, the loops a few.
-Where the unknowns are tile poses, :meth:`FusedEnergy.on_poses` maps poses to corners and the
-corner gradient back to the poses in the same compiled call. A numba kernel of the pair loop was
-measured first: 4.6-5.1x the reference, but importing numba and loading its cached kernel cost
-0.65 s of CPU per process, more than a whole paper-model flattening; a C extension loads in
-well under a millisecond.
+The loops themselves are compiled (``_fused.c``, built with the package; the numpy form here is
+the same evaluation where it could not be built). Measured (``bench/flatten.py --quick``, AMD
+EPYC, 2 cores): on the paper models the compiled loops take 15-26 us an evaluation of the
+contraction terms against 64-90 us for the numpy form and 88-132 us for the reference (5.0-5.8x),
+and 18-33 us of the polish terms against 115-200 and 205-380 us (9.8-11.6x): numpy's gathers,
+scatters and per-call dispatch were most of its cost. Where the unknowns are tile poses,
+:meth:`FusedEnergy.on_poses` maps poses to corners and the corner gradient back in the same
+compiled call. A numba kernel of the pair loop was measured first: 4.6-5.1x the reference, but
+importing numba and loading its cached kernel cost 0.65 s of CPU per process, more than a whole
+paper-model flattening; the C extension loads in well under a millisecond.
 
 Example
 -------
