@@ -48,4 +48,5 @@ class PrinterError(FreeshellError):
 
 class DestinationError(FreeshellError):
     """A printer destination is malformed: a ``--port`` URL, a ``--fleet`` file, a missing
-    credential, or a file the destination cannot print (bad input: exit 2)."""
+    credential, a link option out of range (``--baud``, ``--window``, ``--resume-from-line``), or
+    a file the destination cannot print (bad input: exit 2)."""

@@ -35,10 +35,8 @@ class Serial(SerialBase):
             raise SerialException("Port is already open.")
         if self._port is None:
             raise SerialException("Port must be configured before it can be used.")
-        try:
-            self.device = open_device(self._port)
-        except ValueError as error:
-            raise SerialException(str(error)) from None
+        # a bad URL option stays a ValueError, as pyserial's own URL handlers raise it: bad input
+        self.device = open_device(self._port)
         self.device.connect()
         self.is_open = True
 

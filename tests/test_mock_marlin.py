@@ -263,11 +263,11 @@ def test_rate_faults_are_seeded_and_target_numbered_lines_only():
 
 
 def test_bad_options_and_registry():
-    with pytest.raises(serial.SerialException, match="mock option bogus='1': unknown option"):
+    with pytest.raises(ValueError, match="mock option bogus='1': unknown option"):
         serial.serial_for_url("mock://?bogus=1")
-    with pytest.raises(serial.SerialException, match="unknown fault kind 'melt'"):
+    with pytest.raises(ValueError, match="unknown fault kind 'melt'"):
         serial.serial_for_url("mock://?fault_at=3:melt")
-    with pytest.raises(serial.SerialException, match="mock option advanced_ok='maybe'"):
+    with pytest.raises(ValueError, match="mock option advanced_ok='maybe'"):
         serial.serial_for_url("mock://?advanced_ok=maybe")
     port = serial.serial_for_url("mock://?name=registry-test&start=0", timeout=1)
     port.write(b"G90\n")

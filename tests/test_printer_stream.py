@@ -9,7 +9,7 @@ import re
 
 import pytest
 
-from freeshell_fab.errors import PrinterError
+from freeshell_fab.errors import DestinationError, PrinterError
 from freeshell_fab.printer import StreamControl, load_job, stream_gcode
 from hardware_mocks.faults import RECOVERABLE
 from hardware_mocks.marlin import device_for, forget
@@ -282,7 +282,7 @@ def test_resume_from_line_restores_heaters_and_modes_first(tmp_path):
     numbered = [(n, t) for n, t in journal if n is not None and n >= 1 and not t.startswith("M110")]
     assert numbered == list(enumerate(job.commands, 1))[600:]
     assert report.lines_total == len(job) - 600
-    with pytest.raises(PrinterError, match="no command at or after that line"):
+    with pytest.raises(DestinationError, match="no command at or after that line"):
         stream_gcode(lines, port_for(), resume_from_line=len(lines) + 5)
 
 
@@ -310,11 +310,14 @@ def test_send_command(cli, tmp_path):
 
 @pytest.mark.parametrize("args, code, message", [
     (["missing.gcode"], 2, "error: {tmp}/missing.gcode: no such G-code file"),
-    (["job.gcode", "--port", "mock://?nonsense=1"], 1, "error: cannot open printer port mock://?nonsense=1: mock option nonsense='1': unknown option"),
+    (["job.gcode", "--port", "mock://?nonsense=1"], 2, "error: cannot open printer port mock://?nonsense=1: mock option nonsense='1': unknown option"),
     (["job.gcode", "--port", "/dev/no-such-printer"], 1, "error: cannot open printer port /dev/no-such-printer:"),
-    (["job.gcode", "--baud", "12345"], 1, "error: --baud 12345: not a serial baud rate (use 115200 or 250000)"),
+    (["job.gcode", "--baud", "12345"], 2, "error: --baud 12345: not a serial baud rate (use 115200 or 250000)"),
     (["job.gcode", "--plate", "2"], 2, "error: --plate picks the plates of a .gcode.3mf a network printer prints; mock:// streams job.gcode as it is"),
-    (["job.gcode", "--resume-from-line", "999"], 1, "error: --resume-from-line 999: {tmp}/job.gcode has no command at or after that line"),
+    (["job.gcode", "--resume-from-line", "999"], 2, "error: --resume-from-line 999: {tmp}/job.gcode has no command at or after that line"),
+    (["job.gcode", "--resume-from-line", "0"], 2, "error: --resume-from-line 0: line numbers start at 1"),
+    (["job.gcode", "--window", "0"], 2, "error: --window 0: must be at least 1"),
+    (["job.gcode", "--port", "ftp://printer.local"], 2, "error: cannot open printer port ftp://printer.local: "),
     (["empty.gcode"], 2, "error: {tmp}/empty.gcode: no G-code commands in the file"),
     (["job.gcode", "--port", "mock://?fault_at=5:reset"], 1, "error: the printer reset itself (it printed 'start') and lost its queue and position at line 5 of {tmp}/job.gcode (N5); continue with --resume-from-line 5"),
 ])

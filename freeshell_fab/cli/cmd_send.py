@@ -70,9 +70,9 @@ def register(app: typer.Typer) -> None:
             raise DestinationError(f"--plate picks the plates of a .gcode.3mf a network printer prints; {port} streams "
                                    f"{file.name} as it is (send plateK.gcode for plate K)")
         if baud is not None and baud not in BAUD_RATES:
-            raise PrinterError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")
+            raise DestinationError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")
         if window is not None and window < 1:
-            raise PrinterError(f"--window {window}: must be at least 1")
+            raise DestinationError(f"--window {window}: must be at least 1")
         if not file.is_file():
             raise SliceError(f"{file}: no such G-code file")
         job = load_job(file)

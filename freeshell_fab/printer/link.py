@@ -25,7 +25,7 @@ import time
 from collections import deque
 from typing import Callable
 
-from freeshell_fab.errors import PrinterError
+from freeshell_fab.errors import DestinationError, PrinterError
 
 POLL_S = 0.05  # the longest single wait inside the port: every deadline is checked this often
 
@@ -52,7 +52,9 @@ class Link:
         self.port_name = port
         try:
             self.port = serial.serial_for_url(port, baudrate=baud or 115200, timeout=POLL_S, write_timeout=POLL_S)
-        except (serial.SerialException, ValueError, OSError) as error:
+        except ValueError as error:  # a malformed port URL or option: bad input, not a link failure
+            raise DestinationError(f"cannot open printer port {port}: {error}") from None
+        except (serial.SerialException, OSError) as error:
             raise PrinterError(f"cannot open printer port {port}: {error}") from None
         self.clock: Callable[[], float] = getattr(self.port, "clock", time.monotonic)
         self.t0 = self.clock()

@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 from typing import Callable, Iterable
 
-from freeshell_fab.errors import PrinterError
+from freeshell_fab.errors import DestinationError, PrinterError
 from freeshell_fab.printer.control import StreamControl
 from freeshell_fab.printer.framing import GcodeJob, load_job
 from freeshell_fab.printer.link import Link, LinkLost
@@ -66,10 +66,10 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
     first = 1
     if resume_from_line is not None:
         if resume_from_line < 1:
-            raise PrinterError(f"--resume-from-line {resume_from_line}: line numbers start at 1")
+            raise DestinationError(f"--resume-from-line {resume_from_line}: line numbers start at 1")
         first = job.index_of_file_line(resume_from_line) + 1
         if first > len(job):
-            raise PrinterError(f"--resume-from-line {resume_from_line}: {job.source} has no command at or after that line")
+            raise DestinationError(f"--resume-from-line {resume_from_line}: {job.source} has no command at or after that line")
     report = StreamReport(port=port, lines_total=len(job) - first + 1)
     log = SessionLog(log_path) if log_path is not None or compact_log_path is not None else None
     failure: PrinterError | None = None
