@@ -11,6 +11,10 @@ Part 2: the paper's four models at the paper's face counts; the flattening's own
 and the goals of issue 19 (set on a 2-core 2.0 GHz Xeon).
 Part 3: cost growth on the hemisphere grown to about 250, 1k, 4k and 16k faces at the paper's
 12 mm edges (larger domes, the same tiles), as ratios to the 250-face row of the same run.
+Part 4: what scipy's L-BFGS-B costs on its own in each paper model's flattening: its solves'
+sizes and evaluation counts, times its CPU per evaluation at each size measured on a quadratic
+whose evaluation is nearly free (one BLAS thread), against the model's flattening CPU time of
+part 2: the floor no faster energy can go below while the solver is scipy's.
 Every row says whether its layout meets the acceptance (shrink in [0, rate], no overlapping
 tiles, connected, congruent).
 
@@ -124,6 +128,52 @@ def _fast_path(name: str, V, F, layout, rate: float, tile_thickness_mm: float) -
     return min(speedups)
 
 
+def _solves(V, F, rate: float, thickness: float) -> list[tuple[int, int]]:
+    """(unknowns, evaluations) of each L-BFGS-B solve of one flattening, seen through the
+    solver's one call to scipy."""
+    from freeshell_fab.flatten import core
+
+    solves, minimize = [], core.minimize
+
+    def counted(fun, x0, **options):
+        result = minimize(fun, x0, **options)
+        solves.append((len(x0), int(result.nfev)))
+        return result
+
+    core.minimize = counted
+    try:
+        core.flatten(V, F, shrink_rate=rate, tile_thickness_mm=thickness)
+    finally:
+        core.minimize = minimize
+    return solves
+
+
+def _lbfgsb_seconds_per_evaluation(n: int) -> float:
+    """Median CPU seconds L-BFGS-B spends per evaluation on its own at ``n`` unknowns: 60
+    iterations on a diagonal quadratic, less the quadratic's own evaluations."""
+    import numpy as np
+    from scipy.optimize import minimize
+    from threadpoolctl import threadpool_limits
+
+    scale = np.linspace(1.0, 1000.0, n)
+
+    def quadratic(x):
+        return 0.5 * float(np.dot(scale * x, x)), scale * x
+
+    options = {"maxiter": 60, "maxcor": 5, "gtol": 1e-30, "ftol": 1e-30}
+    own = []
+    with threadpool_limits(limits=1, user_api="blas"):
+        for _ in range(REPEATS):
+            start = time.process_time()
+            result = minimize(quadratic, np.ones(n), jac=True, method="L-BFGS-B", options=options)
+            solver = time.process_time() - start
+            start = time.process_time()
+            for _ in range(result.nfev):
+                quadratic(result.x)
+            own.append((solver - (time.process_time() - start)) / result.nfev)
+    return statistics.median(own)
+
+
 def main(quick: bool = False) -> None:
     import numpy as np
     import scipy
@@ -182,6 +232,19 @@ def main(quick: bool = False) -> None:
              f"{m['seconds']:>9.2f}{m['cpu_seconds']:>8.2f}{m['cpu_seconds'] / base[0]:>8.1f}{len(F) / base[1]:>9.1f}")
         if target_faces == 16000:
             print(f"16k faces: {m['seconds']:.1f} s wall, {m['cpu_seconds']:.1f} s cpu (goal <= {GROWTH_GOAL_S:g} s on the 2.0 GHz Xeon)")
+
+    print("\n4. scipy's L-BFGS-B on its own: its CPU per evaluation at each solve's size times the solves' evaluations")
+    print(f"{'model':<12}{'faces':>7}{'solves':>8}{'evaluations':>13}{'unknowns':>14}{'L-BFGS-B s':>12}{'of cpu s':>10}")
+    per_evaluation: dict[int, float] = {}
+    for name, (V, F) in models.items():
+        solves = _solves(V, F, rate, thickness)
+        for n, _ in solves:
+            if n not in per_evaluation:
+                per_evaluation[n] = _lbfgsb_seconds_per_evaluation(n)
+        own = sum(evaluations * per_evaluation[n] for n, evaluations in solves)
+        cpu = statistics.median(run.metrics["cpu_seconds"] for run in runs[name])
+        sizes = f"{min(n for n, _ in solves)}-{max(n for n, _ in solves)}"
+        print(f"{name:<12}{len(F):>7}{len(solves):>8}{sum(e for _, e in solves):>13}{sizes:>14}{own:>12.3f}{own / cpu:>9.0%}", flush=True)
     print(f"load average at the end {load_average()}")
 
 
