@@ -452,6 +452,15 @@ def test_the_handshake_sends_no_out_of_sequence_line(tmp_path):
     assert sent == ["N0 M110 N0*125", "M115", "M155 S2"]
 
 
+@pytest.mark.parametrize("port, error", [("mock://?nonsense=1", DestinationError), ("/dev/no-such-printer", PrinterError)])
+def test_compact_log_says_why_the_port_did_not_open(tmp_path, port, error):
+    compact = tmp_path / "printer.log"
+    with pytest.raises(error, match=re.escape(f"cannot open printer port {port}: ")):
+        stream_gcode(["G28"], port, compact_log_path=compact)
+    head = compact.read_text().splitlines()[0]
+    assert head.startswith(f"# printer session on {port} at 115200 baud: cannot open printer port {port}: "), head
+
+
 def test_compact_log_keeps_the_summary_every_error_in_context_and_the_tail(tmp_path):
     lines = make_job(20_000)
     full, compact = tmp_path / "full.log", tmp_path / "printer.log"

@@ -72,12 +72,12 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
             raise DestinationError(f"--resume-from-line {resume_from_line}: {job.source} has no command at or after that line")
     report = StreamReport(port=port, lines_total=len(job) - first + 1)
     log = SessionLog(log_path) if log_path is not None or compact_log_path is not None else None
-    failure: PrinterError | None = None
+    failure: PrinterError | DestinationError | None = None
     session = None
     try:
         try:
             link = Link(port, baud, log)
-        except PrinterError as error:
+        except (PrinterError, DestinationError) as error:  # the compact log names why the port did not open
             failure = error
             raise
         try:
@@ -134,7 +134,8 @@ def _failure(reason: str, session: Session, job: GcodeJob, report: StreamReport)
     return error
 
 
-def _summary(report: StreamReport, baud: int | None, session: Session | None, failure: PrinterError | None) -> list[str]:
+def _summary(report: StreamReport, baud: int | None, session: Session | None,
+             failure: PrinterError | DestinationError | None) -> list[str]:
     """The head of the compact log: who, what, how it went."""
     if session is None:
         return [f"printer session on {report.port} at {baud or 115200} baud: {failure}"]
