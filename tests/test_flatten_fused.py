@@ -167,10 +167,18 @@ def test_the_compiled_loops_refuse_arrays_of_the_wrong_size_or_kind():
     with pytest.raises(ValueError, match="beyond the tiles"):
         Kernel(1, ids, np.array([0, 9]), values, values, values, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), none, none)
     kernel = Kernel(1, ids, ids[::-1].copy(), values, values, values, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), none, none)
-    with pytest.raises(ValueError, match="x: expected 6 float64"):
+    with pytest.raises(ValueError, match="x: expected 6 contiguous float64"):
         kernel.corners(np.zeros(5), np.zeros(6))
-    with pytest.raises(ValueError, match="fixed: expected 6 float64"):
+    with pytest.raises(ValueError, match="x: expected 6 contiguous float64"):
+        kernel.corners(np.zeros(6, dtype=np.int64), np.zeros(6))
+    with pytest.raises(ValueError, match="fixed: expected 6 contiguous float64"):
         kernel.poses(np.zeros(3), np.zeros(6), np.zeros(5), np.zeros(3))
+    with pytest.raises(ValueError, match="p: expected 3 values a pose for at most 1 tiles"):
+        kernel.poses(np.zeros(6), np.zeros(12), np.zeros(6), np.zeros(6))
+    frozen = np.zeros(6)
+    frozen.setflags(write=False)
+    with pytest.raises(ValueError, match="read-only"):  # the gradient is written into
+        kernel.corners(np.zeros(6), frozen)
 
 
 def test_overlap_index_counts_what_a_rigid_move_changes():

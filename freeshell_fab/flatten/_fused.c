@@ -32,16 +32,21 @@ typedef struct {
     double *Q, *G; /* points and their gradient, 2 n_points each */
 } Kernel;
 
-static int get_array(PyObject *obj, Py_buffer *view, char kind, Py_ssize_t count, const char *name) {
+/* A C-contiguous buffer of ``count`` (any, if negative) int64 (``kind`` 'i') or float64 ('f')
+ * values, writable if asked; on failure a ValueError naming ``name`` and no buffer held. */
+static int get_array(PyObject *obj, Py_buffer *view, char kind, Py_ssize_t count, const char *name, int writable) {
     view->obj = NULL;
-    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) < 0)
         return -1;
     const char *f = view->format ? view->format : "B";
     int is_int = (f[0] == 'q' || f[0] == 'l') && f[1] == '\0';
     int is_float = f[0] == 'd' && f[1] == '\0';
     if (view->itemsize != 8 || (kind == 'i' ? !is_int : !is_float) || (count >= 0 && view->len / 8 != count)) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous %s values", name, count,
-                     kind == 'i' ? "int64" : "float64");
+        const char *type = kind == 'i' ? "int64" : "float64";
+        if (count >= 0)
+            PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous %s values", name, count, type);
+        else
+            PyErr_Format(PyExc_ValueError, "%s: expected contiguous %s values", name, type);
         PyBuffer_Release(view);
         view->obj = NULL;
         return -1;
@@ -73,16 +78,16 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds) {
         return -1;
     (void)kwds; /* positional only */
     release_all(self);
-    if (get_array(a, &self->a, 'i', -1, "a") < 0)
+    if (get_array(a, &self->a, 'i', -1, "a", 0) < 0)
         return -1;
     Py_ssize_t P = self->a.len / 8;
-    if (get_array(b, &self->b, 'i', P, "b") < 0 || get_array(lower, &self->lower, 'f', P, "lower") < 0 ||
-        get_array(upper, &self->upper, 'f', P, "upper") < 0 || get_array(weight, &self->weight, 'f', P, "weight") < 0 ||
-        get_array(points, &self->points, 'i', -1, "points") < 0)
+    if (get_array(b, &self->b, 'i', P, "b", 0) < 0 || get_array(lower, &self->lower, 'f', P, "lower", 0) < 0 ||
+        get_array(upper, &self->upper, 'f', P, "upper", 0) < 0 || get_array(weight, &self->weight, 'f', P, "weight", 0) < 0 ||
+        get_array(points, &self->points, 'i', -1, "points", 0) < 0)
         return -1;
     Py_ssize_t K = self->points.len / 8;
-    if (get_array(lines, &self->lines, 'i', 3 * K, "lines") < 0 || get_array(target, &self->target, 'f', K, "target") < 0 ||
-        get_array(edge_weight, &self->edge_weight, 'f', K, "edge_weight") < 0)
+    if (get_array(lines, &self->lines, 'i', 3 * K, "lines", 0) < 0 || get_array(target, &self->target, 'f', K, "target", 0) < 0 ||
+        get_array(edge_weight, &self->edge_weight, 'f', K, "edge_weight", 0) < 0)
         return -1;
     self->n_tiles = n_tiles;
     self->n_pairs = P;
@@ -184,43 +189,42 @@ static double evaluate(Kernel *self) {
     return energy;
 }
 
-static int check_len(Py_buffer *view, Py_ssize_t count, const char *name) {
-    if (view->len != count * (Py_ssize_t)sizeof(double) || view->itemsize != (Py_ssize_t)sizeof(double)) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd float64 values", name, count);
-        return -1;
-    }
-    return 0;
-}
-
 static PyObject *Kernel_corners(Kernel *self, PyObject *args) {
-    Py_buffer x, grad;
-    if (!PyArg_ParseTuple(args, "y*w*", &x, &grad))
+    PyObject *x_obj, *grad_obj;
+    if (!PyArg_ParseTuple(args, "OO", &x_obj, &grad_obj))
         return NULL;
-    PyObject *result = NULL;
+    Py_buffer x, grad;
     const Py_ssize_t values = 6 * self->n_tiles;
-    if (check_len(&x, values, "x") == 0 && check_len(&grad, values, "grad") == 0) {
-        memcpy(self->Q, x.buf, sizeof(double) * (size_t)values);
-        const double energy = evaluate(self);
-        memcpy(grad.buf, self->G, sizeof(double) * (size_t)values);
-        result = PyFloat_FromDouble(energy);
+    if (get_array(x_obj, &x, 'f', values, "x", 0) < 0)
+        return NULL;
+    if (get_array(grad_obj, &grad, 'f', values, "grad", 1) < 0) {
+        PyBuffer_Release(&x);
+        return NULL;
     }
+    memcpy(self->Q, x.buf, sizeof(double) * (size_t)values);
+    const double energy = evaluate(self);
+    memcpy(grad.buf, self->G, sizeof(double) * (size_t)values);
     PyBuffer_Release(&x);
     PyBuffer_Release(&grad);
-    return result;
+    return PyFloat_FromDouble(energy);
 }
 
 static PyObject *Kernel_poses(Kernel *self, PyObject *args) {
-    Py_buffer p, local, fixed, grad;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*", &p, &local, &fixed, &grad))
+    PyObject *p_obj, *local_obj, *fixed_obj, *grad_obj;
+    if (!PyArg_ParseTuple(args, "OOOO", &p_obj, &local_obj, &fixed_obj, &grad_obj))
         return NULL;
+    Py_buffer p, local = {0}, fixed = {0}, grad = {0};
     PyObject *result = NULL;
+    if (get_array(p_obj, &p, 'f', -1, "p", 0) < 0)
+        return NULL;
     const Py_ssize_t k = p.len / (Py_ssize_t)sizeof(double) / 3, n = self->n_tiles;
-    if (k > n || check_len(&p, 3 * k, "p") < 0 || check_len(&local, 6 * k, "local") < 0 ||
-        check_len(&fixed, 6 * n, "fixed") < 0 || check_len(&grad, 3 * k, "grad") < 0) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "p: more poses than tiles");
+    if (k > n || p.len != 3 * k * (Py_ssize_t)sizeof(double)) {
+        PyErr_Format(PyExc_ValueError, "p: expected 3 values a pose for at most %zd tiles", n);
         goto done;
     }
+    if (get_array(local_obj, &local, 'f', 6 * k, "local", 0) < 0 || get_array(fixed_obj, &fixed, 'f', 6 * n, "fixed", 0) < 0 ||
+        get_array(grad_obj, &grad, 'f', 3 * k, "grad", 1) < 0)
+        goto done;
     const double *pose = p.buf, *L = local.buf;
     double *Q = self->Q;
     memcpy(Q + 6 * k, (const double *)fixed.buf + 6 * k, sizeof(double) * (size_t)(6 * (n - k)));
@@ -251,9 +255,12 @@ static PyObject *Kernel_poses(Kernel *self, PyObject *args) {
     result = PyFloat_FromDouble(energy);
 done:
     PyBuffer_Release(&p);
-    PyBuffer_Release(&local);
-    PyBuffer_Release(&fixed);
-    PyBuffer_Release(&grad);
+    if (local.obj)
+        PyBuffer_Release(&local);
+    if (fixed.obj)
+        PyBuffer_Release(&fixed);
+    if (grad.obj)
+        PyBuffer_Release(&grad);
     return result;
 }
 
