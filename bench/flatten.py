@@ -118,13 +118,13 @@ def _fast_path(name: str, V, F, layout, rate: float, tile_thickness_mm: float) -
             fused = FusedEnergy.of(reference, graph.n_tiles, compiled=compiled)
             e_fast, g_fast = fused(x)
             error = max(abs(e_fast - e_ref) / max(abs(e_ref), 1e-300), float(np.abs(g_fast - g_ref).max() / max(np.abs(g_ref).max(), 1e-300)))
-            calls = max(20, int(4e5 / max(fused.a.size, 1)))
+            calls = max(20, int(4e5 / max(fused.a.size, 1)))  # the same terms in both forms
             row.append((_evaluation_seconds(fused, x, calls), error))
         t_ref = _evaluation_seconds(reference, x, calls)
-        (t_numpy, e_numpy), (t_fast, e_fast) = row
+        (t_numpy, error_numpy), (t_fast, error_fast) = row
         speedups.append(t_ref / t_fast)
         print(f"{name:<12}{len(F):>7}  {case:<12}{fused.a.size + fused.points.size:>8}{t_ref * 1e6:>13.1f}{t_numpy * 1e6:>10.1f}"
-              f"{t_fast * 1e6:>13.1f}{t_ref / t_numpy:>9.1f}x{t_ref / t_fast:>11.1f}x{max(e_numpy, e_fast):>11.1e}", flush=True)
+              f"{t_fast * 1e6:>13.1f}{t_ref / t_numpy:>9.1f}x{t_ref / t_fast:>11.1f}x{max(error_numpy, error_fast):>11.1e}", flush=True)
     return min(speedups)
 
 
@@ -150,17 +150,20 @@ def _solves(V, F, rate: float, thickness: float) -> list[tuple[int, int]]:
 
 def _lbfgsb_seconds_per_evaluation(n: int) -> float:
     """Median CPU seconds L-BFGS-B spends per evaluation on its own at ``n`` unknowns: 60
-    iterations on a diagonal quadratic, less the quadratic's own evaluations."""
+    iterations with the flattening's options on a diagonal quadratic (no tolerance stops it
+    early), less the quadratic's own evaluations."""
     import numpy as np
     from scipy.optimize import minimize
     from threadpoolctl import threadpool_limits
+
+    from freeshell_fab.flatten.core import LBFGS_OPTIONS
 
     scale = np.linspace(1.0, 1000.0, n)
 
     def quadratic(x):
         return 0.5 * float(np.dot(scale * x, x)), scale * x
 
-    options = {"maxiter": 60, "maxcor": 5, "gtol": 1e-30, "ftol": 1e-30}
+    options = {**LBFGS_OPTIONS, "maxiter": 60, "gtol": 1e-30, "ftol": 1e-30}
     own = []
     with threadpool_limits(limits=1, user_api="blas"):
         for _ in range(REPEATS):

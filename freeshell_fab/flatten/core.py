@@ -60,6 +60,12 @@ def dynamic_weight(iteration: int) -> float:
     return min(100.0, 10.0 + 10.0 * iteration)
 
 
+#: scipy L-BFGS-B options of every solve (with ``maxiter``). 5 correction pairs, not 10: the same
+#: cuts and no overlaps on the paper models and the growth series, 9 % less time (hyperboloid
+#: 0.079 -> 0.072 s)
+LBFGS_OPTIONS = {"maxcor": 5, "gtol": 1e-10, "ftol": 1e-13}
+
+
 def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
     """A solver ``solve(terms, X, shape) -> X`` running scipy's L-BFGS-B on tiles X (m, 3, 2) mm.
 
@@ -73,9 +79,7 @@ def lbfgs_solver(max_iterations: int = 400, rigid: bool = True):
     ``rigid=False`` is the paper's form: free corners, shape held by the E_rigid term the caller
     includes (``shape`` is then unused).
     """
-    # 5 correction pairs, not 10: the same cuts and no overlaps on the paper models and the
-    # growth series, 9 % less time (hyperboloid 0.079 -> 0.072 s)
-    options = {"maxiter": max_iterations, "maxcor": 5, "gtol": 1e-10, "ftol": 1e-13}
+    options = {"maxiter": max_iterations, **LBFGS_OPTIONS}
 
     def solve(terms, X: np.ndarray, shape: np.ndarray, moving: np.ndarray | None = None) -> np.ndarray:
         energy = FusedEnergy.of(terms, len(X))
