@@ -78,6 +78,7 @@ def test_wrong_key_is_one_line_and_exit_1(idle, small_plates, tmp_path):
     result = run_cli("send", small_plates.gcode, "--port", idle.url, "--api-key", "not-the-key")
     assert result.exit_code == 1
     assert error_lines(result) == [f"error: {idle.url}: the API key was refused (HTTP 403); check --api-key"]
+    assert "" not in result.output.splitlines(), repr(result.output)  # no empty line before it (a bar never drawn)
     assert "Traceback" not in result.output
 
 

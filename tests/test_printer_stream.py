@@ -328,6 +328,7 @@ def test_send_errors_are_one_line(cli, tmp_path, args, code, message):
     assert result.exit_code == code
     lines = result.stderr.strip().splitlines()
     assert lines[-1].startswith(message.format(tmp=tmp_path)), result.stderr
+    assert "" not in result.stderr.splitlines(), repr(result.stderr)  # no empty line before it (a bar never drawn)
     assert "Traceback" not in result.output
 
 

@@ -98,7 +98,8 @@ def register(app: typer.Typer) -> None:
             report = stream_gcode(job, port, baud=baud, resume_from_line=resume_from_line, progress=show,
                                   log_path=log, window=window)
         finally:
-            bar.stop()
+            if bar.live.is_started:  # stopping a bar never drawn prints an empty line before the error
+                bar.stop()
         for warning in report.warnings:
             typer.echo(f"warning: {warning}", err=True)
         typer.echo(f"sent {report.lines_acked} lines to {port} in {_format_s(report.seconds)} (printer clock), "

@@ -106,7 +106,8 @@ def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, seria
     try:
         results = fleet.print_plates([Plate(file, k) for k in plates or [1]], show, session)
     finally:
-        bar.stop()
+        if bar.live.is_started:  # stopping a bar never drawn prints an empty line before the error
+            bar.stop()
         if log is not None:
             write_text_atomic(log, session.text())
     for result in results:
