@@ -183,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     def end(signum, frame):
         raise SystemExit(0)
 
-    for signum in (signal.SIGTERM, signal.SIGHUP):
+    # SIGINT too: a server started in the background by a script inherits it ignored, and would
+    # then never stop on it
+    for signum in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
         signal.signal(signum, end)
     how = "stopped"
 
@@ -193,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         how = serve_pty(device, master, speed=args.speed, on_host=on_host)
-    except (KeyboardInterrupt, SystemExit):
+    except SystemExit:
         pass
     finally:
         os.close(master)

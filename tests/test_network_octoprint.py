@@ -9,6 +9,7 @@ seconds instead of its real 15 minutes (the uploaded bytes are the plate's, unch
 from __future__ import annotations
 
 import _thread
+import signal
 import threading
 import time
 import urllib.request
@@ -133,8 +134,14 @@ def test_ctrl_c_asks_and_cancels_the_remote_job(idle, small_plates, tmp_path):
             interrupted.set()
             _thread.interrupt_main()  # what Ctrl-C does
 
-    with pytest.raises(PrinterError, match="cancelled on request"):
-        fleet.print_plates([Plate(plate)], progress, SessionLog())
+    # Ctrl-C at a terminal raises KeyboardInterrupt; under a runner that started the suite with
+    # SIGINT ignored (a background job), interrupt_main would do nothing
+    terminal = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(PrinterError, match="cancelled on request"):
+            fleet.print_plates([Plate(plate)], progress, SessionLog())
+    finally:
+        signal.signal(signal.SIGINT, terminal)
     assert asked == [1]
     idle.wait_operational(30)
     record = idle.api("GET", "/api/files/local/cancel-me.gcode")["prints"]
