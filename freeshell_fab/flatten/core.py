@@ -51,6 +51,11 @@ if TYPE_CHECKING:
 W_RIGID = 100.0
 #: the polish moves only the tiles this many linkages from a problem while that helps
 MEND_RINGS = 3
+#: Weight (x W_RIGID) of a polish's cap window (see :func:`polish`), below E_bevel's 100. Measured
+#: on the 12 Tinmorry and eSun jobs of bench/fidelity.py part 4: 30 adds 6 cut edges in all and
+#: every job reaches 96 %; 10 adds 9 and leaves both face jobs near 51 %; 100 adds 5 but leaves
+#: the eSun face at 52 %.
+CAP_WEIGHT = 30.0
 #: E_bevel aims this far (mm) beyond the bevel gap, so the solver's residual stays on the safe side.
 BEVEL_MARGIN_MM = 0.02
 
@@ -145,7 +150,7 @@ def cut_beyond_rate(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrin
 def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.ndarray, collisions: np.ndarray,
            shrink_rate: float, iteration: int, solver_iterations: int, bevel_flat: np.ndarray,
            bevel_gap: np.ndarray, margin: float = 0.005, rounds: int = 8, budget: Budget | None = None,
-           report: "_Trial | None" = None) -> tuple[np.ndarray, np.ndarray]:
+           report: "_Trial | None" = None, cap: np.ndarray | None = None, cut_each_round: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Final rounds on rigid tile poses (congruence stays exact). Each round cuts the linkages
     beyond the rate (:func:`cut_beyond_rate`), then, if some retained linkage is still outside
     [0, rate] or closer than its bevels allow (``bevel_flat`` (L,) mm centroid distance,
@@ -156,18 +161,26 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
     pair seen overlapping and a 10x one-sided E_cross on every neighbour pair seen overlapping. A round moves only the tiles within
     ``MEND_RINGS`` linkages of a problem, unless the last local round did not reduce the problem
     tiles: then all of them. A ``budget`` that runs out stops the rounds; ``report`` shows each.
+    ``shrink_rate`` is a number or one per linkage (L,); ``cap`` (L,), where given, is a smaller
+    required shrink a second, weaker window (``CAP_WEIGHT``) aims at (a linkage beyond it counts as
+    a problem), while only the rate cuts; ``cut_each_round=False`` cuts beyond the rate only at the
+    end (from a valid layout, a linkage pushed out in one round comes back in the next).
     Input tiles (m, 3, 2) mm; output (tiles, retained mask)."""
     solve = lbfgs_solver(solver_iterations, rigid=True)
+    rate = np.broadcast_to(np.asarray(shrink_rate, dtype=float), (graph.n_links,))
+    high = rate if cap is None else np.minimum(cap, rate)
     pressed = np.zeros(graph.n_links, dtype=bool)
     keys = np.sort(graph.link_faces, axis=1) @ [graph.n_tiles, 1]
     previous, local = None, False  # problem tiles before the last round, and whether it was local
     parted = np.zeros((0, 2), dtype=np.int64)
     for round_ in range(rounds):
-        retained = cut_beyond_rate(X, graph, retained, shrink_rate)
+        if cut_each_round:
+            retained = cut_beyond_rate(X, graph, retained, shrink_rate)
         shrink = required_shrink(X, graph)[retained]
         too_close = ((centroid_distances(X, graph) < bevel_flat - 1e-3) | (edge_clearances(X, graph) < bevel_gap - 1e-3))[retained]
+        outside = (shrink < 0) | (shrink > high[retained])
         overlaps = np.sort(overlapping_pairs(X), axis=1)
-        if not (np.any((shrink < 0) | (shrink > shrink_rate) | too_close) or len(overlaps)):
+        if not (np.any(outside | too_close) or len(overlaps)):
             break
         if budget is not None and budget.spent(f"polish after round {round_} of {rounds}"):
             break
@@ -179,8 +192,10 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
         pairs = (contraction_terms(graph, gap_mm, retained, iteration, rigid=True),
                  PairTerms.cross(graph, gap_mm, np.flatnonzero(pressed), 10.0 * W_RIGID, one_sided=True))
         # the centroid terms as one: each is a sparse product per evaluation
-        centroids = CentroidDistance.window(graph, np.flatnonzero(retained), margin, shrink_rate - margin, 100.0 * W_RIGID,
+        centroids = CentroidDistance.window(graph, np.flatnonzero(retained), margin, rate - margin, 100.0 * W_RIGID,
                                             min_flat_mm=bevel_flat)
+        if cap is not None:
+            centroids += CentroidDistance.window(graph, np.flatnonzero(retained), margin, high - margin, CAP_WEIGHT * W_RIGID)
         if len(collisions):
             centroids += CentroidDistance.between(graph, collisions, float(gap_mm.mean()), W_RIGID)
         bevels = EdgeClearance.of(graph, np.flatnonzero(retained), bevel_gap + BEVEL_MARGIN_MM, 100.0 * W_RIGID)
@@ -191,7 +206,7 @@ def polish(X: np.ndarray, graph: TileGraph, gap_mm: np.ndarray, retained: np.nda
         if len(parted):
             bevels += EdgeClearance.apart(graph, *separating_edges(X, parted), BEVEL_CLEARANCE_MM, 100.0 * W_RIGID)
         trouble = np.zeros(graph.n_tiles, dtype=bool)
-        trouble[graph.link_faces[retained][(shrink < 0) | (shrink > shrink_rate) | too_close].ravel()] = True
+        trouble[graph.link_faces[retained][outside | too_close].ravel()] = True
         trouble[overlaps.ravel()] = True
         # mend locally while that helps (the first round too: after refinement the problems are a
         # few places); a problem that moves whole branches needs a global round
@@ -345,20 +360,22 @@ def _threadpools():
     return ThreadpoolController()
 
 
-def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_rate: float,
+def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_rate: float | np.ndarray,
                  margin: float = 0.005, budget: Budget | None = None, report: "_Trial | None" = None) -> np.ndarray:
     """Fix the retained linkages still outside [0, rate] after polishing: they are bridges of the
     tile graph (cutting one would split the plate), so move the smaller side rigidly along the
     connector axis until its connector needs ``rate - margin`` (or ``margin`` if it was pressed
     together). Linkages inside the moved side keep their shrink exactly; a move that would make
     more tiles overlap is not made (only pairs across the side's boundary can change: they are
-    counted on an :class:`OverlapIndex`, not on the whole layout). A ``budget`` that runs out
-    stops the pulls. Input and output tiles (m, 3, 2) mm.
+    counted on an :class:`OverlapIndex`, not on the whole layout). ``shrink_rate``: a number or
+    one per linkage (L,). A ``budget`` that runs out stops the pulls. Input and output tiles
+    (m, 3, 2) mm.
 
     >>> X = pull_bridges(X, graph, retained, 0.14)
     """
     shrink = required_shrink(X, graph)
-    outside = np.flatnonzero(retained & ((shrink > shrink_rate) | (shrink < 0.0)))
+    rate = np.broadcast_to(np.asarray(shrink_rate, dtype=float), (graph.n_links,))
+    outside = np.flatnonzero(retained & ((shrink > rate) | (shrink < 0.0)))
     index = OverlapIndex(X)
     for done, link in enumerate(outside):
         if budget is not None and budget.spent(f"{len(outside) - done} of {len(outside)} bridge linkages beyond the rate not pulled"):
@@ -372,7 +389,7 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
         mover, anchor = (g, f) if side[g] else (f, g)
         axis = X[mover].mean(axis=0) - X[anchor].mean(axis=0)
         flat = float(np.linalg.norm(axis))
-        wanted = graph.chord_mm[link] / (1.0 - np.clip(shrink[link], margin, shrink_rate - margin))
+        wanted = graph.chord_mm[link] / (1.0 - np.clip(shrink[link], margin, rate[link] - margin))
         tiles = np.flatnonzero(side)
         moved = X[tiles] + (wanted - flat) * axis / flat
         if index.between(tiles, moved) <= index.between(tiles, X[tiles]):

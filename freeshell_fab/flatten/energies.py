@@ -221,15 +221,17 @@ class CentroidDistance:
                                 3 * graph.n_tiles)
 
     @staticmethod
-    def window(graph: TileGraph, links: np.ndarray, low_shrink: float, high_shrink: float, weight: float = 1.0,
+    def window(graph: TileGraph, links: np.ndarray, low_shrink: float | np.ndarray, high_shrink: float | np.ndarray, weight: float = 1.0,
                min_flat_mm: np.ndarray | None = None) -> "CentroidDistance":
-        """E_window for the selected linkages: required shrink in [low_shrink, high_shrink], and
-        the centroid distance at least ``min_flat_mm`` (L,) mm where given (the bevel clearance)."""
+        """E_window for the selected linkages: required shrink in [low_shrink, high_shrink] (each a
+        number or one per linkage, (L,)), and the centroid distance at least ``min_flat_mm`` (L,) mm
+        where given (the bevel clearance)."""
         chord = graph.chord_mm[links]
-        lower = chord / (1.0 - low_shrink)
+        low, high = (np.broadcast_to(np.asarray(v, dtype=float), (graph.n_links,))[links] for v in (low_shrink, high_shrink))
+        lower = chord / (1.0 - low)
         if min_flat_mm is not None:
             lower = np.maximum(lower, min_flat_mm[links])
-        return CentroidDistance(graph.link_faces[links], lower, chord / (1.0 - high_shrink),
+        return CentroidDistance(graph.link_faces[links], lower, chord / (1.0 - high),
                                 np.full(len(links), weight / graph.mean_edge_mm**2), 3 * graph.n_tiles)
 
     def restricted(self, moving: np.ndarray) -> "CentroidDistance":
