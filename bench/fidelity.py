@@ -17,13 +17,25 @@ layout's shear (beyond the slot clearance), which bounds what PLA can reach. The
 prints (default samples) of each PLA layout: the chance that every connector closes, the
 deviation bands, and their CPU seconds against the nominal prediction's.
 
+Part 4, closing (issue 24): every example shape at the job's default edge, the mask at the demo's
+241 faces and face.obj at 200 mm / 250 faces, on every preset whose material shrinks enough. For
+each: the old default (the paper's flattening, margin 0, heated at the 75 C it is designed for)
+against the new one (the same flattening heated at the profile's heat temperature, then the
+closing design of flatten/closing.py): cut edges and the chance that every connector closes, side
+by side, with whether the new layout is valid (within the rate, no overlaps, connected, congruent)
+and the closing's CPU seconds. Presets that design and predict alike (same rates, spreads,
+process and XY tolerance: the PLA printers and x1-bamboo) are computed once and listed under
+each name. Then, where the closing design had to add margins, a single global margin instead:
+the flattening for the rate less m (m = 0.01, 0.02, ...) heated alike, its cuts and chance.
+
 CPU times (time.process_time) are printed: the machine is shared, so wall times mislead.
 
-Run: .venv/bin/python bench/fidelity.py
+Run: .venv/bin/python bench/fidelity.py [--closing]   (--closing: part 4 only)
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -188,7 +200,7 @@ def simulated_prints() -> None:
 
     pla = resolve_profile("x1-pla")
     print(f"{DEFAULT_SAMPLES} simulated prints with PLA (spread {pla.material.shrink_spread_at(75):g}, "
-          f"XY {pla.printer.xy_tolerance_mm:g} mm, bath +-{pla.process.bath_tolerance_c:g} C):")
+          f"XY {pla.printer.xy_tolerance_mm:g} mm, bath {pla.heat_temperature_c():g} +-{pla.process.bath_tolerance_c:g} C):")
     for name, faces in PAPER_FACES.items():
         V, F = remesh(*make_example(name), faces=faces)
         layout = flatten(V, F, shrink_rate=pla.shrink_rate(), cutting_rate=pla.process.cutting_rate)
@@ -204,12 +216,101 @@ def simulated_prints() -> None:
               f"{seconds:.1f} s CPU, {seconds / max(nominal, 1e-9):.1f}x the nominal prediction")
 
 
+#: The presets of issue 24: every one whose material shrinks enough (not PolyTerra).
+CLOSING_PRESETS = ("x1-pla", "mk4-pla", "mk3s-pla", "ender3-pla", "cr10-s5-pla", "x1-bamboo", "x1-polylite",
+                   "x1-tinmorry", "x1-esun", "x1-sanlv")
+
+
+def _closing_meshes(folder: Path, profile):
+    """The models of part 4 as the job prepares them for ``profile``: {name: PreparedMesh}."""
+    from freeshell_fab.examples import make_example
+    from freeshell_fab.job.run import _joinable_mesh  # the job's own mesh stage: an edge whose tiles can join
+    from freeshell_fab.mesh import MeshOptions, prepare_mesh, save_mesh
+
+    meshes = {}
+    for name in ("hemisphere", "hyperboloid", "car", "mask"):
+        path = folder / f"{name}.obj"
+        if not path.exists():
+            save_mesh(path, *make_example(name))
+        meshes[name] = _joinable_mesh(path, MeshOptions(edge_mm=profile.process.edge_length_mm), profile, lambda *_: None)[0]
+    meshes["mask 241 (demo)"] = prepare_mesh(folder / "mask.obj", MeshOptions(faces=241))
+    meshes["face 200 mm"] = prepare_mesh(MESHES / "face.obj", MeshOptions(size_mm=200, faces=250))
+    return meshes
+
+
+def closing() -> None:
+    """Part 4: the old default (margin 0, heated at 75 C) against the new one, per model and preset."""
+    import tempfile
+
+    from freeshell_fab.fidelity.predict import connector_needs
+    from freeshell_fab.fidelity.tolerances import close_probabilities
+    from freeshell_fab.flatten import flatten_mesh
+    from freeshell_fab.flatten.closing import close_layout
+    from freeshell_fab.profiles import resolve_profile
+
+    def chance(layout, profile) -> float:
+        return close_probabilities(*connector_needs(layout, profile.process), profile)[1]
+
+    def valid(layout) -> str:
+        m = layout.metrics
+        ok = (m["connected"] and not m["overlapping_pairs"] and not m["shrink_violations"] and m["required_shrink_min"] >= 0
+              and m["max_congruence_error_mm"] < 1e-9)
+        return "valid" if ok else "INVALID"
+
+    print("closing: cut edges and the chance that every connector closes, old default (margin 0, heated at the "
+          "design bath) -> new (heated at the heat bath, margins per linkage)")
+    print(f"{'model':<16}{'preset':<13}{'faces':>6}  {'old cuts':>8} {'old P':>7}  {'P heated':>8}  {'new cuts':>8} {'new P':>7}  "
+          f"{'heat':>6} {'margins':>7} {'cuts +%':>7}  {'layout':<8}{'CPU s':>6}")
+    done, weak = {}, []
+    with tempfile.TemporaryDirectory() as folder:
+        for preset in CLOSING_PRESETS:
+            profile = resolve_profile(preset)
+            key = (tuple(profile.material.shrink_rate.items()), tuple(profile.material.shrink_spread.items()), profile.process,
+                   profile.printer.xy_tolerance_mm)
+            if key not in done:
+                rows = []
+                for name, prepared in _closing_meshes(Path(folder), profile).items():
+                    old = flatten_mesh(prepared, profile, shrink_rate=profile.shrink_rate())  # the paper's, margin 0
+                    start = time.process_time()
+                    new = close_layout(old, profile)
+                    seconds = time.process_time() - start
+                    rows.append((name, prepared, old, new, seconds))
+                done[key] = (preset, rows)
+            first, rows = done[key]
+            for name, prepared, old, new, seconds in rows:
+                c = new.metrics["closing"]
+                old_cuts, new_cuts = old.metrics["cut"], new.metrics["cut"]
+                more = f"{100 * (new_cuts - old_cuts) / old_cuts:+.0f}" if old_cuts else ("+0" if new_cuts == 0 else "+inf")
+                print(f"{name:<16}{preset:<13}{len(prepared.faces):>6}  {old_cuts:>8} "
+                      f"{chance(old, profile.heated_at(profile.process.bath_temperature_c)):>7.1%}  "
+                      f"{c['probability_heated']:>8.1%}  {new_cuts:>8} "
+                      f"{chance(new, profile):>7.1%}  {c['heat_temperature_c']:>4g} C {c['tightened']:>7} {more:>7}  "
+                      f"{valid(new):<8}{seconds:>6.1f}" + ("" if first == preset else f"  (as {first})"))
+                if c["tightened"] and first == preset:
+                    weak.append((name, preset, prepared, old, new))
+    print("a single global margin instead, where the closing design added margins: flattened for the rate less m, "
+          "heated at the heat bath (first m reaching 95 %)")
+    for name, preset, prepared, old, new in weak:
+        profile = resolve_profile(preset)
+        row = f"  {name:<16}{preset:<13} margins per linkage: {new.metrics['cut']:>3} cuts {chance(new, profile):6.1%};  global:"
+        for margin in (0.01, 0.02, 0.03, 0.04):
+            layout = flatten_mesh(prepared, profile, shrink_rate=profile.shrink_rate() - margin)
+            p = chance(layout, profile)
+            row += f" m {margin:.2f}: {layout.metrics['cut']:>3} cuts {p:6.1%} {valid(layout)};"
+            if p >= 0.95:
+                break
+        print(row)
+
+
 def main() -> None:
     import trimesh
 
     from machine import cpu_model, load_average
 
     print(f"CPU {cpu_model()}; load average {load_average()}")
+    if "--closing" in sys.argv:
+        closing()
+        return
     mesh = trimesh.load(MESHES / "face.obj", force="mesh", process=False)
     V = np.asarray(mesh.vertices, dtype=float)
     V = (V - V.mean(axis=0)) * (200.0 / np.ptp(V, axis=0).max())
@@ -221,6 +322,7 @@ def main() -> None:
     registration_matrix()
     prediction()
     simulated_prints()
+    closing()
 
 
 if __name__ == "__main__":

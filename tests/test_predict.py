@@ -15,14 +15,18 @@ from freeshell_fab.fidelity.predict import _build_terms, _Residuals, predict_lay
 from freeshell_fab.profiles import resolve_profile
 
 
+#: The model's figures below are for the paper's 75 C bath (jobs heat hotter: see the heat tests).
+AT_75 = ["process.heat_temperature_c=75"]
+
+
 @pytest.fixture(scope="module")
 def pla():
-    return resolve_profile("x1-pla")
+    return resolve_profile("x1-pla", overrides=AT_75)
 
 
 @pytest.fixture(scope="module")
 def polyterra():
-    return resolve_profile("x1-polyterra")
+    return resolve_profile("x1-polyterra", overrides=AT_75)
 
 
 # ----------------------------------------------------------------------------- test layouts
@@ -263,7 +267,7 @@ def test_a_spread_that_makes_closing_impossible_predicts_open_linkages(pla):
     from freeshell_fab.fidelity.tolerances import predict_tolerances
 
     layout = cylinder_strip(1.1)
-    wild = resolve_profile("x1-pla", overrides=["material.shrink_spread.75=0.15"])  # +-0.15 about 0.14
+    wild = resolve_profile("x1-pla", overrides=["material.shrink_spread.75=0.15", *AT_75])  # +-0.15 about 0.14
     calm = predict_tolerances(layout, pla, samples=2)
     result = predict_tolerances(layout, wild, samples=3)
     m = result.metrics
@@ -272,7 +276,10 @@ def test_a_spread_that_makes_closing_impossible_predicts_open_linkages(pla):
     assert m.expected_open == pytest.approx(45 * (1 - 0.628), rel=0.05)
     assert len(m.likely_open) == 10 and all(0.55 < o.close_probability < 0.7 for o in m.likely_open)
     assert m.mean_mm.low_mm > 10 * calm.metrics.mean_mm.high_mm  # open gaps show in every print
-    assert "close every connector" in result.warning and "safety margin" in result.warning
+    assert "close every connector" in result.warning and "closest to 95%" in result.warning
+    # one step each (76 C is measured, a quarter more cuts is one, 0.01 more shrink), closest first
+    assert [o.change for o in m.options] == ["more shrink", "hotter bath", "more cuts"]
+    assert m.all_close_probability < m.options[-1].probability <= m.options[0].probability < 0.95
 
 
 def test_a_weak_material_leaves_its_known_linkages_open_in_every_print(cap_layout, polyterra):
@@ -297,7 +304,7 @@ def test_closing_probabilities_are_those_of_the_drawn_prints(cap_layout):
     from freeshell_fab.fidelity.tolerances import close_probabilities
 
     profile = resolve_profile("x1-pla", overrides=["material.shrink_spread.75=0.02", "printer.xy_tolerance_mm=0.3",
-                                                   "process.bath_tolerance_c=1.5"])
+                                                   "process.bath_tolerance_c=1.5", *AT_75])
     _, needed, b = _build_terms(cap_layout, 0.14, profile.process)
     each, every = close_probabilities(needed, b, profile)
     kept = ~np.isnan(needed)

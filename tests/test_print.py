@@ -421,6 +421,12 @@ def test_whole_job_succeeds_and_writes_every_file(job):
     assert closing.severity == "warning"
     assert closing.passed == (report.prediction.all_close_probability >= 0.95)
     assert closing.passed or closing.message in result["output"].replace("\n", " ")
+    # the default jobs are designed to close (issue 24): heated hotter, the chance the flattening
+    # designed for is the one the prediction finds, and the flatten stage line says so
+    assert closing.passed and "warning" not in result["output"]
+    assert report.closing.probability == pytest.approx(report.prediction.all_close_probability, abs=1e-12)
+    assert report.prediction.bath_temperature_c == report.closing.heat_temperature_c == 79.0
+    assert f"heated at 79 C (at 75 C {report.closing.probability_design_bath:.1%})" in " ".join(result["output"].split())
     # the summary names the folder and the report
     assert str(out) in result["output"] and "report.html" in result["output"]
 
@@ -441,7 +447,8 @@ def test_job_meets_the_physical_limits(job):
     profile = resolve_profile(json.loads((out / "job.json").read_text())["profile"]["name"])
     layout = load_layout(out / "layout.json")
     rate = profile.shrink_rate()
-    # every retained connector can close: 0 <= needed shrink <= the material's rate at 75 C
+    # every retained connector can close: 0 <= needed shrink <= the material's rate at 75 C, the
+    # rate the gaps are designed for
     assert 0.0 <= layout.metrics["required_shrink_min"] <= layout.metrics["required_shrink_max"] <= rate + 1e-9
     assert layout.metrics["connected"] and layout.metrics["overlapping_pairs"] == 0
     report = json.loads((out / "job.json").read_text())
@@ -472,7 +479,10 @@ def test_report_is_one_self_contained_page_with_every_section(job):
         assert external not in html
     assert html.count("<script>") == 1 and 'id="shell-view"' in html  # the 3D view, inlined
     heating = html[html.index('id="heating"'):html.index('id="printer"')]
-    assert f"{report.profile.bath_temperature_c:g} C water" in heating and "1 min" in heating
+    assert f"{report.closing.heat_temperature_c:g} C water" in heating and "1 min" in heating
+    assert report.heating.bath_temperature_c == report.closing.heat_temperature_c
+    prediction = html[html.index('id="prediction"'):html.index('id="heating"')]
+    assert "Designed to close" in prediction and f"{report.closing.probability:.1%}" in prediction
     from freeshell_fab.layout import load_layout
 
     _, _, kept = load_layout(out / "layout.json").linkage_arrays()

@@ -150,7 +150,7 @@ def evaluate_command(
 def predict_command(
     layout_path: Annotated[Path, typer.Argument(metavar="LAYOUT.json", help="A layout from 'flatten'.")],
     output: Annotated[Optional[Path], typer.Option("--output", "-o", metavar="FOLDED.stl", help="Write the predicted folded tiles (mid-surface triangles; STL, OBJ, PLY, OFF).")] = None,
-    shrink: Annotated[Optional[float], typer.Option("--shrink", metavar="RATE", help="Connector shrink rate to simulate (default: the material's at the bath temperature).")] = None,
+    shrink: Annotated[Optional[float], typer.Option("--shrink", metavar="RATE", help="Connector shrink rate to simulate (default: the material's at the heat temperature, process.heat_temperature_c: unset, the hottest it is measured for less the bath tolerance).")] = None,
     profile: ProfileOpt = DEFAULT_PRESET,
     printer: PrinterOpt = None,
     material: MaterialOpt = None,
@@ -162,9 +162,10 @@ def predict_command(
     json_: JsonOpt = False,
 ) -> None:
     """Predict the folded shell of a layout before printing: simulate the connectors shrinking in
-    the bath, report the distance to the target (mm) and the linkages that stay open, then
-    simulate N prints with the material's shrink scatter, the printer's XY tolerance and the
-    bath's +-1 C: the chance that each linkage closes and the spread of the deviation."""
+    the bath (heated as the job heats: process.heat_temperature_c), report the distance to the
+    target (mm) and the linkages that stay open, then simulate N prints with the material's shrink
+    scatter, the printer's XY tolerance and the bath's +-1 C: the chance that each linkage closes
+    and the spread of the deviation."""
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import LayoutError, MeshError
     from freeshell_fab.layout import load_layout
@@ -204,7 +205,7 @@ def predict_command(
         **metrics.model_dump(exclude={"mean_mm", "max_mm"}),
         "profile": resolved.name,
         "material": resolved.material.name,
-        "bath_temperature_c": resolved.process.bath_temperature_c,
+        "bath_temperature_c": resolved.heat_temperature_c(),
     }
     if tolerances is not None:
         summary["monte_carlo"] = {
@@ -223,7 +224,9 @@ def predict_command(
     from rich.table import Table
 
     console = Console()
-    table = Table(title=f"{layout_path.name} with {resolved.material.name} at {resolved.process.bath_temperature_c:g} C (shrink {metrics.shrink_rate:.3f})")
+    heat = resolved.heat_temperature_c() if shrink is None else None
+    table = Table(title=f"{layout_path.name} with {resolved.material.name}" + (f" at {heat:g} C" if heat is not None else "")
+                  + f" (shrink {metrics.shrink_rate:.3f})")
     for column in ("tiles", "retained", "closed", "open", "mean mm", "max mm"):
         table.add_column(column, justify="right")
     table.add_row(str(metrics.tiles), str(metrics.retained), str(metrics.closed), str(metrics.open), f"{metrics.mean_mm:.3f}", f"{metrics.max_mm:.3f}")

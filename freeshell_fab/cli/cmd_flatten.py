@@ -1,7 +1,8 @@
 """``freeshell-fab flatten``: target mesh -> ``layout.json`` (and an SVG picture of it).
 
 Prepares the mesh (scale, remesh), flattens it with the profile's material rate at the bath
-temperature, writes the layout, prints the metrics as a table (or JSON with ``--json``). A
+temperature and designs it to close at the heat temperature (:mod:`~freeshell_fab.flatten.closing`;
+not with ``--shrink-rate``), writes the layout, prints the metrics as a table (or JSON with ``--json``). A
 ``layout.json`` given instead of a mesh is not flattened again: its metrics are printed and
 ``--svg`` draws it.
 
@@ -88,6 +89,18 @@ def _print_table(layout, source: Path) -> None:
     for key, label, fmt in _ROWS:
         if key in metrics:
             table.add_row(label, fmt.format(metrics[key]))
+    closing = metrics.get("closing")
+    if closing:  # the closing design (flatten/closing.py)
+        for label, value in (
+            ("designed for the bath (C)", f"{closing['design_temperature_c']:g}"),
+            ("heat at (C)", f"{closing['heat_temperature_c']:g} +-{closing['bath_tolerance_c']:g}"),
+            (f"all close: as flattened, heated at {closing['design_temperature_c']:g} C", f"{closing['probability_design_bath']:.1%}"),
+            (f"all close: as flattened, heated at {closing['heat_temperature_c']:g} C", f"{closing['probability_heated']:.1%}"),
+            (f"all close: designed to close, heated at {closing['heat_temperature_c']:g} C", f"{closing['probability']:.1%}"),
+            ("linkages with margins", f"{closing['tightened']}"),
+            ("cut edges added for closing", f"{closing['cuts_added']}"),
+        ):
+            table.add_row(label, value)
     Console().print(table)
 
 
@@ -95,7 +108,7 @@ def flatten_command(
     source: Annotated[Path, typer.Argument(metavar="MESH|LAYOUT.json", help="Target shell (OBJ, STL, PLY, OFF, 3MF), or a layout.json to report on and draw.")],
     output: Annotated[Optional[Path], typer.Option("--output", "-o", metavar="LAYOUT.json", help="Where to write the layout (required for a mesh).")] = None,
     svg: Annotated[Optional[Path], typer.Option("--svg", metavar="FILE.svg", help="Also draw the layout: tiles, connectors coloured by required shrink, cut linkages dashed.")] = None,
-    shrink_rate: Annotated[Optional[float], typer.Option("--shrink-rate", metavar="R", help="Connector shrink rate to design for (default: the material's at the bath temperature).")] = None,
+    shrink_rate: Annotated[Optional[float], typer.Option("--shrink-rate", metavar="R", help="Connector shrink rate to design for (default: the material's at the bath temperature, then designed to close at the heat temperature; a rate given is flattened as it is).")] = None,
     cutting_rate: Annotated[Optional[float], typer.Option("--cutting-rate", metavar="C", help="Auto-cutting rate c in [0, 1] (default: the process profile's, 0.1).")] = None,
     size: SizeOpt = None,
     scale: ScaleOpt = None,
@@ -156,7 +169,7 @@ def flatten_command(
             report(1.0, f"{prepared.stats.faces} faces")
         timing["mesh_seconds"] = time.perf_counter() - start
         with stage_progress("Flattening") as report:
-            layout = flatten_mesh(prepared, resolved, shrink_rate=rate, cutting_rate=cutting_rate, progress=report,
+            layout = flatten_mesh(prepared, resolved, shrink_rate=shrink_rate, cutting_rate=cutting_rate, progress=report,
                                   time_limit_s=time_limit)
         save_layout(layout, output)
 

@@ -160,7 +160,9 @@ def profiles_show(
         sections = {"printer": profile.printer, "material": profile.material, "process": profile.process}
         sources = profile.sources
         temp = profile.process.bath_temperature_c
-        extra = {"shrink_rate_at_bath": profile.shrink_rate(), "bath_temperature_c": temp}
+        heat = profile.heat_temperature_c()
+        extra = {"shrink_rate_at_bath": profile.shrink_rate(), "bath_temperature_c": temp, "heat_temperature_c": heat,
+                 "shrink_rate_at_heat": profile.material.shrink_rate_near(heat)}
 
     if as_json:
         out: dict[str, Any] = {"name": name}
@@ -183,7 +185,9 @@ def profiles_show(
         console.print(table)
     if extra:
         console.print(f"shrink rate the layout may use at {extra['bath_temperature_c']:g} °C: "
-                      f"[bold]{extra['shrink_rate_at_bath']:.3g}[/bold] (material rate less the safety margin)")
+                      f"[bold]{extra['shrink_rate_at_bath']:.3g}[/bold] (material rate less the safety margin); "
+                      f"the plate is heated at {extra['heat_temperature_c']:g} °C, where it shrinks "
+                      f"{extra['shrink_rate_at_heat']:.3g}")
 
 
 def register(app: typer.Typer) -> None:

@@ -316,6 +316,17 @@ def _build_terms(
     return terms, need, flat_b
 
 
+def connector_needs(layout: Layout, process: ProcessProfile) -> tuple[np.ndarray, np.ndarray]:
+    """The shrink each retained linkage's connector needs (L,) (the mean over its fibres, see the
+    module docstring) and its flat length b (L,) mm, NaN for cut linkages: what the closing
+    probabilities of :mod:`.tolerances` are computed from.
+
+    >>> needed, flat = connector_needs(layout, resolve_profile("x1-pla").process)
+    """
+    _, needed, flat = _build_terms(layout, 0.0, process)
+    return needed, flat
+
+
 class _Residuals:
     """The energy as a sum of squares, ``E = |r(x)|^2 / 2``, with its sparse analytic Jacobian.
 
@@ -442,7 +453,7 @@ def predict_layout(
 ) -> Prediction:
     """Simulate heating ``layout`` printed with ``profile`` and predict the folded shell.
 
-    ``shrink_rate`` defaults to the material's rate at the bath temperature (no safety margin:
+    ``shrink_rate`` defaults to the material's rate at the heat temperature (no safety margin:
     this is the expected outcome, not a design limit). Tile thickness, connector width and
     thickness come from ``profile.process`` (mm). Returns a :class:`Prediction`; see the module
     docstring for the model.
@@ -454,7 +465,7 @@ def predict_layout(
     [0, 1, 4]
     """
     report = progress or no_progress
-    rate = profile.material.shrink_rate_at(profile.process.bath_temperature_c) if shrink_rate is None else float(shrink_rate)
+    rate = profile.material.shrink_rate_at(profile.heat_temperature_c()) if shrink_rate is None else float(shrink_rate)
     if not 0.0 <= rate < 1.0:
         raise LayoutError(f"shrink rate {rate:g} is outside 0 <= rate < 1")
     V, F = layout.vertex_array(), layout.face_array()

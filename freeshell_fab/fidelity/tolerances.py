@@ -32,14 +32,15 @@ simulated prints and the band holding 90 % of them (5th to 95th percentile).
 
 Example
 -------
->>> result = predict_tolerances(load_layout("layout.json"), resolve_profile("x1-pla"), samples=8)
+>>> result = predict_tolerances(load_layout("mask-job/layout.json"), resolve_profile("x1-pla"), samples=8)
 >>> round(result.metrics.all_close_probability, 2), round(result.metrics.max_mm.high_mm, 2)
-(0.03, 0.28)
+(0.99, 0.0)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -90,6 +91,17 @@ class LinkageOdds(BaseModel):
     close_probability: float
 
 
+class ClosingOption(BaseModel):
+    """One step that would raise the chance that every connector closes, and the chance with it:
+    ``change`` is ``hotter bath`` (1 C hotter, where the material is measured), ``more cuts`` (a
+    quarter more cut edges, at least one, at the riskiest linkages that are not bridges) or ``more
+    shrink`` (a material shrinking 0.01 more)."""
+
+    change: Literal["hotter bath", "more cuts", "more shrink"]
+    description: str
+    probability: float
+
+
 class ToleranceMetrics(BaseModel):
     """The Monte Carlo's figures: what varied (standard deviations / band), the exact closing
     probabilities, the simulated prints' deviation from the target (mm) and the linkages most
@@ -97,7 +109,8 @@ class ToleranceMetrics(BaseModel):
 
     samples: int
     seed: int
-    bath_temperature_c: float
+    bath_temperature_c: float = Field(description="the bath the prints are heated in (the profile's heat temperature)")
+    design_temperature_c: float | None = Field(default=None, description="the coolest bath the layout was designed for")
     bath_tolerance_c: float
     shrink_rate: float
     shrink_spread: float
@@ -110,7 +123,7 @@ class ToleranceMetrics(BaseModel):
     max_mm: DeviationBand
     likely_open: list[LinkageOdds]
     iterations_max: int
-    suggested_margin: float = Field(description="shrink_safety_margin covering three spreads and the bath band")
+    options: list[ClosingOption] = Field(default_factory=list, description="below CLOSE_WARNING: what would come closer, closest first")
 
 
 @dataclass(frozen=True)
@@ -134,12 +147,25 @@ class TolerancePrediction:
         if m.all_close_probability >= CLOSE_WARNING:
             return None
         worst = ", ".join(f"{o.linkage} ({o.close_probability:.0%})" for o in m.likely_open[:3])
-        advice = ("the material shrinks too little for this layout: use one that shrinks more, a hotter bath, "
-                  "or flatten for this material" if self.nominal.open_linkages else
-                  f"flatten with a safety margin (--set process.shrink_safety_margin={m.suggested_margin:g}) or use a "
-                  "material that shrinks more")
-        return (f"only {m.all_close_probability:.0%} of prints close every connector (expected {m.expected_open:.1f} "
-                f"open; least likely to close: linkage {worst}); {advice}")
+        advice = "the material shrinks too little for this layout; " if self.nominal.open_linkages else ""
+        if m.options:
+            closest, *others = m.options
+            advice += f"closest to {CLOSE_WARNING:.0%}: {closest.description} ({closest.probability:.0%})"
+            advice += "".join(f", then {o.description} ({o.probability:.0%})" for o in others)
+        else:
+            advice += "use a material that shrinks more"
+        return (f"only {m.all_close_probability:.0%} of prints close every connector heated at {m.bath_temperature_c:g} C "
+                f"(expected {m.expected_open:.1f} open; least likely to close: linkage {worst}); {advice}")
+
+    @property
+    def verdict(self) -> str:
+        """The chance that every connector closes, in one line.
+
+        >>> result.verdict
+        'every connector closes in 99.3% of prints heated at 79 C'
+        """
+        m = self.metrics
+        return f"every connector closes in {m.all_close_probability:.1%} of prints heated at {m.bath_temperature_c:g} C"
 
 
 def _normal_cdf(z: np.ndarray) -> np.ndarray:
@@ -155,8 +181,9 @@ def _length_sd(profile: Profile) -> float:
 
 
 def _bath_nodes(profile: Profile) -> tuple[np.ndarray, np.ndarray]:
-    """Bath temperatures (C) and weights (summing to 1) integrating over the uniform band."""
-    T0, tol = profile.process.bath_temperature_c, profile.process.bath_tolerance_c
+    """Bath temperatures (C) and weights (summing to 1) integrating over the uniform band about
+    the heat temperature (:meth:`~freeshell_fab.profiles.Profile.heat_temperature_c`)."""
+    T0, tol = profile.heat_temperature_c(), profile.process.bath_tolerance_c
     if tol == 0:
         return np.array([T0]), np.array([1.0])
     nodes, weights = np.polynomial.legendre.leggauss(_BATH_NODES)
@@ -201,18 +228,57 @@ def close_probabilities(needed: np.ndarray, flat_b: np.ndarray, profile: Profile
     return each, float(weights @ np.prod(closes, axis=1))
 
 
-def suggested_margin(profile: Profile) -> float:
-    """A ``process.shrink_safety_margin`` that keeps a connector flattened for the full rate closing
-    in nearly every print: three shrink spreads plus the rate change over the bath band, rounded
-    up to 0.01.
+def need_for_probability(path_mm: np.ndarray, probability: float | np.ndarray, profile: Profile) -> np.ndarray:
+    """The needed shrink (L,) at which each connector closes with ``probability`` (a number or
+    (L,)), for connectors whose fibres run ``path_mm`` (L,) mm folded (``(1 - need) b``, fixed
+    by the target shape): the flat length b = path / (1 - need) is what the layout chooses. The
+    inverse of :func:`close_probabilities`' per-linkage odds, by bisection (to 1e-6).
 
-    >>> suggested_margin(resolve_profile("x1-pla"))   # 3 x 0.01 + 0.008 (0.8 %/C, +-1 C)
-    0.04
+    >>> round(float(need_for_probability(np.array([7.0]), 0.9999, resolve_profile("x1-pla"))[0]), 4)  # heated at 79 C
+    0.1225
     """
+    low, high = np.full(len(path_mm), -0.5), np.full(len(path_mm), 0.9)
+    while np.max(high - low, initial=0.0) > 1e-6:
+        mid = 0.5 * (low + high)
+        closes = close_probabilities(mid, path_mm / (1.0 - mid), profile)[0] >= probability
+        low, high = np.where(closes, mid, low), np.where(closes, high, mid)
+    return low
+
+
+def closing_options(layout: Layout, needed: np.ndarray, flat_b: np.ndarray, profile: Profile) -> list[ClosingOption]:
+    """What one step each would make of the chance that every connector closes (see
+    :class:`ClosingOption`), for a layout's needed shrinks and flat lengths (L,) (NaN where cut):
+    closest first.
+
+    >>> [o.change for o in closing_options(layout, needed, flat, resolve_profile("x1-pla").heated_at(75))]
+    ['more shrink', 'hotter bath', 'more cuts']
+    """
+    from freeshell_fab.flatten.cutting import cut_selected
+
+    options = []
     material, process = profile.material, profile.process
-    T, tol = process.bath_temperature_c, process.bath_tolerance_c
-    bath = abs(material.shrink_rate_near(T + tol) - material.shrink_rate_near(T - tol)) / 2
-    return float(np.ceil(100 * (3 * material.shrink_spread_at(T) + bath) - 1e-9) / 100)
+    heat = profile.heat_temperature_c()
+    hotter = heat + 1.0
+    if hotter + process.bath_tolerance_c <= max(material.shrink_rate) + 1e-9:
+        options.append(ClosingOption(change="hotter bath", description=f"a bath at {hotter:g} C",
+                                     probability=close_probabilities(needed, flat_b, profile.heated_at(hotter))[1]))
+    link_faces, _, kept = layout.linkage_arrays()
+    each = close_probabilities(needed, flat_b, profile)[0]
+    risk = np.where(kept, -np.log(np.maximum(np.nan_to_num(each, nan=1.0), 1e-300)), 0.0)
+    more = max(1, int(np.ceil(0.25 * np.count_nonzero(~kept))))
+    # the most that can be cut without splitting the plate (the riskiest first), then the riskiest of those
+    cuttable = np.flatnonzero(kept & ~cut_selected(len(layout.tiles), link_faces, kept, risk))
+    chosen = cuttable[np.argsort(-risk[cuttable], kind="stable")][:more]
+    if chosen.size:
+        fewer = needed.copy()
+        fewer[chosen] = np.nan
+        options.append(ClosingOption(change="more cuts", description=f"{chosen.size} more cut edges at the riskiest linkages",
+                                     probability=close_probabilities(fewer, flat_b, profile)[1]))
+    stronger = material.model_copy(update={
+        "shrink_rate": {t: min(r + 0.01, 0.99) for t, r in material.shrink_rate.items()}})
+    options.append(ClosingOption(change="more shrink", description=f"a material that shrinks 0.01 more ({material.shrink_rate_near(heat) + 0.01:.3f} at {heat:g} C)",
+                                 probability=close_probabilities(needed, flat_b, profile.model_copy(update={"material": stronger}))[1]))
+    return sorted(options, key=lambda o: -o.probability)
 
 
 def predict_tolerances(
@@ -250,10 +316,11 @@ def predict_tolerances(
     nominal_open = np.zeros(L, dtype=bool)
     nominal_open[[o.linkage for o in nominal.open_linkages]] = True
     material, process = profile.material, profile.process
+    heat = profile.heat_temperature_c()
     rng = np.random.default_rng(seed)
     figures, shapes, all_closed, iterations_max = [], [], 0, 0
     for k in range(samples):
-        temperature = process.bath_temperature_c + rng.uniform(-1.0, 1.0) * process.bath_tolerance_c
+        temperature = heat + rng.uniform(-1.0, 1.0) * process.bath_tolerance_c
         rates = np.clip(material.shrink_rate_near(temperature)
                         + rng.normal(size=L) * material.shrink_spread_at(temperature), 0.0, 0.999)
         stretch = rng.normal(size=L) * _length_sd(profile)
@@ -294,10 +361,11 @@ def predict_tolerances(
     metrics = ToleranceMetrics(
         samples=samples,
         seed=seed,
-        bath_temperature_c=process.bath_temperature_c,
+        bath_temperature_c=heat,
+        design_temperature_c=process.bath_temperature_c,
         bath_tolerance_c=process.bath_tolerance_c,
         shrink_rate=rate,
-        shrink_spread=material.shrink_spread_at(process.bath_temperature_c),
+        shrink_spread=material.shrink_spread_at(heat),
         xy_tolerance_mm=profile.printer.xy_tolerance_mm,
         all_close_probability=every,
         expected_open=float(np.nansum(1.0 - each)),
@@ -307,7 +375,7 @@ def predict_tolerances(
         max_mm=band(2),
         likely_open=likely,
         iterations_max=iterations_max,
-        suggested_margin=suggested_margin(profile),
+        options=closing_options(layout, nominal.needed_shrink, nominal.flat_connector_mm, profile) if every < CLOSE_WARNING else [],
     )
     typical = int(np.argsort(table[:, 0])[len(table) // 2])
     report(1.0, f"all close in {every:.0%} of prints")

@@ -497,16 +497,24 @@ def flatten_mesh(
     progress: ProgressCallback | None = None,
     **options,
 ) -> Layout:
-    """Flatten a prepared mesh with a profile's material and process values.
+    """Flatten a prepared mesh with a profile's material and process values, designed to close.
 
     ``shrink_rate`` defaults to ``profile.shrink_rate()`` (rate at the bath temperature less the
     margin), ``cutting_rate`` to ``profile.process.cutting_rate``, the tile thickness to
-    ``profile.process.tile_thickness_mm``; other keyword options go to :func:`flatten`.
+    ``profile.process.tile_thickness_mm``; other keyword options go to :func:`flatten`. With the
+    profile's own rate the layout then gets the closing design of
+    :func:`~freeshell_fab.flatten.closing.close_layout` (``metrics["closing"]``: the heat bath, the
+    chance that every connector closes, the cuts it cost), within what is left of the time limit;
+    a ``shrink_rate`` given is a design by hand and is flattened as the paper does, no more.
 
-    >>> layout = flatten_mesh(prepare_mesh("mask.obj", MeshOptions(faces=241)), resolve_profile("x1-pla"))
+    >>> layout = flatten_mesh(prepare_mesh("mask.obj", MeshOptions(faces=241)), resolve_profile("mk4-pla"))
+    >>> layout.metrics["cut"], layout.metrics["closing"]["heat_temperature_c"]
+    (15, 79.0)
     """
+    from freeshell_fab.flatten.closing import close_layout
+
     options.setdefault("tile_thickness_mm", profile.process.tile_thickness_mm)
-    return flatten(
+    layout = flatten(
         prepared.vertices,
         prepared.faces,
         shrink_rate=profile.shrink_rate() if shrink_rate is None else shrink_rate,
@@ -514,3 +522,11 @@ def flatten_mesh(
         progress=progress,
         **options,
     )
+    if shrink_rate is not None:
+        return layout
+    budget = Budget(max(layout.metrics["time_limit_s"] - layout.metrics["seconds"], 0.0))
+    budget.stage = "closing"
+    closed = close_layout(layout, profile, budget=budget, progress=progress)
+    if budget.unfinished:
+        closed.metrics["unfinished"] = closed.metrics.get("unfinished", []) + budget.unfinished
+    return closed

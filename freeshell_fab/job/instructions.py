@@ -3,7 +3,7 @@
 Example
 -------
 >>> heating_instructions(layout, resolve_profile("x1-pla")).bath_temperature_c
-75.0
+79.0
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ if TYPE_CHECKING:
 
 
 def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstructions:
-    """What to do with the printed plate: bath temperature (degrees C), time (min), cut edges.
+    """What to do with the printed plate: bath temperature (degrees C, the profile's heat
+    temperature), time (min), cut edges.
 
     The paper heats the plate in water for more than one minute (at 75 C in its experiments, 85 C
     for the showcased shells); the cut linkages have interlocks that do not close by themselves
@@ -35,11 +36,17 @@ def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstruc
     inside = layout.part_array()[faces[:, 0]] == layout.part_array()[faces[:, 1]]  # joins between parts come later
     cut = [CutLinkage(tiles=(int(f), int(g)), vertices=(int(i), int(j)))
            for (f, g), (i, j) in zip(faces[~kept & inside], verts[~kept & inside])]
-    temp = profile.process.bath_temperature_c
+    temp, design = profile.heat_temperature_c(), profile.process.bath_temperature_c
+    tolerance = profile.process.bath_tolerance_c
     split = layout.split
     what = f"each of the {len(split.parts)} parts" if split is not None else "the plate"
+    material = profile.material
+    why = (f": the gaps are designed for the {profile.shrink_rate():.3f} shrink of {design:g} C, and at "
+           f"{temp - tolerance:g}-{temp + tolerance:g} C {material.name} shrinks {material.shrink_rate_near(temp - tolerance):.3f}-"
+           f"{material.shrink_rate_near(temp + tolerance):.3f}, the margin that lets every connector close" if temp > design else "")
     steps = [
-        f"Heat water to {temp:g} C and keep it there (a sous-vide stick, or a pot with a thermometer).",
+        f"Heat water to {temp:g} C and keep it within +-{tolerance:g} C (a sous-vide stick, or a pot with a "
+        f"thermometer){why}.",
         f"Put {what} in, fully submerged, and leave it for at least 1 minute, until the tiles "
         "have stopped moving and every connector has pulled its two tiles edge to edge "
         "(the paper heats for more than 1 minute at 75 C; its showcase shells went into 85 C water).",
@@ -61,8 +68,8 @@ def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstruc
     hottest = max(profile.material.shrink_rate)
     steps.append(f"If a gap stays open, reheat it in a hotter bath: {profile.material.name} shrinks more "
                  f"when hotter (its rate is measured up to {hottest:g} C).")
-    return HeatingInstructions(bath_temperature_c=temp, minimum_minutes=1.0, steps=steps, cut_linkages=cut,
-                               snap_order=snap_order)
+    return HeatingInstructions(bath_temperature_c=temp, design_temperature_c=design, minimum_minutes=1.0, steps=steps,
+                               cut_linkages=cut, snap_order=snap_order)
 
 
 def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str, later: list[Path] = (),

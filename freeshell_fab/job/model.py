@@ -18,6 +18,7 @@ from pydantic import BaseModel, Field
 
 from freeshell_fab import __version__
 from freeshell_fab.fidelity.tolerances import ToleranceMetrics
+from freeshell_fab.flatten.closing import ClosingDesign
 from freeshell_fab.progress import ProgressCallback
 
 JOB_FORMAT = "freeshell-job/1"
@@ -94,11 +95,13 @@ class CutLinkage(BaseModel):
 
 
 class HeatingInstructions(BaseModel):
-    """How to turn the printed plate into the shell (the paper, sections 6-7). ``cut_linkages``:
+    """How to turn the printed plate into the shell (the paper, sections 6-7): the bath to heat in
+    (degrees C; the layout is designed to close from ``design_temperature_c`` up). ``cut_linkages``:
     the cut edges inside the parts; ``snap_order``: for a layout split into parts, how to snap
     them together at their numbered joins, step by step (empty for one piece)."""
 
     bath_temperature_c: float
+    design_temperature_c: float | None = None
     minimum_minutes: float
     steps: list[str]
     cut_linkages: list[CutLinkage]
@@ -169,6 +172,7 @@ class JobReport(BaseModel):
     plates: list[PlateFile] = Field(default_factory=list, description="the G-code of every plate, in printing order")
     checks: list[Check] = Field(default_factory=list)
     heating: HeatingInstructions | None = None
+    closing: ClosingDesign | None = Field(default=None, description="what the flattening chose so that every connector closes")
     prediction: ToleranceMetrics | None = Field(default=None, description="the simulated prints of the layout")
     printer: PrinterSession | None = None
     offline: OfflinePrint | None = None

@@ -31,6 +31,7 @@ from freeshell_fab.job.viewer import VIEWER_CSS, ViewLayer, viewer_html
 if TYPE_CHECKING:
     from freeshell_fab.fidelity.evaluate import ScanEvaluation
     from freeshell_fab.fidelity.tolerances import TolerancePrediction
+    from freeshell_fab.flatten.closing import ClosingDesign
     from freeshell_fab.job.model import JobReport
     from freeshell_fab.layout import Layout
 
@@ -216,7 +217,8 @@ def _summary(report: "JobReport", title: str) -> str:
     if slicing:
         cards.append((duration_text(slicing.metrics["estimated_seconds"]), "estimated print time"))
         cards.append((f"{slicing.metrics['filament_g']:.1f} g", "filament"))
-    cards.append((f"{p.bath_temperature_c:g} C", "water bath"))
+    heat = report.heating.bath_temperature_c if report.heating is not None else p.bath_temperature_c
+    cards.append((f"{heat:g} C", "water bath"))
     error = ""
     if report.error:
         error = (f'<p class="error"><b>The job stopped at the {escape(report.error.stage)} stage '
@@ -421,9 +423,27 @@ def _prediction_section(report: "JobReport", layout: "Layout | None", prediction
          f"<th>Closes</th></tr>{odds}</table></div>" if odds else "<div><h3>Most likely to stay open</h3><p>None: every connector closes in every print.</p></div>"),
         "</div>",
     ]
+    if report.closing is not None:
+        body.insert(1, _closing_table(report.closing))
     if prediction is not None and layout is not None:
         body.append(_shell_view(layout, prediction))
     return f'<section id="prediction"><h2>Predicted shell</h2>{"".join(body)}</section>'
+
+
+def _closing_table(c: "ClosingDesign") -> str:
+    """What the flattening chose so that every connector closes (:mod:`freeshell_fab.flatten.closing`)."""
+    rows = [
+        ("Designed for the coolest bath", f"{c.design_temperature_c:g} C"),
+        ("Heat at", f"{c.heat_temperature_c:g} +-{c.bath_tolerance_c:g} C: shrink {c.heat_rate[0]:.3f} - {c.heat_rate[1]:.3f}"),
+        (f"All close as flattened, heated at {c.design_temperature_c:g} C", f"{c.probability_design_bath:.1%}"),
+        (f"All close as flattened, heated at {c.heat_temperature_c:g} C", f"{c.probability_heated:.1%}"),
+        ("All close with the margins per linkage", f"{c.probability:.1%}"),
+        ("Linkages given a margin", f"{c.tightened}"),
+        ("Cut edges added for closing", f"{c.cuts_added} ({c.cuts_flattened + c.cuts_added} in all)"),
+        ("Smallest margin (coolest heat shrink less the largest need)", f"{c.margin:.3f}"),
+    ]
+    cells = "".join(f"<tr><td>{escape(k)}</td><td class=\"num\">{escape(v)}</td></tr>" for k, v in rows)
+    return f'<div class="cols"><div><h3>Designed to close</h3><table>{cells}</table></div></div>'
 
 
 def _nice_clamp(value_mm: float) -> float:

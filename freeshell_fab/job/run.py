@@ -59,6 +59,7 @@ from freeshell_fab.job.model import (
     PLATE_GCODE_PATTERN,
     STAGE_TITLES,
     Check,
+    ClosingDesign,
     JobError,
     JobReport,
     OfflinePrint,
@@ -377,6 +378,8 @@ def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: Progr
 
     layout = flatten_mesh(prepared, profile, progress=progress)
     job.layout = layout
+    if "closing" in layout.metrics:
+        job.report.closing = ClosingDesign.model_validate(layout.metrics["closing"])
     save_layout(layout, job.path("layout"))
     job.wrote("layout")
     write_text_atomic(job.path("layout_svg"), layout_svg(layout))
@@ -392,8 +395,7 @@ def _predict_stage(job: _Job, layout: "Layout", profile: "Profile", progress: Pr
     result = predict_tolerances(layout, profile, progress=progress)
     job.prediction, job.report.prediction = result, result.metrics
     m = result.metrics
-    job.add_check("closing", m.all_close_probability >= CLOSE_WARNING,
-                  result.warning or f"every connector closes in {m.all_close_probability:.0%} of prints", severity="warning")
+    job.add_check("closing", m.all_close_probability >= CLOSE_WARNING, result.warning or result.verdict, severity="warning")
     return result, {"mean_mm": result.nominal.metrics.mean_mm, "max_mm": result.nominal.metrics.max_mm,
                     "all_close_probability": m.all_close_probability, "expected_open": m.expected_open,
                     "samples": m.samples}

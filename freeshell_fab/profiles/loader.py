@@ -433,12 +433,15 @@ def _check_compatible(profile: Profile) -> None:
 
 
 def _check_bath_temperature(profile: Profile) -> None:
+    """The design bath and the heat bath (where set) within the material's measured rates."""
     temps = list(profile.material.shrink_rate)
-    temp = profile.process.bath_temperature_c
-    if not temps[0] <= temp <= temps[-1]:
-        origin = profile.sources.get("process.bath_temperature_c", "default")
+    for field in ("bath_temperature_c", "heat_temperature_c"):
+        temp = getattr(profile.process, field)
+        if temp is None or temps[0] <= temp <= temps[-1]:
+            continue
+        origin = profile.sources.get(f"process.{field}", "default")
         raise ProfileError(
-            f"{origin}: process.bath_temperature_c = {temp:g}: material '{profile.material.name}' has shrink "
+            f"{origin}: process.{field} = {temp:g}: material '{profile.material.name}' has shrink "
             f"rates measured at {', '.join(f'{t:g}' for t in temps)} C only (allowed {temps[0]:g}-{temps[-1]:g}); "
             f"rates are not extrapolated: choose a temperature in that range or record a measurement "
             f"with 'freeshell-fab calibrate record'"

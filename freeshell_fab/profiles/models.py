@@ -306,7 +306,11 @@ class ProcessProfile(_Strict):
     connector_thickness_mm: float = Field(default=0.48, ge=0.12, le=3)
     slot_clearance_mm: float = Field(default=0.36, ge=0.3, le=2)
     anchor_length_mm: float = Field(default=1.5, ge=0.5, le=10, description="connector length fused to the tile at its centroid")
-    bath_temperature_c: float = Field(default=75, gt=0, lt=100)
+    bath_temperature_c: float = Field(default=75, gt=0, lt=100, description="the coolest bath the layout is designed to close in")
+    heat_temperature_c: float | None = Field(
+        default=None, gt=0, lt=100,
+        description="the bath to heat the plate in; unset: the hottest the material's rates are measured for, less bath_tolerance_c",
+    )
     bath_tolerance_c: float = Field(default=1.0, ge=0, le=10, description="the bath stays within +- this of its temperature")
     shrink_safety_margin: float = Field(default=0.0, ge=0, lt=0.5, description="subtracted from the material's rate")
     edge_length_mm: float = Field(default=12.0, ge=3, le=60, description="remeshing target edge length")
@@ -354,6 +358,32 @@ class Profile(_Strict):
     material: MaterialProfile
     process: ProcessProfile
     sources: dict[str, str] = Field(default_factory=dict)
+
+    def heat_temperature_c(self) -> float:
+        """The bath to heat the printed plate in (degrees C): ``process.heat_temperature_c`` where set,
+        else the hottest bath whose whole tolerance band (+- ``bath_tolerance_c``) lies within the
+        material's measured rates, and never below ``process.bath_temperature_c``. The layout is
+        designed for the rate at ``bath_temperature_c`` (the paper's 75 C, "the lower limit to
+        enhance robustness"); a hotter bath shrinks every connector more, which a connector that
+        already closes does not mind (its tiles touch and stop), so the extra shrink is margin.
+
+        >>> resolve_profile("x1-pla").heat_temperature_c()      # PLA is measured at 70, 75, 80 C
+        79.0
+        """
+        process = self.process
+        if process.heat_temperature_c is not None:
+            return process.heat_temperature_c
+        hottest = max(self.material.shrink_rate) - process.bath_tolerance_c
+        return float(max(hottest, process.bath_temperature_c))
+
+    def heated_at(self, temperature_c: float) -> "Profile":
+        """This profile with ``process.heat_temperature_c`` set to ``temperature_c`` (degrees C).
+
+        >>> resolve_profile("x1-pla").heated_at(75).heat_temperature_c()
+        75.0
+        """
+        process = self.process.model_copy(update={"heat_temperature_c": float(temperature_c)})
+        return self.model_copy(update={"process": process})
 
     def shrink_rate(self, temperature_c: float | None = None) -> float:
         """The shrink rate the layout may use: the material's rate at the bath temperature
