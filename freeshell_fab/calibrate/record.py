@@ -4,9 +4,10 @@ What the user measured after heating becomes a profile value the next run uses:
 
 - ``shrink``: sheet lengths (mm) before and after heating at a bath temperature -> the material's
   shrink rate at that temperature, 1 - after / before (the mean over the sheets at it);
-- ``gap-rate``: the gap a' (mm) left in each gap-rate unit -> the largest rate r whose unit, and
-  every unit of a smaller rate, closed fully (a' = 0): the gap rate the connectors are sure to close,
-  which is what flattening may use as the shrink rate at that temperature;
+- ``gap-rate``: the gap a' (mm) left in each gap-rate unit (closed when 0), per bath temperature ->
+  the material's mean shrink rate and its spread there: the pair that makes what closed and what
+  stayed open most probable under the closing rule of the prediction (:func:`gap_rate_estimate`).
+  The next job flattens for the rate and gives the linkages the margins the spread asks for;
 - ``tile-speed``: tile edge lengths (mm) after heating -> the fastest setting (largest tile speed x
   layer height, mm^2/s) whose tiles kept their length, written as the preset's tile speed and layer.
 
@@ -38,11 +39,12 @@ from pydantic import BaseModel, ValidationError
 from freeshell_fab.errors import ProfileError
 from freeshell_fab.fileio import make_folder
 from freeshell_fab.profiles import loader
+from freeshell_fab.profiles.models import DEFAULT_SHRINK_SPREAD, MAX_SHRINK_SPREAD
 
 #: The syntax of one ``-m`` measurement per test.
 MEASUREMENT_SYNTAX = {
     "shrink": "TEMP:BEFORE:AFTER (bath C, sheet length before and after heating, mm)",
-    "gap-rate": "RATE:GAP (the unit's gap rate, the gap a' left after heating, mm)",
+    "gap-rate": "RATE:GAP or TEMP:RATE:GAP (the unit's bath C, its gap rate, the gap a' left after heating, mm)",
     "tile-speed": "SPEED:LAYER:AFTER or SPEED:LAYER:BEFORE:AFTER (mm/s, mm, edge lengths in mm)",
 }
 #: Rates are stored to this many decimals (a caliper reads 0.01 mm on a 20 mm sheet: 0.0005).
@@ -136,39 +138,84 @@ def shrink_rates(measurements: list[tuple[str, tuple[float, ...]]]) -> tuple[dic
     return rates, details
 
 
-def closed_gap_rate(measurements: list[tuple[str, tuple[float, ...]]], tolerance_mm: float = 0.0) -> tuple[float, list[str]]:
-    """The largest gap rate whose unit, and every unit of a smaller rate, closed fully (the gap a'
-    left after heating at most ``tolerance_mm``), from ``(text, (rate, a' mm))`` units.
+#: The closing rule's spread before any unit is seen: the default spread, within a factor of 2
+#: (one standard deviation of its logarithm). Outcomes that overlap across rates widen it; outcomes
+#: that part cleanly at one rate step leave it near this, as finely as the step can tell.
+_PRIOR_SPREAD, _PRIOR_LOG_SD = DEFAULT_SHRINK_SPREAD, math.log(2.0)
 
-    Raises ProfileError when no unit closed (the message names the smallest rate and its a').
 
-    >>> closed_gap_rate([("0.12:0", (0.12, 0.0)), ("0.14:0", (0.14, 0.0)), ("0.16:0.3", (0.16, 0.3))])[0]
-    0.14
+def gap_rate_estimate(rows: list[tuple[float, bool]], connector_mm: np.ndarray, length_sd_mm: float) -> tuple[float, float]:
+    """The material's mean shrink rate and its spread (a standard deviation) at one bath
+    temperature from gap-rate units: ``rows`` (rate r, closed) per unit, each unit's connector
+    length b (mm), the printed length's standard deviation (mm, both anchors: sqrt(2) x the
+    printer's XY tolerance).
+
+    A unit of gap rate r needs the shrink r; printed delta longer, r + delta (1 - r) / b. So it
+    closes with probability Phi((rate - r) / sqrt(spread^2 + (length_sd (1 - r) / b)^2)), the rule
+    the closing prediction uses (:mod:`~freeshell_fab.fidelity.tolerances`). The estimate is the
+    most probable (rate, spread) given the outcomes, with the spread's prior of ``_PRIOR_SPREAD``
+    within a factor of 2 (the rate has none). Needs at least one closed and one open unit.
+
+    >>> rate, spread = gap_rate_estimate([(0.12, True), (0.14, True), (0.16, False), (0.18, False)], np.full(4, 7.9), 0.0707)
+    >>> round(rate, 4), round(spread, 4)
+    (0.15, 0.0084)
     """
-    rows = []
-    for text, (rate, gap) in measurements:
+    from scipy.optimize import minimize
+    from scipy.special import log_ndtr
+
+    rates = np.array([r for r, _ in rows])
+    sign = np.where([closed for _, closed in rows], 1.0, -1.0)
+    printed = (length_sd_mm * (1.0 - rates) / connector_mm) ** 2
+
+    def cost(x: np.ndarray) -> float:
+        rate, log_spread = x
+        scale = np.sqrt(np.exp(2.0 * log_spread) + printed)
+        prior = 0.5 * ((log_spread - math.log(_PRIOR_SPREAD)) / _PRIOR_LOG_SD) ** 2
+        return prior - float(log_ndtr(sign * (rate - rates) / scale).sum())
+
+    start = np.array([0.5 * (rates[sign > 0].max() + rates[sign < 0].min()), math.log(_PRIOR_SPREAD)])
+    found = minimize(cost, start, method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-10})
+    return float(found.x[0]), float(min(math.exp(found.x[1]), 0.999 * MAX_SHRINK_SPREAD))
+
+
+def gap_rate_estimates(measurements: list[tuple[str, tuple[float, ...]]], temperature_c: float, connector_mm,
+                       length_sd_mm: float, tolerance_mm: float = 0.0) -> tuple[dict[float, float], dict[float, float], list[str]]:
+    """Rate and spread per bath temperature (:func:`gap_rate_estimate`) from ``(text, values)``
+    units: ``(rate, a')`` heated at ``temperature_c``, or ``(temp, rate, a')``; a unit is closed
+    when the gap a' left (mm) is at most ``tolerance_mm``. ``connector_mm(rate)`` gives a unit's
+    connector length (mm). Returns (rates, spreads, details); raises ProfileError, naming the
+    value, for a rate outside 0 < r < 0.5 and for a temperature whose units all closed or all
+    stayed open (the rate then lies beyond the rates printed).
+
+    >>> gap_rate_estimates([("0.12:0", (0.12, 0.0)), ("0.16:0.3", (0.16, 0.3))], 75.0, lambda r: 7.9, 0.0707)[:2]
+    ({75.0: 0.1401}, {75.0: 0.0091})
+    """
+    by_temp: dict[float, list[tuple[float, bool]]] = {}
+    details = []
+    for text, values in measurements:
+        temp, rate, gap = values if len(values) == 3 else (temperature_c, *values)
+        _bath(temp, text)
         if not 0.0 < rate < 0.5:
             raise ProfileError(f"-m {text}: gap rate {rate:g} is outside 0 < r < 0.5 (r = gap / connector length)")
-        rows.append((rate, gap))
-    rows.sort()
-    rates = [r for r, _ in rows]
-    if len(set(rates)) != len(rates):
-        twice = next(r for r in rates if rates.count(r) > 1)
-        raise ProfileError(f"-m: gap rate {twice:g} is given twice; give one a' per unit")
-    closed, all_closed, details = 0.0, True, []
-    for rate, gap in rows:
-        ok = gap <= tolerance_mm
-        details.append(f"unit r = {rate:g}: a' = {gap:g} mm, {'closed' if ok else 'open'}")
-        all_closed = all_closed and ok
-        if all_closed:
-            closed = rate
-    first_rate, first_gap = rows[0]
-    if first_gap > tolerance_mm:
-        raise ProfileError(
-            f"-m {first_rate:g}:{first_gap:g}: no unit closed fully (the smallest rate {first_rate:g} left "
-            f"a' = {first_gap:g} mm); print units with smaller rates, e.g. --rates 0.04:0.12:0.02"
-        )
-    return float(closed), details
+        closed = gap <= tolerance_mm
+        by_temp.setdefault(temp, []).append((rate, closed))
+        details.append(f"unit r = {rate:g} at {temp:g} C: a' = {gap:g} mm, {'closed' if closed else 'open'}")
+    rates, spreads = {}, {}
+    for temp, rows in sorted(by_temp.items()):
+        closed = [r for r, ok in rows if ok]
+        still = [r for r, ok in rows if not ok]
+        if not closed:
+            raise ProfileError(f"-m: no unit closed fully at {temp:g} C (the smallest rate {min(still):g} stayed open); "
+                               "print units with smaller rates, e.g. --rates 0.04:0.12:0.02")
+        if not still:
+            raise ProfileError(f"-m: every unit closed at {temp:g} C (up to rate {max(closed):g}): the rate lies above the "
+                               f"rates printed; print larger ones, e.g. --rates {max(closed):g}:{max(closed) + 0.1:g}:0.02")
+        b = np.array([connector_mm(r) for r, _ in rows])
+        rate, spread = gap_rate_estimate(rows, b, length_sd_mm)
+        rates[temp], spreads[temp] = round(rate, _DECIMALS), round(spread, _DECIMALS)
+        details.append(f"at {temp:g} C: rate {rate:.4f}, spread {spread:.4f} from {len(rows)} units "
+                       f"({len(closed)} closed, {len(still)} open)")
+    return rates, spreads, details
 
 
 def _stable_candidates(profile, rows, tolerance: float) -> tuple[list[tuple[float, float, float, Any]], list[str]]:
@@ -210,21 +257,30 @@ def record_shrink(material: str, measurements, profiles_dir=None) -> RecordResul
     rates, details = shrink_rates(measurements)
     path, saved = _update_material(material, rates, profiles_dir, "shrink sheets")
     return RecordResult(test="shrink", material=material, written=str(path),
-                        values={"shrink_rate": rates, "material_shrink_rate": saved}, details=details)
+                        values={"shrink_rate": rates, "material_shrink_rate": saved.shrink_rate}, details=details)
 
 
-def record_gap_rate(material: str, temperature_c: float, measurements, profiles_dir=None, tolerance_mm: float = 0.0) -> RecordResult:
-    """Write the largest fully closed gap rate of ``measurements`` (``(text, (rate, a'))``) as the
-    user's ``material`` shrink rate at ``temperature_c`` (degrees C).
+def record_gap_rate(profile, material: str, measurements, profiles_dir=None, tolerance_mm: float = 0.0) -> RecordResult:
+    """Write the rate and spread that the gap-rate units ``measurements`` (``(text, (rate, a'))`` at
+    the profile's bath temperature, or ``(text, (temp, rate, a'))``) show
+    (:func:`gap_rate_estimates`) as the user's ``material`` ``shrink_rate`` and ``shrink_spread`` at
+    those temperatures. The units are the profile's: tiles of ``process.edge_length_mm``, printed
+    within the printer's ``xy_tolerance_mm``.
 
-    >>> record_gap_rate("pla", 75.0, [("0.12:0", (0.12, 0.0)), ("0.14:0.2", (0.14, 0.2))], "me").values["closed_gap_rate"]
-    0.12
+    >>> record_gap_rate(resolve_profile("x1-pla"), "pla", [("0.12:0", (0.12, 0.0)), ("0.16:0.2", (0.16, 0.2))], "me").values["shrink_rate"]
+    {75.0: 0.1403}
     """
-    rate, details = closed_gap_rate(measurements, tolerance_mm)
-    temp = _bath(temperature_c, f"--temperature {temperature_c:g}")
-    path, saved = _update_material(material, {temp: rate}, profiles_dir, "gap-rate units")
+    from freeshell_fab.calibrate.units import gap_for_rate
+
+    edge = profile.process.edge_length_mm
+    rates, spreads, details = gap_rate_estimates(
+        measurements, _bath(profile.process.bath_temperature_c, f"--temperature {profile.process.bath_temperature_c:g}"),
+        lambda r: edge / math.sqrt(3.0) + gap_for_rate(edge, r), math.sqrt(2.0) * profile.printer.xy_tolerance_mm,
+        tolerance_mm)
+    path, saved = _update_material(material, rates, profiles_dir, "gap-rate units", spreads)
     return RecordResult(test="gap-rate", material=material, written=str(path),
-                        values={"closed_gap_rate": rate, "temperature_c": temp, "material_shrink_rate": saved},
+                        values={"shrink_rate": rates, "shrink_spread": spreads, "material_shrink_rate": saved.shrink_rate,
+                                "material_shrink_spread": saved.shrink_spread},
                         details=details)
 
 
@@ -289,19 +345,24 @@ def record_tile_speed(profile, material: str, measurements, edge_before_mm: floa
     )
 
 
-def _update_material(name: str, rates: dict[float, float], profiles_dir, source: str) -> tuple[Path, dict[float, float]]:
+def _update_material(name: str, rates: dict[float, float], profiles_dir, source: str,
+                     spreads: dict[float, float] | None = None) -> tuple[Path, Any]:
     """Copy the user's (else the shipped) material ``name`` with ``rates`` (temp C -> rate) merged
-    into its shrink rates, to ``<profiles dir>/materials/<name>.toml``. Returns (path, all rates)."""
+    into its shrink rates (and ``spreads`` into its shrink spreads), to
+    ``<profiles dir>/materials/<name>.toml``. Returns (path, the material written)."""
     from freeshell_fab.profiles import MaterialProfile, load_material, save_material
 
     directory = user_profiles_dir(profiles_dir)
     base = load_material(name, directory)
     merged = {**base.shrink_rate, **rates}
-    stamp = f"calibrated {date.today().isoformat()} from {source}: " + ", ".join(f"{t:g} C = {r:g}" for t, r in rates.items())
+    spread = {**base.shrink_spread, **(spreads or {})}
+    stamp = f"calibrated {date.today().isoformat()} from {source}: " + ", ".join(
+        f"{t:g} C = {r:g}" + (f" +- {spreads[t]:g}" if spreads and t in spreads else "") for t, r in rates.items())
     description = f"{base.description.split(' | calibrated')[0]} | {stamp}" if base.description else stamp
     try:
-        material = MaterialProfile.model_validate({**base.model_dump(), "shrink_rate": merged, "description": description})
+        material = MaterialProfile.model_validate({**base.model_dump(), "shrink_rate": merged, "shrink_spread": spread,
+                                                   "description": description})
     except ValidationError as error:
         raise ProfileError(f"material '{name}': {error.errors(include_url=False)[0]['msg'].removeprefix('Value error, ')}") from None
     path = save_material(material, directory / "materials" / f"{name}.toml")
-    return path, material.shrink_rate
+    return path, material

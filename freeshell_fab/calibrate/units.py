@@ -394,7 +394,11 @@ def gap_rate_print(profile, rates, groups: list[GapGroup], edge_mm: float | None
         "the gap; 0 when the tiles touch along the whole edge). Labels: group on top, gap rate r = a/b below.",
         f"Record: freeshell-fab calibrate record --material {profile.material.name} --test gap-rate "
         f"--temperature {temperature:g} {measures} with the units of the group printed with your process "
-        "(G1 for the shipped one); the largest rate that closed fully becomes the material's shrink rate.",
+        "(G1 for the shipped one); the rate and spread that best explain which units closed and which stayed "
+        "open become the material's shrink_rate and shrink_spread at that temperature, and the next job "
+        "designs its margins and predicts with them.",
+        "For the spread, more units tell more: print the test again, or heat copies at other temperatures (e.g. "
+        "75 and 80 C) and record each unit as -m TEMP:RATE:GAP.",
     ]
     return CalibrationPrint(
         test="gap-rate",

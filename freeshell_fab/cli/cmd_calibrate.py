@@ -208,7 +208,7 @@ def tile_speed_command(
 def record_command(
     material: Annotated[str, typer.Option("--material", metavar="NAME", help="The material the prints were made of; its user copy gets the result.")],
     test: Annotated[Test, typer.Option("--test", help="Which calibration print was measured.")],
-    measure: Annotated[list[str], typer.Option("--measure", "-m", metavar="VALUES", help="One measurement (repeatable): shrink TEMP:BEFORE:AFTER; gap-rate RATE:GAP; tile-speed SPEED:LAYER:AFTER or SPEED:LAYER:BEFORE:AFTER (C, mm, mm/s).")],
+    measure: Annotated[list[str], typer.Option("--measure", "-m", metavar="VALUES", help="One measurement (repeatable): shrink TEMP:BEFORE:AFTER; gap-rate RATE:GAP (at --temperature) or TEMP:RATE:GAP, one per unit; tile-speed SPEED:LAYER:AFTER or SPEED:LAYER:BEFORE:AFTER (C, mm, mm/s).")],
     edge_before: Annotated[Optional[float], typer.Option("--edge-before", metavar="MM", help="tile-speed: edge length before heating when -m gives only AFTER (default: the process's edge_length_mm).")] = None,
     tolerance: Annotated[Optional[float], typer.Option("--tolerance", metavar="X", help="gap-rate: largest a' in mm that counts as closed (default 0); tile-speed: largest edge shrink that counts as none (default 0.005).")] = None,
     profile: ProfileOpt = DEFAULT_PRESET,
@@ -218,9 +218,10 @@ def record_command(
     temperature: TemperatureOpt = None,
     json_: JsonOpt = False,
 ) -> None:
-    """Record what was measured after heating: writes the material's shrink rate (shrink,
-    gap-rate) or the preset's tile speed and layer height (tile-speed) into the user profiles
-    directory (--profiles-dir, else FREESHELL_PROFILES, else ~/.config/freeshell-fab/profiles)."""
+    """Record what was measured after heating: writes the material's shrink rate (shrink), its rate
+    and spread per bath temperature from which units closed and which stayed open (gap-rate), or the
+    preset's tile speed and layer height (tile-speed) into the user profiles directory
+    (--profiles-dir, else FREESHELL_PROFILES, else ~/.config/freeshell-fab/profiles)."""
     from freeshell_fab.calibrate.record import (
         parse_measurement,
         record_gap_rate,
@@ -234,7 +235,7 @@ def record_command(
         from freeshell_fab.errors import ProfileError
 
         raise ProfileError("calibrate record: give at least one measurement with -m")
-    fields = {"shrink": 3, "gap-rate": 2, "tile-speed": (3, 4)}[test.value]
+    fields = {"shrink": 3, "gap-rate": (2, 3), "tile-speed": (3, 4)}[test.value]
     values = [(text, parse_measurement(text, fields, test.value)) for text in measure]
     directory = user_profiles_dir(profiles_dir)
     if test is Test.shrink:
@@ -246,8 +247,7 @@ def record_command(
         resolved = resolve_profile(profile, printer=printer, material=material, overrides=set_ or [],
                                    profiles_dir=directory, temperature_c=temperature, check_temperature=False)
         if test is Test.gap_rate:
-            result = record_gap_rate(material, resolved.process.bath_temperature_c, values, directory,
-                                     0.0 if tolerance is None else tolerance)
+            result = record_gap_rate(resolved, material, values, directory, 0.0 if tolerance is None else tolerance)
         else:
             edge = resolved.process.edge_length_mm if edge_before is None else edge_before
             result = record_tile_speed(resolved, material, values, edge, directory,

@@ -461,7 +461,8 @@ def profile_to_toml(model: BaseModel) -> str:
     """
     data = model.model_dump(mode="python", exclude_none=True)
     if isinstance(model, MaterialProfile):
-        data["shrink_rate"] = {f"{temp:g}": rate for temp, rate in data["shrink_rate"].items()}
+        for table in ("shrink_rate", "shrink_spread"):  # TOML keys are strings
+            data[table] = {f"{temp:g}": value for temp, value in data[table].items()}
     data = {key: list(value) if isinstance(value, tuple) else value for key, value in data.items()}
     # scalars first, tables last, as TOML requires
     ordered = dict(sorted(data.items(), key=lambda item: isinstance(item[1], dict)))
