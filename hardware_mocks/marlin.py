@@ -30,6 +30,8 @@ Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ``hold=8``              how long a ``busy`` fault keeps its command, s
 ``drift=2``             how many lines a ``drift`` fault moves the line counter ahead
 ``name=printer1``       register the device so :func:`device_for` finds it after the port closed
+``prusa=1``             Prusa's firmware (an MK3S on 3.14): its queries, EEPROM, reports and pause
+                        (:mod:`hardware_mocks.prusa`), what Prusa's PrusaLink needs of a printer
 
 Example
 -------
@@ -50,6 +52,7 @@ from dataclasses import dataclass, field, replace
 from urllib.parse import parse_qsl, urlsplit
 
 from hardware_mocks.faults import RECOVERABLE, FaultInjector, FaultPlan
+from hardware_mocks.prusa import PrusaFirmware
 
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "
@@ -117,6 +120,7 @@ class MarlinConfig:
     hold_s: float = 8.0
     drift_lines: int = 2
     name: str | None = None
+    prusa: bool = False
     hotend_rate_c_s: float = 3.0
     bed_rate_c_s: float = 0.8
     cooling_rate_c_s: float = 1.0
@@ -137,7 +141,7 @@ class MarlinConfig:
                     if value not in ("1.1", "2.0"):
                         raise ValueError("expected 1.1 or 2.0")
                     values["resend_ok"] = value == "1.1"
-                elif key in ("drop_duplicate", "start"):
+                elif key in ("drop_duplicate", "start", "prusa"):
                     values[key] = _flag(value)
                 elif key in ("bufsize", "planner", "rx", "seed", "drift"):
                     values[{"planner": "planner_blocks", "rx": "rx_bytes", "drift": "drift_lines"}.get(key, key)] = int(value)
@@ -258,6 +262,7 @@ class MarlinDevice:
         self._wire_free = 0.0
         self.hotend = _Heater(self.config.hotend_rate_c_s, self.config.cooling_rate_c_s)
         self.bed = _Heater(self.config.bed_rate_c_s, self.config.cooling_rate_c_s / 4)
+        self.prusa = PrusaFirmware() if self.config.prusa else None
         self._power_on()
 
     # -- state ------------------------------------------------------------------------------
@@ -269,6 +274,7 @@ class MarlinDevice:
         self._started = False
         self._block_until: float | None = None
         self._block_kind = ""
+        self._heating_bed = False
         self._next_busy = math.inf
         self._next_temp_line = math.inf
         self._planner: deque[float] = deque()
@@ -285,6 +291,8 @@ class MarlinDevice:
         self.allow_cold = False
         self.hotend.set_target(self.now, 0.0)
         self.bed.set_target(self.now, 0.0)
+        if self.prusa is not None:
+            self.prusa.power_on()
 
     def _boot(self) -> None:
         self.emit("start")
@@ -369,6 +377,8 @@ class MarlinDevice:
     def temperatures(self) -> str:
         """Marlin's heater report, e.g. ``T:210.00 /210.00 B:60.00 /60.00 @:127 B@:127``."""
         t, b = self.hotend, self.bed
+        if self.prusa is not None:
+            return self.prusa.temperatures(t.temp(self.now), t.target, b.temp(self.now), b.target)
         return (f"T:{t.temp(self.now):.2f} /{t.target:.2f} B:{b.temp(self.now):.2f} /{b.target:.2f} "
                 f"@:{127 if t.target else 0} B@:{127 if b.target else 0}")
 
@@ -419,7 +429,9 @@ class MarlinDevice:
             return
         now = self.now
         if self._next_autoreport <= now:
-            self.emit(" " + self.temperatures())
+            for line in (self.prusa.autoreport(self.temperatures(), self.position) if self.prusa is not None
+                         else [" " + self.temperatures()]):
+                self.emit(line)
             self._next_autoreport = now + max(self._autoreport_s, self.chatter_floor_s)
         if self._next_wait <= now:
             if not self._queue and not self._rx and not self._wire:
@@ -551,7 +563,7 @@ class MarlinDevice:
                     self.emit(MSG_BUSY)
                     self._next_busy = now + max(self.config.busy_interval_s, self.chatter_floor_s)
                 if self._next_temp_line <= now:
-                    self.emit(self.temperatures())
+                    self.emit(self._heating_line())
                     self._next_temp_line = now + max(1.0, self.chatter_floor_s)
                 return False
             kind = self._block_kind
@@ -597,10 +609,18 @@ class MarlinDevice:
         text = cmd.text
         m = _CODE.match(text)
         if m is None:
-            return [f'{MSG_UNKNOWN}"{text}"']
+            replies = self.prusa.reply(self, None, text, {}) if self.prusa is not None else None
+            return replies if replies is not None else [f'{MSG_UNKNOWN}"{text}"']
         number = m.group(2)
         code = m.group(1).upper() + (str(int(number)) if number.isdigit() else number)
         words = {k: float(v) for k, v in _WORD.findall(text[m.end():].upper())}
+        if self.prusa is not None:
+            if code == "M601" and self._planner_end > self.now:  # Prusa's pause lets the moves end first
+                self._block("sync", self._planner_end)
+                return None
+            replies = self.prusa.reply(self, code, text, words)
+            if replies is not None:
+                return replies
         now = self.now
         if code in ("G0", "G1"):
             return self._move(words)
@@ -623,6 +643,7 @@ class MarlinDevice:
             return []
         if code in _HEATER_CODES:  # set a target; M109 / M190 then wait until it is reached
             heater = self.hotend if code in ("M104", "M109") else self.bed
+            self._heating_bed = heater is self.bed
             target = words.get("S", words.get("R"))
             if target is not None:
                 heater.set_target(now, target)
@@ -675,6 +696,20 @@ class MarlinDevice:
         if code in _NO_OPS:
             return []
         return [f'{MSG_UNKNOWN}"{text}"']
+
+    def stop_print(self) -> None:
+        """Abort what is printing: the planned moves are dropped and the heaters switched off."""
+        self._planner.clear()
+        self._planner_end = self.now
+        self.hotend.set_target(self.now, 0.0)
+        self.bed.set_target(self.now, 0.0)
+
+    def _heating_line(self) -> str:
+        """What M109 / M190 print about once a second while they wait (Prusa: its own lines)."""
+        if self.prusa is None:
+            return self.temperatures()
+        nozzle = f"T:{self.hotend.temp(self.now):.1f} E:0"
+        return f"{nozzle} B:{self.bed.temp(self.now):.1f}" if self._heating_bed else f"{nozzle} W:?"
 
     def _timed(self, code: str, words: dict) -> list[str] | None:
         if code == "M400":
