@@ -6,6 +6,11 @@ failed``, ``cannot reach``; an HTTP 401/403 becomes ``the API key was refused (H
 caller sees other statuses and decides (409 "printer busy" means something to OctoPrint). Headers
 (the API key among them) are never part of a message.
 
+HTTP digest authentication (:class:`DigestAuth`: RFC 7616 with ``qop=auth``, and the older RFC 2069
+form without ``qop`` that printer firmware speaks; MD5 or MD5-sess) answers a server's 401 challenge; once a
+challenge is known, later requests carry the answer from the start, so a large upload is not sent
+twice.
+
 Example
 -------
 >>> client = HttpClient("octoprint://octopi.local", "octopi.local", 80, tls=False, headers={"X-Api-Key": key})
@@ -16,8 +21,11 @@ Example
 
 from __future__ import annotations
 
+import hashlib
 import http.client
 import json
+import os
+import re
 import socket
 import ssl
 import uuid
@@ -29,34 +37,113 @@ TIMEOUT_S = 10.0
 UPLOAD_TIMEOUT_S = 120.0
 
 
+class DigestAuth:
+    """HTTP digest credentials for one server: answers its ``WWW-Authenticate: Digest`` challenge.
+
+    With ``qop="auth"`` in the challenge (RFC 7616, as Prusa's Python PrusaLink asks) the answer
+    carries ``qop``, a counter and a client nonce; without it (RFC 2069, as the Prusa firmware's
+    PrusaLink asks) only the response hash. MD5, or MD5-sess (the Python PrusaLink's)."""
+
+    def __init__(self, username: str, password: str):
+        self.username, self._password = username, password
+        self.challenge: dict[str, str] | None = None
+        self._count = 0
+
+    def __repr__(self) -> str:  # never the password
+        return f"DigestAuth({self.username!r})"
+
+    def take(self, header: str | None) -> bool:
+        """Remember the challenge of a 401's ``WWW-Authenticate`` header; False when it is not
+        a digest challenge (or there is none)."""
+        if not header or not header.lstrip().lower().startswith("digest"):
+            return False
+        fields = {key.lower(): quoted or bare
+                  for key, quoted, bare in re.findall(r'(\w+)=(?:"([^"]*)"|([^\s,]*))', header.split(None, 1)[1])}
+        if "nonce" not in fields:
+            return False
+        self.challenge, self._count = fields, 0
+        return True
+
+    def header(self, method: str, uri: str) -> str:
+        """The ``Authorization`` header for one request (a challenge must be known)."""
+        c, md5 = self.challenge, _md5
+        ha1 = md5(f"{self.username}:{c.get('realm', '')}:{self._password}")
+        ha2 = md5(f"{method}:{uri}")
+        cnonce = os.urandom(8).hex()
+        if c.get("algorithm", "").lower().endswith("-sess"):  # MD5-sess: the Python PrusaLink's
+            ha1 = md5(f"{ha1}:{c['nonce']}:{cnonce}")
+        fields = {"username": self.username, "realm": c.get("realm", ""), "nonce": c["nonce"], "uri": uri}
+        if "auth" in [q.strip() for q in c.get("qop", "").split(",")]:
+            self._count += 1
+            count = f"{self._count:08x}"
+            fields["response"] = md5(f"{ha1}:{c['nonce']}:{count}:{cnonce}:auth:{ha2}")
+            fields.update(qop="auth", nc=count, cnonce=cnonce)
+        else:
+            fields["response"] = md5(f"{ha1}:{c['nonce']}:{ha2}")
+            if c.get("algorithm", "").lower().endswith("-sess"):
+                fields["cnonce"] = cnonce
+        for echoed in ("opaque", "algorithm"):
+            if echoed in c:
+                fields[echoed] = c[echoed]
+        unquoted = ("qop", "nc", "algorithm")
+        return "Digest " + ", ".join(f"{k}={v}" if k in unquoted else f'{k}="{v}"' for k, v in fields.items())
+
+
 class HttpClient:
-    """JSON requests to one server; ``label`` names it in errors (never a credential)."""
+    """JSON requests to one server; ``label`` names it in errors (never a credential).
+
+    ``digest`` answers 401 challenges (see :class:`DigestAuth`); ``refused_hint`` ends the message
+    of a 401/403 (which option holds the credential)."""
 
     def __init__(self, label: str, host: str, port: int, tls: bool, headers: dict[str, str],
-                 timeout_s: float = TIMEOUT_S):
+                 timeout_s: float = TIMEOUT_S, digest: DigestAuth | None = None,
+                 refused_hint: str = "check --api-key"):
         self.label, self.host, self.port, self.tls = label, host, port, tls
         self.headers, self.timeout_s = headers, timeout_s
+        self.digest, self.refused_hint = digest, refused_hint
 
     def request(self, method: str, path: str, json_body: Any = None, form: dict[str, str] | None = None,
-                file: tuple[str, bytes] | None = None, timeout_s: float | None = None) -> tuple[int, Any]:
+                file: tuple[str, bytes] | None = None, timeout_s: float | None = None,
+                body: bytes | None = None, headers: dict[str, str] | None = None) -> tuple[int, Any]:
         """Send one request; return (HTTP status, parsed JSON body or the text, None when empty).
 
         ``json_body`` is sent as JSON; ``form`` and ``file`` (field ``file``: name, bytes) as
-        multipart/form-data. Raises PrinterError for a transport failure or HTTP 401/403."""
-        headers = dict(self.headers)
-        body = None
+        multipart/form-data; ``body`` as it is, with the request's own ``headers``. Raises
+        PrinterError for a transport failure or HTTP 401/403."""
+        sent = {**self.headers, **(headers or {})}
         if json_body is not None:
             body = json.dumps(json_body).encode()
-            headers["Content-Type"] = "application/json"
+            sent["Content-Type"] = "application/json"
         elif form is not None or file is not None:
-            body, headers["Content-Type"] = multipart(form or {}, file)
+            body, sent["Content-Type"] = multipart(form or {}, file)
         timeout = timeout_s or self.timeout_s
+        for attempt in range(3):  # a digest challenge, then a stale nonce, may ask once each
+            if self.digest is not None and self.digest.challenge is not None:
+                sent["Authorization"] = self.digest.header(method, path)
+            status, challenge, raw = self._send(method, path, body, sent, timeout)
+            if status != 401 or self.digest is None or attempt == 2:
+                break
+            known = self.digest.challenge is not None and "Authorization" in sent
+            if not self.digest.take(challenge) or (known and self.digest.challenge.get("stale", "").lower() != "true"):
+                break  # no digest asked, or the answer to a fresh challenge was refused
+        if status in (401, 403):
+            digest_refused = self.digest is not None and "Authorization" in sent
+            what = "the password was refused" if digest_refused else "the API key was refused"
+            raise PrinterError(f"{self.label}: {what} (HTTP {status}); {self.refused_hint}")
+        return status, _decode(raw)
+
+    def _send(self, method: str, path: str, body: bytes | None, headers: dict[str, str],
+              timeout: float) -> tuple[int, str | None, bytes]:
+        """One exchange: (status, ``WWW-Authenticate`` header, body bytes)."""
         connection = (http.client.HTTPSConnection(self.host, self.port, timeout=timeout) if self.tls
                       else http.client.HTTPConnection(self.host, self.port, timeout=timeout))
         try:
-            connection.request(method, path, body=body, headers=headers)
+            try:
+                connection.request(method, path, body=body, headers=headers)
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # the server answered before it read the whole body (a refused upload): read that answer
             reply = connection.getresponse()
-            status, raw = reply.status, reply.read()
+            return reply.status, reply.getheader("WWW-Authenticate"), reply.read()
         except ConnectionRefusedError:
             raise PrinterError(f"{self.label}: connection refused (is the server running on port {self.port}?)") from None
         except (socket.timeout, TimeoutError):
@@ -67,9 +154,6 @@ class HttpClient:
             raise PrinterError(f"{self.label}: cannot reach the server ({error.strerror or type(error).__name__})") from None
         finally:
             connection.close()
-        if status in (401, 403):
-            raise PrinterError(f"{self.label}: the API key was refused (HTTP {status}); check --api-key")
-        return status, _decode(raw)
 
 
 def multipart(form: dict[str, str], file: tuple[str, bytes] | None) -> tuple[bytes, str]:
@@ -96,6 +180,10 @@ def error_text(body: Any) -> str:
             error = error.get("message", error)
         body = error
     return " ".join(str(body).split())[:200]
+
+
+def _md5(text: str) -> str:
+    return hashlib.md5(text.encode()).hexdigest()
 
 
 def _decode(raw: bytes) -> Any:
