@@ -1,4 +1,4 @@
-"""Virtual environments for the real servers the tests run (OctoPrint, Moonraker), apart from ours.
+"""Virtual environments for the real servers the tests run (OctoPrint, Moonraker, PrusaLink), apart from ours.
 
 Each server pins its own versions of libraries the project also uses (pydantic, tornado ...), so it
 gets its own environment under ``$FREESHELL_CACHE`` (default ``~/.cache/freeshell-fab``), made once
