@@ -52,7 +52,7 @@ from dataclasses import dataclass, field, replace
 from urllib.parse import parse_qsl, urlsplit
 
 from hardware_mocks.faults import RECOVERABLE, FaultInjector, FaultPlan
-from hardware_mocks.prusa import PrusaFirmware
+from hardware_mocks.prusa import FIRMWARE as PRUSA_FIRMWARE, PrusaFirmware
 
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "
@@ -169,6 +169,8 @@ class MarlinConfig:
                     raise ValueError("unknown option")
             except ValueError as error:
                 raise ValueError(f"mock option {key}={value!r}: {error}") from None
+        if values.get("prusa") and "firmware" not in values:
+            values["firmware"] = f"Prusa-Firmware {PRUSA_FIRMWARE}"  # M115 and the boot banner
         config = cls(caps=caps, **values)
         FaultPlan(config.fault_rate, config.fault_kinds, config.seed, config.fault_at)  # validates kinds
         if config.bufsize < 1 or config.planner_blocks < 1 or config.rx_bytes < 100:

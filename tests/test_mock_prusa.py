@@ -73,10 +73,11 @@ def test_each_query_gets_its_answer_line_then_ok(command, pattern, value):
     assert (answer, ok) == (value, "ok") and pattern.match(answer)
 
 
-def test_version_is_one_prusalink_supports():
+def test_version_is_one_prusalink_supports_and_m115_names_it():
     port, _ = prusa_port()
     major, minor, patch = (int(v) for v in ask(port, "PRUSA Fir")[0].split("-")[0].split("."))
     assert (major, minor, patch) >= (3, 14, 0)  # PrusaLink's SUPPORTED_FIRMWARE
+    assert ask(port, "M115")[0].startswith("FIRMWARE_NAME:Prusa-Firmware 3.14.1-8237 ")
 
 
 def test_m73_reports_both_modes_and_takes_the_slicers_values():
