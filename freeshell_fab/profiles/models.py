@@ -122,6 +122,15 @@ class PrinterProfile(_Strict):
     max_print_speed_mm_s: float = Field(default=200, gt=0, le=1000)
     travel_speed_mm_s: float = Field(default=200, gt=0, le=1000)
     max_accel_mm_s2: float = Field(default=3000, gt=0, le=50000)
+    # the firmware's own limits (Marlin's M205 J, M203, M201, M204 R; defaults are Marlin 2's):
+    # the print-time estimate plans with them, and so does the Klipper check of the G-code
+    junction_deviation_mm: float = Field(
+        default=0.013, gt=0, le=0.5, description="how far a corner's path may cut it (M205 J): sets the speed through corners"
+    )
+    max_z_speed_mm_s: float = Field(default=5, gt=0, le=500, description="Z feed limit (M203 Z)")
+    max_z_accel_mm_s2: float = Field(default=100, gt=0, le=50000, description="Z acceleration limit (M201 Z)")
+    max_e_speed_mm_s: float = Field(default=25, gt=0, le=500, description="extruder feed limit (M203 E): retractions run at most this fast")
+    retract_accel_mm_s2: float = Field(default=3000, gt=0, le=50000, description="acceleration of extruder-only moves (M204 R)")
     relative_e: bool = False
     retract_length_mm: float = Field(default=0.8, ge=0, le=10)
     retract_speed_mm_s: float = Field(default=35, gt=0, le=200)
