@@ -1,6 +1,7 @@
-"""Virtual environments for the real servers the tests run (OctoPrint, Moonraker), apart from ours.
+"""Virtual environments for the real servers and firmware the tests run (OctoPrint, Moonraker,
+Klipper's host), apart from ours.
 
-Each server pins its own versions of libraries the project also uses (pydantic, tornado ...), so it
+Each one pins its own versions of libraries the project also uses (pydantic, tornado ...), so it
 gets its own environment under ``$FREESHELL_CACHE`` (default ``~/.cache/freeshell-fab``), made once
 with ``python -m venv`` and ``pip install PACKAGE==VERSION`` (a few minutes) and reused after.
 The servers' start and stop code shares the process helpers below (a free port, ending a server,
@@ -30,13 +31,18 @@ def cache_dir() -> Path:
 
 def tool_bin(package: str, version: str) -> Path:
     """The ``bin`` folder of an environment holding ``package==version``; made when missing."""
-    venv = cache_dir() / f"{package}-{version}"
+    return environment_bin(f"{package}-{version}", [f"{package}=={version}"])
+
+
+def environment_bin(name: str, requirements: list[str]) -> Path:
+    """The ``bin`` folder of the environment ``name`` under :func:`cache_dir` holding the pinned
+    ``requirements`` (pip requirement strings); made when missing."""
+    venv = cache_dir() / name
     complete = venv / ".installed"
     if not complete.exists():
         # --clear: an install killed half-way is started over, never used (complete marks a whole one)
         subprocess.run([sys.executable, "-m", "venv", "--clear", str(venv)], check=True)
-        subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", f"{package}=={version}"],
-                       check=True)
+        subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", *requirements], check=True)
         complete.touch()
     return venv / "bin"
 

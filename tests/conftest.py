@@ -19,6 +19,19 @@ def shared_meshes() -> Path:
     return SHARED_MESHES
 
 
+@pytest.fixture(scope="session")
+def klippy(tmp_path_factory):
+    """Klipper's real host in batch mode (:mod:`hardware_mocks.klipper`): a copy of
+    ``../shared/klipper`` in a temporary folder, its dependencies in a cached environment."""
+    from hardware_mocks.klipper import Klippy, KlipperUnavailable, klipper_source
+
+    klipper_source()  # missing sources fail, as missing meshes do
+    try:
+        return Klippy(tmp_path_factory.mktemp("klipper"))
+    except KlipperUnavailable as reason:
+        pytest.skip(f"Klipper cannot run here: {reason}")
+
+
 @pytest.fixture()
 def cli():
     """Run ``freeshell-fab`` in-process: ``cli("mesh", "a.obj", "-o", "b.obj")`` -> Result."""
