@@ -27,7 +27,6 @@ from test_flatten_layout import _check_acceptance
 SHAPES = ("hemisphere", "hyperboloid", "car", "mask", "face", "demo")
 PRESETS = ("x1-pla", "mk4-pla", "mk3s-pla", "ender3-pla", "cr10-s5-pla", "x1-bamboo", "x1-polylite", "x1-tinmorry",
            "x1-esun", "x1-sanlv")
-MESHES = Path(__file__).resolve().parent.parent.parent / "shared" / "meshes"
 
 
 @functools.cache
@@ -38,15 +37,15 @@ def _example(name: str, folder: str) -> Path:
 
 
 @functools.cache
-def _designed(shape: str, what: tuple, folder: str):
+def _designed(shape: str, what: tuple, folder: str, meshes: str = ""):
     """The job's mesh stage and its flattening for a preset with the material, process and XY
-    tolerance ``what`` stands for: (profile, layout)."""
+    tolerance ``what`` stands for: (profile, layout). ``meshes``: the shared meshes' folder."""
     from freeshell_fab.flatten import flatten_mesh
     from freeshell_fab.job.run import _joinable_mesh  # the job's own mesh stage: an edge whose tiles can join
 
     profile = resolve_profile(what[0])
     if shape == "face":
-        prepared = prepare_mesh(MESHES / "face.obj", MeshOptions(size_mm=200, faces=250))
+        prepared = prepare_mesh(Path(meshes) / "face.obj", MeshOptions(size_mm=200, faces=250))
     elif shape == "demo":  # make demo: the example mask at the paper's 241 faces
         prepared = prepare_mesh(_example("mask", folder), MeshOptions(faces=241))
     else:
@@ -63,11 +62,10 @@ def examples(tmp_path_factory) -> str:
 @pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("shape", SHAPES)
 def test_every_default_job_closes(shape, preset, examples, request):
-    if shape == "face":
-        request.getfixturevalue("shared_meshes")  # fails under CI without the real meshes
+    meshes = str(request.getfixturevalue("shared_meshes")) if shape == "face" else ""
     named = resolve_profile(preset)
     what = (min(p for p in PRESETS if _same(resolve_profile(p), named)),)
-    profile, layout = _designed(shape, what, examples)
+    profile, layout = _designed(shape, what, examples, meshes)
     closing = layout.metrics["closing"]
     # the project's own prediction, computed afresh on the layout with this preset's profile
     needed, flat = connector_needs(layout, named.process)
