@@ -6,7 +6,8 @@ layer: viewer comments (``;LAYER_CHANGE``, ``;Z:``, ``;HEIGHT:``, ``;TYPE:Connec
 ``; FEATURE:`` and ``M73 L`` as well), ``M73 P.. R..`` progress, fan and temperature changes after
 the first layer, and the moves: absolute XYZ, absolute or relative E as ``printer.relative_e`` says,
 E from the rounded-rectangle flow model, retract and z-hop on travels longer than
-``retract_min_travel_mm`` and at layer changes, never extrusion during travel. The header gives the
+``retract_min_travel_mm`` that leave their island (one inside it is combed: :func:`combed_travels`)
+and at layer changes, never extrusion during travel. The header gives the
 estimated print time (trapezoidal acceleration model, :mod:`.timing`), the filament length (mm)
 and weight (g).
 
@@ -29,6 +30,7 @@ from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
 from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
+from freeshell_fab.slicer.travel import segments_inside
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
@@ -125,11 +127,36 @@ def fill_template(template: str, values: dict[str, float], printer_name: str, fi
         raise SliceError(f"printer '{printer_name}': {field} is not a valid template ({bad})") from None
 
 
-def write_gcode(toolpaths, profile) -> GcodeProgram:
+def combed_travels(layer) -> np.ndarray:
+    """For each path of ``layer`` in print order, whether the travel to its start from the end of
+    the path before stays inside the outline of the island both belong to (combing: it runs over
+    the island's own material, so it needs no retraction and no z-hop). The first path of a layer
+    and a path entered from another island are never combed.
+    """
+    paths, owner, outlines = [], [], []
+    for index, island in enumerate(layer.islands):
+        paths += island.paths
+        owner += [index] * len(island.paths)
+        outlines.append(island.outline)
+    owner = np.array(owner, dtype=np.int64)
+    if len(paths) < 2:
+        return np.zeros(len(paths), dtype=bool)
+    starts = np.array([p.points[0] for p in paths])
+    ends = np.array([p.points[0] if p.closed else p.points[-1] for p in paths])
+    combed = np.zeros(len(paths), dtype=bool)
+    same = np.flatnonzero(owner[1:] == owner[:-1]) + 1
+    combed[same] = segments_inside(ends[same - 1], starts[same], owner[same], outlines)
+    return combed
+
+
+def write_gcode(toolpaths, profile, comb: bool = True) -> GcodeProgram:
     """G-code for ``toolpaths`` (from :func:`freeshell_fab.slicer.slice_plate`) on ``profile``'s
     printer with its material: coordinates mm, feeds mm/min in the file (profile speeds mm/s),
     temperatures degrees C. Raises SliceError when a path leaves the bed, a temperature is outside
-    the material's range, or a template uses an unknown placeholder.
+    the material's range, or a template uses an unknown placeholder. With ``comb`` (the default)
+    a travel inside the island it stays on (:func:`combed_travels`) neither retracts nor hops,
+    however long; without, every travel over ``retract_min_travel_mm`` does (the baseline of
+    ``bench/travel.py``).
 
     >>> program = write_gcode(toolpaths, resolve_profile("mk4-pla"))
     >>> program.text.splitlines()[0]
@@ -198,14 +225,16 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         # above the layer: lifted here, or wherever the start template left the nozzle
         hopped = True
         kind = None
-        for path in layer.paths():
+        paths = layer.paths()
+        combed = combed_travels(layer) if comb else np.zeros(len(paths), dtype=bool)
+        for path, on_island in zip(paths, combed.tolist()):
             # plain floats: paths are short, and numpy's per-call cost would dominate here
             pts = path.points.tolist()
             if path.closed:
                 pts.append(pts[0])
             sx, sy = pts[0]
             distance = None if position is None else math.hypot(sx - position[0], sy - position[1])
-            long_travel = distance is not None and distance > printer.retract_min_travel_mm
+            long_travel = distance is not None and distance > printer.retract_min_travel_mm and not on_island
             if long_travel and not retracted and r_len > 0:
                 out.append(f"G1 {e_word(-r_len)} {retract_f}")
                 retracted, retracts = True, retracts + 1

@@ -44,15 +44,78 @@ class Path:
 
 @dataclass
 class Island:
-    """The paths of one connected part of a layer, in print order, and its ``centre`` (xy mm)."""
+    """The paths of one connected part of a layer, in print order, its ``centre`` (xy mm) and the
+    ``outline`` of the region its paths fill (closed contours, (n, 2) mm; empty when unknown): a
+    travel inside the outline needs no retraction (:func:`freeshell_fab.slicer.travel.segments_inside`)."""
 
     centre: np.ndarray
     paths: list[Path] = field(default_factory=list)
+    outline: list[np.ndarray] = field(default_factory=list)
 
 
 def to_loops(region) -> list[np.ndarray]:
     """The contours of a CrossSection as float64 (n, 2) arrays (outer CCW, holes CW), mm."""
     return [np.asarray(loop, dtype=float) for loop in region.to_polygons() if len(loop) >= 3]
+
+
+#: a vertex closer than this (mm) to the chord of its neighbours is dropped: a collinear step
+MERGE_TOLERANCE_MM = 0.01
+
+
+def merge_collinear(loops: list[np.ndarray], tolerance_mm: float = MERGE_TOLERANCE_MM) -> list[np.ndarray]:
+    """Closed ``loops`` ((n, 2) mm each, first point not repeated) without the vertices that lie
+    within ``tolerance_mm`` of the segment joining the vertices kept around them: fewer, longer
+    moves. Every dropped vertex stays within the tolerance of the merged loop, so no loop moves by
+    more than ``tolerance_mm``; each keeps at least 3 vertices.
+
+    Each pass tests every kept vertex against the segment joining its kept neighbours (with every
+    original vertex between them) and drops the droppable ones whose pseudo-random rank is lower
+    than their droppable neighbours' (never two neighbours, so each test holds after the pass);
+    passes repeat until nothing drops. All loops are handled at once.
+
+    >>> merge_collinear([np.array([[0.0, 0.0], [1.0, 0.004], [2.0, 0.0], [2.0, 2.0]])])[0].tolist()
+    [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]
+    """
+    if not loops:
+        return []
+    sizes = np.array([len(loop) for loop in loops], dtype=np.int64)
+    points = np.concatenate(loops).astype(float)
+    owner_of = np.repeat(np.arange(len(loops)), sizes)
+    offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    rank = (np.arange(len(points), dtype=np.uint64) * np.uint64(2654435761)) % np.uint64(2**32)
+    keep = np.ones(len(points), dtype=bool)
+    while True:
+        kept = np.flatnonzero(keep)
+        owner = owner_of[kept]
+        first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        last = np.r_[first[1:], len(kept)] - 1
+        count = np.repeat(last - first + 1, last - first + 1)
+        # neighbours in kept order, wrapping round each loop
+        prev = np.arange(len(kept)) - 1
+        prev[first] = last
+        nxt = np.arange(len(kept)) + 1
+        nxt[last] = first
+        n = sizes[owner]
+        local_prev, local_next = kept[prev] - offset[owner], kept[nxt] - offset[owner]
+        inner = (local_next - local_prev) % n - 1
+        which = np.repeat(np.arange(len(kept)), inner)
+        step = np.arange(inner.sum()) - np.repeat(np.cumsum(inner) - inner, inner) + 1
+        original = offset[owner[which]] + (local_prev[which] + step) % n[which]
+        a, b, p = points[kept[prev[which]]], points[kept[nxt[which]]], points[original]
+        ab = b - a
+        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
+        worst = np.zeros(len(kept))
+        np.maximum.at(worst, which, np.hypot(*(a + t[:, None] * ab - p).T))
+        droppable = (worst <= tolerance_mm) & (count > 3)
+        r = rank[kept]
+        drop = droppable & (~droppable[prev] | (r < r[prev])) & (~droppable[nxt] | (r < r[nxt]))
+        # a loop must keep 3 vertices: cancel the pass's drops of a loop that would keep fewer
+        dropped = np.bincount(owner, weights=drop, minlength=len(loops))
+        drop &= (count - dropped[owner]) >= 3
+        if not drop.any():
+            break
+        keep[kept[drop]] = False
+    return np.split(points[keep], np.cumsum(np.bincount(owner_of[keep], minlength=len(loops)))[:-1])
 
 
 def concentric_loops(region, first_inset_mm: float, spacing_mm: float, max_loops: int | None = None) -> list[np.ndarray]:
@@ -139,38 +202,93 @@ def scanline_fill_many(regions: list, spacing_mm: float, angle_deg: float) -> li
     return np.split(lines, split)
 
 
+def chain_lines_many(lines: list[np.ndarray]) -> list[np.ndarray]:
+    """Each region's fill lines ((m_i, 2, 2) mm, as :func:`scanline_fill_many` gives them) in a
+    greedy chain: from the first line's end, the nearest end of a line not yet printed, that line
+    run from that end. Where rows are split (a notch, a slot), one side is filled before the other
+    instead of jumping across the gap every row. All regions step at once.
+
+    >>> rows = np.array([[[0, 0], [1, 0]], [[2, 0], [3, 0]], [[1, 0.5], [0, 0.5]], [[3, 0.5], [2, 0.5]]])
+    >>> chain_lines_many([rows])[0][:, 0].tolist()
+    [[0.0, 0.0], [1.0, 0.5], [2.0, 0.5], [3.0, 0.0]]
+    """
+    sizes = np.array([len(l) for l in lines], dtype=np.int64)
+    if len(lines) == 0 or sizes.max() <= 1:
+        return list(lines)
+    regions, most = len(lines), int(sizes.max())
+    padded = np.full((regions, most, 2, 2), 1e9)  # far away: never nearest
+    for i, l in enumerate(lines):
+        padded[i, : len(l)] = l
+    free = np.arange(most)[None, :] < sizes[:, None]
+    picks = np.zeros((regions, most), dtype=np.int64)
+    flips = np.zeros((regions, most), dtype=bool)
+    every = np.arange(regions)
+    free[:, 0] = False
+    position = padded[:, 0, 1]
+    for k in range(1, most):
+        distance = np.hypot(*(padded - position[:, None, None, :]).transpose(3, 0, 1, 2))
+        distance[~free] = np.inf
+        best = np.argmin(distance.reshape(regions, -1), axis=1)
+        line, end = best // 2, best % 2 == 1
+        active = k < sizes
+        picks[:, k], flips[:, k] = np.where(active, line, 0), active & end
+        free[every[active], line[active]] = False
+        position = np.where(active[:, None], padded[every, line, np.where(end, 0, 1)], position)
+    chained = []
+    for i, l in enumerate(lines):
+        ordered = l[picks[i, : len(l)]]
+        chained.append(np.where(flips[i, : len(l), None, None], ordered[:, ::-1], ordered))
+    return chained
+
+
 def tile_islands(parts: list, width_mm: float, spacing_mm: float, perimeters: int, angle_deg: float,
-                 speed_mm_s: float) -> list[Island]:
+                 speed_mm_s: float, optimise: bool = True) -> list[Island]:
     """Perimeters (outer first) and solid infill of each tile island in ``parts``; widths in mm,
-    speed in mm/s, infill angle in degrees."""
+    speed in mm/s, infill angle in degrees. With ``optimise`` the perimeters' collinear steps are
+    merged (:func:`merge_collinear`) and the infill lines chained (:func:`chain_lines_many`);
+    without, every vertex stays and the lines keep their boustrophedon order."""
     from manifold3d import JoinType
 
-    islands, inner = [], []
+    islands, inner, loops = [], [], []
     for region in parts:
         x0, y0, x1, y1 = region.bounds()
-        island = Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
-        for loop in concentric_loops(region, width_mm / 2.0, spacing_mm, max_loops=perimeters):
-            island.paths.append(Path(loop, True, "perimeter", width_mm, speed_mm_s))
-        islands.append(island)
+        islands.append(Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]), outline=to_loops(region)))
+        loops.append(concentric_loops(region, width_mm / 2.0, spacing_mm, max_loops=perimeters))
         # each perimeter owns a band s wide, so the infill owns what lies beyond perimeters * s
         inner.append(region.offset(-perimeters * spacing_mm, JoinType.Miter))
-    for island, lines in zip(islands, scanline_fill_many(inner, spacing_mm, angle_deg)):
+    for island, own in zip(islands, _merged(loops) if optimise else loops):
+        island.paths += [Path(loop, True, "perimeter", width_mm, speed_mm_s) for loop in own]
+    fill = scanline_fill_many(inner, spacing_mm, angle_deg)
+    for island, lines in zip(islands, chain_lines_many(fill) if optimise else fill):
         island.paths += [Path(line, False, "infill", width_mm, speed_mm_s) for line in lines]
     return islands
 
 
-def connector_island(region, strip_mm: float, width_mm: float, height_mm: float, speed_mm_s: float) -> Island:
-    """Concentric loops of one connector strip ``region`` of width ``strip_mm``, with the bead width
-    adapted from the nominal ``width_mm`` so the loops fill the strip exactly (mm); feed in mm/s."""
+def connector_islands(pieces: list, strip_mm: float, width_mm: float, height_mm: float, speed_mm_s: float,
+                      optimise: bool = True) -> list[Island]:
+    """Concentric loops of each connector strip of ``pieces`` (CrossSections of strip width
+    ``strip_mm``), with the bead width adapted from the nominal ``width_mm`` so the loops fill the
+    strip exactly (mm), their collinear steps merged when ``optimise`` (:func:`merge_collinear`);
+    feed in mm/s."""
     from freeshell_fab.slicer.flow import line_spacing_mm, width_filling_strip
 
     width, _ = width_filling_strip(strip_mm, width_mm, height_mm, min_width_mm=0.75 * width_mm)
-    x0, y0, x1, y1 = region.bounds()
-    island = Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]))
     spacing = line_spacing_mm(width, height_mm)
-    for loop in concentric_loops(region, width / 2.0, spacing):
-        island.paths.append(Path(loop, True, "connector", width, speed_mm_s))
-    return island
+    islands, loops = [], []
+    for region in pieces:
+        x0, y0, x1, y1 = region.bounds()
+        islands.append(Island(centre=np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0]), outline=to_loops(region)))
+        loops.append(concentric_loops(region, width / 2.0, spacing))
+    for island, own in zip(islands, _merged(loops) if optimise else loops):
+        island.paths += [Path(loop, True, "connector", width, speed_mm_s) for loop in own]
+    return islands
+
+
+def _merged(loops: list[list[np.ndarray]]) -> list[list[np.ndarray]]:
+    """Every island's loops with their collinear steps merged, all in one :func:`merge_collinear`."""
+    flat = merge_collinear([loop for own in loops for loop in own])
+    bounds = np.cumsum([0] + [len(own) for own in loops])
+    return [flat[i:j] for i, j in zip(bounds[:-1], bounds[1:])]
 
 
 def split_connectors(region, axes: np.ndarray, half_width_mm: float) -> list:

@@ -2,8 +2,9 @@
 
 ``slice_plate(plate, profile)`` slices the plate's ``tiles`` and ``connectors`` solids (manifold3d)
 separately at each planned layer's mid-height (:mod:`.layers`), turns each region into paths
-(:mod:`.paths`) and orders them for printing: islands nearest-first from where the nozzle is, and
-every loop starting at its vertex nearest the previous end. Coordinates are printer-bed mm, as the
+(:mod:`.paths`) and orders them for printing: islands in a short tour from where the nozzle is
+(nearest neighbour then 2-opt, :mod:`.travel`), and every loop starting at its vertex nearest the
+previous end. Coordinates are printer-bed mm, as the
 plate gives them.
 
 In the connector band, the tile region is the tile slice minus the connector slice: where a
@@ -28,7 +29,8 @@ from freeshell_fab.errors import SliceError
 from freeshell_fab.progress import ProgressCallback, no_progress
 from freeshell_fab.slicer.flow import line_spacing_mm
 from freeshell_fab.slicer.layers import LayerKind, plan_layers
-from freeshell_fab.slicer.paths import Island, Path, connector_island, split_connectors, tile_islands
+from freeshell_fab.slicer.paths import Island, Path, connector_islands, split_connectors, tile_islands
+from freeshell_fab.slicer.travel import order_points
 
 
 @dataclass
@@ -77,21 +79,28 @@ def _cached(cache: dict, params: tuple, region) -> list[Island] | None:
     return None
 
 
-def _order(islands: list[Island], position: np.ndarray) -> tuple[list[Island], np.ndarray]:
-    """Islands nearest-first from ``position``; each closed loop rotated to start at its vertex
+def _order(islands: list[Island], position: np.ndarray, optimise: bool = True) -> tuple[list[Island], np.ndarray]:
+    """Islands in a short tour from ``position`` (:func:`.travel.order_points` over their centres;
+    nearest-first only when not ``optimise``); each closed loop rotated to start at its vertex
     nearest the previous end, each island's run of infill lines entered from its nearer end.
     Returns the ordered islands (new Path objects; the inputs stay as they are) and the end position.
     """
     if not islands:
         return [], position
     centres = np.array([island.centre for island in islands])
-    left = np.ones(len(islands), dtype=bool)
+    if optimise:
+        tour = order_points(centres, position)
+    else:
+        tour, left = [], np.ones(len(islands), dtype=bool)
+        at = position
+        for _ in range(len(islands)):
+            pick = int(np.argmin(np.where(left, np.hypot(*(centres - at).T), np.inf)))
+            left[pick] = False
+            tour.append(pick)
+            at = centres[pick]
     ordered: list[Island] = []
-    for _ in range(len(islands)):
-        distance = np.where(left, np.hypot(*(centres - position).T), np.inf)
-        pick = int(np.argmin(distance))
-        left[pick] = False
-        island = Island(islands[pick].centre)
+    for pick in tour:
+        island = Island(islands[pick].centre, outline=islands[pick].outline)
         loops = [p for p in islands[pick].paths if p.closed]
         lines = [p for p in islands[pick].paths if not p.closed]
         for path in loops:
@@ -109,14 +118,17 @@ def _order(islands: list[Island], position: np.ndarray) -> tuple[list[Island], n
     return ordered, position
 
 
-def slice_plate(plate, profile, progress: ProgressCallback | None = None) -> Toolpaths:
+def slice_plate(plate, profile, progress: ProgressCallback | None = None, optimise: bool = True) -> Toolpaths:
     """Slice ``plate`` (a :class:`freeshell_fab.plate.Plate`: ``tiles`` and ``connectors`` manifolds,
     ``connector_axes`` (K, 2, 2), ``connector_band_mm``, ``thickness_mm``; mm, bed coordinates) with
     the process settings of ``profile`` into ordered toolpaths.
 
     Tile layers get ``process.tile_perimeters`` perimeters and solid infill alternating +45/-45
     degrees at ``tile_speed_mm_s`` (the first layer at ``first_layer_speed_mm_s``); connector layers
-    get concentric loops at ``connector_speed_mm_s``. Raises SliceError if the plate is empty.
+    get concentric loops at ``connector_speed_mm_s``. With ``optimise`` (the default) loops have
+    their collinear steps merged (:data:`.paths.MERGE_TOLERANCE_MM`), infill lines are chained
+    nearest-first and islands print in a 2-opt tour; without, every vertex stays, infill is
+    boustrophedon and islands go nearest-first (the baseline of ``bench/travel.py``). Raises SliceError if the plate is empty.
 
     >>> toolpaths = slice_plate(plate, resolve_profile("x1-pla"))
     >>> sorted({layer.kind for layer in toolpaths.layers})
@@ -161,17 +173,14 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None) -> Too
             if planned.kind == "connector":
                 # a little wider than the strip, so each rectangle holds its whole strip
                 pieces = split_connectors(region, axes, process.connector_width_mm / 2 + 0.05)
-                found = [
-                    connector_island(piece, process.connector_width_mm, width, planned.height_mm,
-                                     process.connector_speed_mm_s)
-                    for piece in pieces
-                ]
+                found = connector_islands(pieces, process.connector_width_mm, width, planned.height_mm,
+                                          process.connector_speed_mm_s, optimise)
             else:
                 speed = process.first_layer_speed_mm_s if first else process.tile_speed_mm_s
                 parts = [part for part in region.decompose() if part.area() > 1e-6]
-                found = tile_islands(parts, width, spacing, process.tile_perimeters, angle, speed)
+                found = tile_islands(parts, width, spacing, process.tile_perimeters, angle, speed, optimise)
             cache.setdefault(params, []).append((region, found))
-        islands, position = _order(found, position)
+        islands, position = _order(found, position, optimise)
         layers.append(ToolLayer(len(layers), planned.kind, planned.z_mm, planned.height_mm, region, islands))
         report((index + 1) / len(plan), f"layer {index + 1}/{len(plan)} at z {planned.z_mm:.2f} mm")
     solid = (plate.tiles + plate.connectors).volume() if has_connectors else plate.tiles.volume()
