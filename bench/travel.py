@@ -3,7 +3,7 @@ the same slicer with them switched off, on the same plate, in one run.
 
 For each profile it builds the example mask's plate(s) (remeshed to ``--faces``, flattened,
 split to the bed as ``freeshell-fab print`` does) or reads a job's ``layout.json``, slices plate
-``--plate`` twice (``slice_plate(optimise=False)`` + ``write_gcode(comb=False)`` as the baseline,
+``--plate`` twice (``slice_plate(optimise=False)`` + ``write_gcode(optimise=False)`` as the baseline,
 then the defaults) and prints, from the G-code itself: retractions, z-hops, travel moves, travel
 length (m), G-code lines, our estimate, the slicing wall time, and the ratio after / before. With
 ``--klippy`` each file also runs through Klipper's batch mode with the profile's limits
@@ -55,7 +55,7 @@ def counts(text: str, printer) -> dict[str, float]:
     travel = plate & moves.travels()
     return {
         "retractions": int((still & (moves.e < 0)).sum()),
-        "z-hops": int((still & (moves.end[:, 2] > moves.start[:, 2] + 1e-6) & (moves.e == 0)).sum()),
+        "z-hops": int((plate & (moves.end[:, 2] > moves.start[:, 2] + 1e-6) & (moves.e == 0)).sum()),
         "travel moves": int(travel.sum()),
         "travel m": float(xy[travel].sum() / 1000.0),
         "lines": text.count("\n"),
@@ -101,7 +101,7 @@ def main() -> int:
         for label, optimise in (("before", False), ("after", True)):
             start = time.perf_counter()
             toolpaths = slice_plate(plate, profile, optimise=optimise)
-            program = write_gcode(toolpaths, profile, comb=optimise)
+            program = write_gcode(toolpaths, profile, optimise=optimise)
             row = {"slice+gcode s": time.perf_counter() - start, **counts(program.text, profile.printer),
                    "estimate s": program.stats.estimated_seconds,
                    "volume ratio": program.stats.extruded_mm3 / toolpaths.solid_volume_mm3}

@@ -30,7 +30,7 @@ from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
 from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
-from freeshell_fab.slicer.travel import segments_inside
+from freeshell_fab.slicer.travel import comb_routes
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
@@ -127,36 +127,41 @@ def fill_template(template: str, values: dict[str, float], printer_name: str, fi
         raise SliceError(f"printer '{printer_name}': {field} is not a valid template ({bad})") from None
 
 
-def combed_travels(layer) -> np.ndarray:
+def combed_travels(layer) -> tuple[np.ndarray, np.ndarray]:
     """For each path of ``layer`` in print order, whether the travel to its start from the end of
-    the path before stays inside the outline of the island both belong to (combing: it runs over
-    the island's own material, so it needs no retraction and no z-hop). The first path of a layer
-    and a path entered from another island are never combed.
+    the path before stays inside the outline of the island both belong to, straight or bent once
+    at a vertex of the island's loops (:func:`.travel.comb_routes`): combing, it runs over the
+    island's own material, so it needs no retraction and no z-hop. The first path of a layer and a
+    path entered from another island are never combed. Returns the mask and the bend points (n, 2)
+    mm (NaN where the route is straight or there is none).
     """
-    paths, owner, outlines = [], [], []
+    paths, owner, outlines, vias = [], [], [], []
     for index, island in enumerate(layer.islands):
         paths += island.paths
         owner += [index] * len(island.paths)
         outlines.append(island.outline)
+        loops = [p.points for p in island.paths if p.closed]
+        vias.append(np.concatenate(loops) if loops else np.zeros((0, 2)))
     owner = np.array(owner, dtype=np.int64)
+    combed, via = np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan)
     if len(paths) < 2:
-        return np.zeros(len(paths), dtype=bool)
+        return combed, via
     starts = np.array([p.points[0] for p in paths])
     ends = np.array([p.points[0] if p.closed else p.points[-1] for p in paths])
-    combed = np.zeros(len(paths), dtype=bool)
     same = np.flatnonzero(owner[1:] == owner[:-1]) + 1
-    combed[same] = segments_inside(ends[same - 1], starts[same], owner[same], outlines)
-    return combed
+    combed[same], via[same] = comb_routes(ends[same - 1], starts[same], owner[same], outlines, vias)
+    return combed, via
 
 
-def write_gcode(toolpaths, profile, comb: bool = True) -> GcodeProgram:
+def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
     """G-code for ``toolpaths`` (from :func:`freeshell_fab.slicer.slice_plate`) on ``profile``'s
     printer with its material: coordinates mm, feeds mm/min in the file (profile speeds mm/s),
     temperatures degrees C. Raises SliceError when a path leaves the bed, a temperature is outside
-    the material's range, or a template uses an unknown placeholder. With ``comb`` (the default)
-    a travel inside the island it stays on (:func:`combed_travels`) neither retracts nor hops,
-    however long; without, every travel over ``retract_min_travel_mm`` does (the baseline of
-    ``bench/travel.py``).
+    the material's range, or a template uses an unknown placeholder. With ``optimise`` (the
+    default) a travel inside the island it stays on (:func:`combed_travels`) neither retracts nor
+    hops, however long, and the z-hop of any other rides on the travel (lifting to mid-way,
+    lowering to the end); without, every travel over ``retract_min_travel_mm`` retracts and hops
+    with Z-only moves (the baseline of ``bench/travel.py``).
 
     >>> program = write_gcode(toolpaths, resolve_profile("mk4-pla"))
     >>> program.text.splitlines()[0]
@@ -226,25 +231,36 @@ def write_gcode(toolpaths, profile, comb: bool = True) -> GcodeProgram:
         hopped = True
         kind = None
         paths = layer.paths()
-        combed = combed_travels(layer) if comb else np.zeros(len(paths), dtype=bool)
-        for path, on_island in zip(paths, combed.tolist()):
+        combed, bends = combed_travels(layer) if optimise else (np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan))
+        for path, on_island, bend in zip(paths, combed.tolist(), bends.tolist()):
             # plain floats: paths are short, and numpy's per-call cost would dominate here
             pts = path.points.tolist()
             if path.closed:
                 pts.append(pts[0])
             sx, sy = pts[0]
             distance = None if position is None else math.hypot(sx - position[0], sy - position[1])
-            long_travel = distance is not None and distance > printer.retract_min_travel_mm and not on_island
+            far = distance is not None and distance > printer.retract_min_travel_mm
+            long_travel = far and not on_island
             if long_travel and not retracted and r_len > 0:
                 out.append(f"G1 {e_word(-r_len)} {retract_f}")
                 retracted, retracts = True, retracts + 1
-            if long_travel and not hopped and hop > 0:
-                out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
-                hopped = True
-                hops += 1
-            out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")
-            if distance is not None:
-                travels.append(distance)
+            if long_travel and not hopped and hop > 0 and optimise:
+                # the lift rides on the travel (up to mid-way, down to the end): no Z-only moves
+                mx, my = (position[0] + sx) / 2.0, (position[1] + sy) / 2.0
+                out += [f"G0 X{mx:.3f} Y{my:.3f} Z{layer.z_mm + hop:.3f} {travel_f}",
+                        f"G0 X{sx:.3f} Y{sy:.3f} Z{layer.z_mm:.3f} {travel_f}"]
+                travels += [distance / 2.0, distance / 2.0]
+            else:
+                if long_travel and not hopped and hop > 0:
+                    out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
+                    hopped = True
+                    hops += 1
+                if far and on_island and bend[0] == bend[0]:  # bent round a notch (NaN: straight)
+                    out.append(f"G0 X{bend[0]:.3f} Y{bend[1]:.3f} {travel_f}")
+                    travels += [math.hypot(bend[0] - position[0], bend[1] - position[1]), math.hypot(sx - bend[0], sy - bend[1])]
+                elif distance is not None:
+                    travels.append(distance)
+                out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")
             if hopped:
                 out.append(f"G1 Z{layer.z_mm:.3f} {travel_f}")
                 hopped = False

@@ -128,3 +128,39 @@ def segments_inside(a: np.ndarray, b: np.ndarray, owner: np.ndarray, outlines: l
     crossings = np.bincount(seg, weights=hits, minlength=len(a))
     parity = np.bincount(seg, weights=ray, minlength=len(a)) % 2
     return (crossings == 0) & (parity == 1)
+
+
+def comb_routes(a: np.ndarray, b: np.ndarray, owner: np.ndarray, outlines: list[list[np.ndarray]],
+                vias: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Routes for travels ``a[t] -> b[t]`` ((m, 2) mm) that stay inside region ``owner[t]``
+    (contours ``outlines[owner[t]]``, as in :func:`segments_inside`): straight where the segment is
+    inside, else through the one point of ``vias[owner[t]]`` ((k, 2) mm candidate bends, e.g. the
+    vertices of the region's outer loop) that keeps both legs inside with the shortest route.
+
+    Returns ``inside`` (m,) bool, whether the travel stays inside by either route, and ``via``
+    (m, 2) mm, the bend point of a bent route (NaN for a straight one or none).
+    """
+    a, b = np.asarray(a, dtype=float).reshape(-1, 2), np.asarray(b, dtype=float).reshape(-1, 2)
+    owner = np.asarray(owner, dtype=np.int64)
+    inside = segments_inside(a, b, owner, outlines)
+    via = np.full((len(a), 2), np.nan)
+    bent = np.flatnonzero(~inside)
+    sizes = np.array([len(v) for v in vias], dtype=np.int64)
+    counts = sizes[owner[bent]] if len(bent) else np.zeros(0, dtype=np.int64)
+    if counts.sum() == 0:
+        return inside, via
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    points = np.concatenate([np.asarray(v, dtype=float).reshape(-1, 2) for v in vias])
+    travel = np.repeat(bent, counts)
+    candidate = points[offsets[owner[travel]] + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)]
+    ok = segments_inside(a[travel], candidate, owner[travel], outlines)
+    ok[ok] = segments_inside(candidate[ok], b[travel[ok]], owner[travel[ok]], outlines)
+    if not ok.any():
+        return inside, via
+    travel, candidate = travel[ok], candidate[ok]
+    length = np.hypot(*(candidate - a[travel]).T) + np.hypot(*(b[travel] - candidate).T)
+    order = np.lexsort((length, travel))
+    first = order[np.r_[True, travel[order][1:] != travel[order][:-1]]]
+    inside[travel[first]] = True
+    via[travel[first]] = candidate[first]
+    return inside, via
