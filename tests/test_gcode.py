@@ -89,30 +89,66 @@ def test_no_move_leaves_the_bed(job):
     assert moves.end[mask, 2].max() <= p.max_z_mm
 
 
-def test_travels_never_extrude_and_long_travels_retract_and_hop(job):
-    profile, _, program, moves = job
+def _samples(start: np.ndarray, end: np.ndarray, step_mm: float) -> np.ndarray:
+    """Points every ``step_mm`` or closer along each segment start -> end ((n, 2) mm), ends included."""
+    count = np.maximum(np.ceil(np.hypot(*(end - start).T) / step_mm).astype(int), 1) + 1
+    t = np.concatenate([np.linspace(0.0, 1.0, c) for c in count])
+    which = np.repeat(np.arange(len(start)), count)
+    return start[which] + t[:, None] * (end[which] - start[which])
+
+
+def travel_routes(moves):
+    """The plate's travel routes after the first extrusion: runs of moves between two extrusions
+    that contain an xy travel, as (first move, last move) index pairs."""
+    extrude = np.flatnonzero(moves.extrusions() & plate_moves(moves))
+    travel = moves.travels() & plate_moves(moves)
+    routes = []
+    for i, j in zip(extrude[:-1], extrude[1:]):
+        if j > i + 1 and travel[i + 1: j].any():
+            routes.append((i + 1, j - 1))
+    return routes
+
+
+def test_travels_never_extrude_long_ones_retract_and_hop_or_stay_over_printed_material(job):
+    from scipy.spatial import cKDTree
+
+    profile, toolpaths, program, moves = job
     p = profile.printer
     lines = program.text.splitlines()
     assert not any(line.startswith("G0") and "E" in line.split(";")[0] for line in lines)
-    mask = plate_moves(moves)
     xy = np.hypot(*(moves.end[:, :2] - moves.start[:, :2]).T)
-    travel = np.flatnonzero(mask & moves.travels())
+    travel = moves.travels() & plate_moves(moves)
     assert (moves.e[travel] == 0).all()
-    first_extrusion = np.flatnonzero(mask & moves.extrusions())[0]
-    # the travel to the first path comes from the start template's own last position and state
-    long = travel[(xy[travel] > p.retract_min_travel_mm) & (travel > first_extrusion)]
-    assert len(long) > 10
-    for i in long:
-        # before a long travel: a retract (E back, no xy) and a z-hop, since the last extrusion
-        before = np.arange(i - 1, -1, -1)
-        last_extrusion = before[moves.extrusions()[before]][0]
-        window = np.arange(last_extrusion + 1, i)
-        assert np.isclose(moves.e[window], -p.retract_length_mm).any()
-        assert (moves.end[window, 2] >= moves.end[last_extrusion, 2] + p.z_hop_mm - 1e-6).any()
-        # and the filament is back before the next extrusion
-        after = np.arange(i + 1, len(moves.e))
-        next_extrusion = after[moves.extrusions()[after]][0]
-        assert moves.e[i + 1: next_extrusion].sum() == pytest.approx(0.0, abs=1e-4) or moves.e[i + 1: next_extrusion].sum() == pytest.approx(p.retract_length_mm)
+    extrude = moves.extrusions() & plate_moves(moves)
+    print_z = np.round(moves.end[:, 2], 4)
+    retracted_routes, combed = 0, []
+    for first, last in travel_routes(moves):
+        span = np.arange(first, last + 1)
+        if xy[span].sum() <= p.retract_min_travel_mm:
+            continue
+        z = print_z[last + 1]  # the height of the extrusion the route leads to
+        if np.isclose(moves.e[span], -p.retract_length_mm).any():
+            # retracted: lifted by the z-hop on the way, and the filament back before extruding
+            retracted_routes += 1
+            assert moves.end[span, 2].max() >= z + p.z_hop_mm - 1e-6
+            assert moves.e[span].sum() == pytest.approx(0.0, abs=1e-4)
+        else:
+            # combed: no retraction, no hop, every travel of it over this height's printed material
+            assert (moves.e[span] >= 0).all() and (print_z[span] == z).all()
+            combed += [k for k in span if travel[k]]
+    # printed material at a height: every bead at that nozzle height, half a bead wide either side
+    # of its centre line, plus 0.1 mm for the region's corners the round bead ends leave and the
+    # sampling steps: a travel across a gap wider than 0.2 mm (a slot's clearance, the space
+    # between tiles) is further than that from every bead
+    reach = toolpaths.line_width_mm / 2 + 0.1
+    for z in np.unique(print_z[combed]):
+        beads = np.flatnonzero(extrude & (print_z == z))
+        tree = cKDTree(_samples(moves.start[beads, :2], moves.end[beads, :2], 0.05))
+        at_z = [k for k in combed if print_z[k] == z]
+        points = _samples(moves.start[at_z, :2], moves.end[at_z, :2], 0.1)
+        gap, _ = tree.query(points)
+        assert gap.max() <= reach, f"a combed travel at z {z} passes {gap.max():.3f} mm from the nearest bead"
+    assert retracted_routes > 5 and len(combed) > 10
 
 
 def test_absolute_e_never_decreases_except_on_retracts(job):

@@ -297,16 +297,21 @@ def test_connector_volume_matches_the_connector_solid(plate, toolpaths):
     assert volume == pytest.approx(plate.connectors.volume(), rel=0.05)
 
 
-def test_islands_nearest_first_and_loops_start_near_the_previous_end(toolpaths):
-    position = None
+def test_island_tour_no_longer_than_nearest_first_and_loops_start_near_the_previous_end(toolpaths):
+    position = np.zeros(2)
     for layer in toolpaths.layers:
         centres = np.array([island.centre for island in layer.islands])
-        for i, island in enumerate(layer.islands):
-            if position is not None:
-                remaining = np.hypot(*(centres[i:] - position).T)
-                assert remaining[0] == pytest.approx(remaining.min())
+        # the tour over the island centres against the nearest-first tour from the same start
+        nearest, left, at = [], np.ones(len(centres), dtype=bool), position
+        for _ in range(len(centres)):
+            pick = int(np.argmin(np.where(left, np.hypot(*(centres - at).T), np.inf)))
+            left[pick], at = False, centres[pick]
+            nearest.append(centres[pick])
+        tour = lambda pts: np.hypot(*np.diff(np.concatenate([position[None], pts]), axis=0).T).sum()
+        assert tour(centres) <= tour(np.array(nearest)) + 1e-9
+        for island in layer.islands:
             for path in island.paths:
-                if position is not None and path.closed:
+                if path.closed:
                     distances = np.hypot(*(path.points - position).T)
                     assert distances[0] == pytest.approx(distances.min())
                 position = path.points[0] if path.closed else path.points[-1]

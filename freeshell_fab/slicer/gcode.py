@@ -30,7 +30,8 @@ from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
 from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
-from freeshell_fab.slicer.travel import comb_routes
+from freeshell_fab.slicer.paths import to_loops
+from freeshell_fab.slicer.travel import comb_routes, segments_clear
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
@@ -127,13 +128,15 @@ def fill_template(template: str, values: dict[str, float], printer_name: str, fi
         raise SliceError(f"printer '{printer_name}': {field} is not a valid template ({bad})") from None
 
 
-def combed_travels(layer) -> tuple[np.ndarray, np.ndarray]:
+def combed_travels(layer, material=None) -> tuple[np.ndarray, np.ndarray]:
     """For each path of ``layer`` in print order, whether the travel to its start from the end of
-    the path before stays inside the outline of the island both belong to, straight or bent once
-    at a vertex of the island's loops (:func:`.travel.comb_routes`): combing, it runs over the
-    island's own material, so it needs no retraction and no z-hop. The first path of a layer and a
-    path entered from another island are never combed. Returns the mask and the bend points (n, 2)
-    mm (NaN where the route is straight or there is none).
+    the path before runs over material (combing: it needs no retraction and no z-hop). Within an
+    island: inside the island's outline, straight or bent once at a vertex of its loops
+    (:func:`.travel.comb_routes`). From one island to another: straight and inside ``material``
+    (a CrossSection, mm: what is printed up to the nozzle's height by the end of the layer, e.g.
+    the layer's region and the connectors just printed to the same height; None: never). The first
+    path of a layer is never combed. Returns the mask and the bend points (n, 2) mm (NaN where the
+    route is straight or there is none).
     """
     paths, owner, outlines, vias = [], [], [], []
     for index, island in enumerate(layer.islands):
@@ -150,6 +153,9 @@ def combed_travels(layer) -> tuple[np.ndarray, np.ndarray]:
     ends = np.array([p.points[0] if p.closed else p.points[-1] for p in paths])
     same = np.flatnonzero(owner[1:] == owner[:-1]) + 1
     combed[same], via[same] = comb_routes(ends[same - 1], starts[same], owner[same], outlines, vias)
+    other = np.flatnonzero(owner[1:] != owner[:-1]) + 1
+    if material is not None and len(other):
+        combed[other] = segments_clear(ends[other - 1], starts[other], to_loops(material))
     return combed, via
 
 
@@ -206,6 +212,7 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
         e_total += delta
         return f"E{delta:.5f}" if relative else f"E{e_total:.5f}"
 
+    connectors_at: dict[float, object] = {}  # connector regions by top height (mm)
     for layer in toolpaths.layers:
         out: list[str] = [";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}"]
         if bambu:
@@ -231,7 +238,12 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
         hopped = True
         kind = None
         paths = layer.paths()
-        combed, bends = combed_travels(layer) if optimise else (np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan))
+        # a tile layer in the connector band tops out with the connectors printed just before it
+        top = round(layer.z_mm, 6)
+        if layer.kind == "connector":
+            connectors_at[top] = layer.region
+        printed = layer.region + connectors_at[top] if layer.kind == "tile" and top in connectors_at else layer.region
+        combed, bends = combed_travels(layer, printed) if optimise else (np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan))
         for path, on_island, bend in zip(paths, combed.tolist(), bends.tolist()):
             # plain floats: paths are short, and numpy's per-call cost would dominate here
             pts = path.points.tolist()

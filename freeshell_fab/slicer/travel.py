@@ -84,6 +84,53 @@ def order_points(points: np.ndarray, start: np.ndarray) -> np.ndarray:
     return tour[1:]
 
 
+def _crossing(p: np.ndarray, q: np.ndarray, c: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """Whether segment p-q crosses or touches segment c-e, row by row ((k, 2) arrays, mm)."""
+
+    def cross(u, v, w):  # z of (v - u) x (w - u)
+        return (v[:, 0] - u[:, 0]) * (w[:, 1] - u[:, 1]) - (v[:, 1] - u[:, 1]) * (w[:, 0] - u[:, 0])
+
+    o1, o2, o3, o4 = cross(p, q, c), cross(p, q, e), cross(c, e, p), cross(c, e, q)
+    return (o1 * o2 <= 0) & (o3 * o4 <= 0)
+
+
+def _cells(lo: np.ndarray, hi: np.ndarray, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The grid cells (keys) each box ``lo``-``hi`` ((k, 2) mm) covers, and which box each is of."""
+    i0, i1 = np.floor(lo / cell_mm).astype(np.int64), np.floor(hi / cell_mm).astype(np.int64)
+    nx, ny = i1[:, 0] - i0[:, 0] + 1, i1[:, 1] - i0[:, 1] + 1
+    counts = nx * ny
+    box = np.repeat(np.arange(len(lo)), counts)
+    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    ix, iy = i0[box, 0] + local // ny[box], i0[box, 1] + local % ny[box]
+    return ix * (1 << 32) + iy, box
+
+
+def segments_clear(a: np.ndarray, b: np.ndarray, outline: list[np.ndarray], cell_mm: float = 2.0) -> np.ndarray:
+    """For each segment ``a[t] -> b[t]`` ((m, 2) mm), whether it neither crosses nor touches an edge
+    of the contours ``outline`` (closed loops, (n, 2) mm): with ``a`` inside that region, the whole
+    segment is. Edges and segments meet in a grid of ``cell_mm`` cells, so a big region costs only
+    the edges near each segment.
+
+    >>> ring = [np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 9.0], [0.0, 9.0]]), np.array([[3.0, 3.0], [3.0, 6.0], [6.0, 6.0], [6.0, 3.0]])]
+    >>> segments_clear(np.array([[1.0, 1.0], [1.0, 1.0]]), np.array([[8.0, 1.0], [8.0, 8.0]]), ring).tolist()
+    [True, False]
+    """
+    a, b = np.asarray(a, dtype=float).reshape(-1, 2), np.asarray(b, dtype=float).reshape(-1, 2)
+    e0, e1, _ = outline_edges([outline])
+    if len(a) == 0 or len(e0) == 0:
+        return np.ones(len(a), dtype=bool)
+    edge_keys, edge_of = _cells(np.minimum(e0, e1), np.maximum(e0, e1), cell_mm)
+    order = np.argsort(edge_keys, kind="stable")
+    edge_keys, edge_of = edge_keys[order], edge_of[order]
+    keys, seg_of = _cells(np.minimum(a, b), np.maximum(a, b), cell_mm)
+    lo, hi = np.searchsorted(edge_keys, keys, "left"), np.searchsorted(edge_keys, keys, "right")
+    counts = hi - lo
+    seg = np.repeat(seg_of, counts)
+    edge = edge_of[np.repeat(lo, counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)]
+    hits = _crossing(a[seg], b[seg], e0[edge], e1[edge])
+    return np.bincount(seg, weights=hits, minlength=len(a)) == 0
+
+
 def outline_edges(outlines: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The edges of each region's contours: start points (k, 2), end points (k, 2) mm and the CSR
     offsets (len(outlines) + 1,) of each region's run of edges."""
@@ -114,12 +161,7 @@ def segments_inside(a: np.ndarray, b: np.ndarray, owner: np.ndarray, outlines: l
     seg = np.repeat(np.arange(len(a)), counts)
     edge = offsets[owner][seg] + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
     p, q, c, e = a[seg], b[seg], e0[edge], e1[edge]
-
-    def cross(u, v, w):  # z of (v - u) x (w - u)
-        return (v[:, 0] - u[:, 0]) * (w[:, 1] - u[:, 1]) - (v[:, 1] - u[:, 1]) * (w[:, 0] - u[:, 0])
-
-    o1, o2, o3, o4 = cross(p, q, c), cross(p, q, e), cross(c, e, p), cross(c, e, q)
-    hits = (o1 * o2 <= 0) & (o3 * o4 <= 0)
+    hits = _crossing(p, q, c, e)
     # even-odd ray from a towards +x
     straddle = (c[:, 1] > p[:, 1]) != (e[:, 1] > p[:, 1])
     dy = np.where(straddle, e[:, 1] - c[:, 1], 1.0)
