@@ -128,9 +128,10 @@ def fill_template(template: str, values: dict[str, float], printer_name: str, fi
         raise SliceError(f"printer '{printer_name}': {field} is not a valid template ({bad})") from None
 
 
-def combed_travels(layer, material=None) -> tuple[np.ndarray, np.ndarray]:
+def combed_travels(layer, material=None, min_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """For each path of ``layer`` in print order, whether the travel to its start from the end of
-    the path before runs over material (combing: it needs no retraction and no z-hop). Within an
+    the path before runs over material (combing: it needs no retraction and no z-hop); only
+    travels longer than ``min_mm`` are tested (a shorter one never retracts). Within an
     island: inside the island's outline, straight or bent once at a vertex of its loops
     (:func:`.travel.comb_routes`). From one island to another: straight and inside ``material``
     (a CrossSection, mm: what is printed up to the nozzle's height by the end of the layer, e.g.
@@ -151,9 +152,10 @@ def combed_travels(layer, material=None) -> tuple[np.ndarray, np.ndarray]:
         return combed, via
     starts = np.array([p.points[0] for p in paths])
     ends = np.array([p.points[0] if p.closed else p.points[-1] for p in paths])
-    same = np.flatnonzero(owner[1:] == owner[:-1]) + 1
+    far = np.hypot(*(starts[1:] - ends[:-1]).T) > min_mm
+    same = np.flatnonzero((owner[1:] == owner[:-1]) & far) + 1
     combed[same], via[same] = comb_routes(ends[same - 1], starts[same], owner[same], outlines, vias)
-    other = np.flatnonzero(owner[1:] != owner[:-1]) + 1
+    other = np.flatnonzero((owner[1:] != owner[:-1]) & far) + 1
     if material is not None and len(other):
         combed[other] = segments_clear(ends[other - 1], starts[other], to_loops(material))
     return combed, via
@@ -243,7 +245,7 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
         if layer.kind == "connector":
             connectors_at[top] = layer.region
         printed = layer.region + connectors_at[top] if layer.kind == "tile" and top in connectors_at else layer.region
-        combed, bends = combed_travels(layer, printed) if optimise else (np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan))
+        combed, bends = combed_travels(layer, printed, printer.retract_min_travel_mm) if optimise else (np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan))
         for path, on_island, bend in zip(paths, combed.tolist(), bends.tolist()):
             # plain floats: paths are short, and numpy's per-call cost would dominate here
             pts = path.points.tolist()
