@@ -6,8 +6,9 @@ layer: viewer comments (``;LAYER_CHANGE``, ``;Z:``, ``;HEIGHT:``, ``;TYPE:Connec
 ``; FEATURE:`` and ``M73 L`` as well), ``M73 P.. R..`` progress, fan and temperature changes after
 the first layer, and the moves: absolute XYZ, absolute or relative E as ``printer.relative_e`` says,
 E from the rounded-rectangle flow model, retract and z-hop on travels longer than
-``retract_min_travel_mm`` that leave their island (one inside it is combed: :func:`combed_travels`)
-and at layer changes, never extrusion during travel. The header gives the
+``retract_min_travel_mm`` that leave the printed material (one over it is combed:
+:func:`combed_travels`; the hop rides on the travel) and at layer changes, never extrusion during
+travel. The header gives the
 estimated print time (trapezoidal acceleration model, :mod:`.timing`), the filament length (mm)
 and weight (g).
 
@@ -29,9 +30,9 @@ from pydantic import BaseModel
 from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
-from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
 from freeshell_fab.slicer.paths import to_loops
-from freeshell_fab.slicer.travel import comb_routes, segments_clear
+from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
+from freeshell_fab.slicer.travel import comb_routes, reflex_vertices, segments_clear
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
@@ -132,8 +133,8 @@ def combed_travels(layer, material=None, min_mm: float = 0.0) -> tuple[np.ndarra
     """For each path of ``layer`` in print order, whether the travel to its start from the end of
     the path before runs over material (combing: it needs no retraction and no z-hop); only
     travels longer than ``min_mm`` are tested (a shorter one never retracts). Within an
-    island: inside the island's outline, straight or bent once at a vertex of its loops
-    (:func:`.travel.comb_routes`). From one island to another: straight and inside ``material``
+    island: inside the island's outline, straight or bent once at a reflex vertex of its loops
+    (:func:`.travel.comb_routes`; only there can a bend help). From one island to another: straight and inside ``material``
     (a CrossSection, mm: what is printed up to the nozzle's height by the end of the layer, e.g.
     the layer's region and the connectors just printed to the same height; None: never). The first
     path of a layer is never combed. Returns the mask and the bend points (n, 2) mm (NaN where the
@@ -144,8 +145,7 @@ def combed_travels(layer, material=None, min_mm: float = 0.0) -> tuple[np.ndarra
         paths += island.paths
         owner += [index] * len(island.paths)
         outlines.append(island.outline)
-        loops = [p.points for p in island.paths if p.closed]
-        vias.append(np.concatenate(loops) if loops else np.zeros((0, 2)))
+        vias.append(reflex_vertices([p.points for p in island.paths if p.closed]))
     owner = np.array(owner, dtype=np.int64)
     combed, via = np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan)
     if len(paths) < 2:
@@ -166,9 +166,9 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
     printer with its material: coordinates mm, feeds mm/min in the file (profile speeds mm/s),
     temperatures degrees C. Raises SliceError when a path leaves the bed, a temperature is outside
     the material's range, or a template uses an unknown placeholder. With ``optimise`` (the
-    default) a travel inside the island it stays on (:func:`combed_travels`) neither retracts nor
-    hops, however long, and the z-hop of any other rides on the travel (lifting to mid-way,
-    lowering to the end); without, every travel over ``retract_min_travel_mm`` retracts and hops
+    default) a travel over printed material (:func:`combed_travels`) neither retracts nor hops,
+    however long, and the z-hop of any other rides on the travel (lifting to mid-way, lowering to
+    the end); without, every travel over ``retract_min_travel_mm`` retracts and hops
     with Z-only moves (the baseline of ``bench/travel.py``).
 
     >>> program = write_gcode(toolpaths, resolve_profile("mk4-pla"))
@@ -245,7 +245,10 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
         if layer.kind == "connector":
             connectors_at[top] = layer.region
         printed = layer.region + connectors_at[top] if layer.kind == "tile" and top in connectors_at else layer.region
-        combed, bends = combed_travels(layer, printed, printer.retract_min_travel_mm) if optimise else (np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan))
+        if optimise:
+            combed, bends = combed_travels(layer, printed, printer.retract_min_travel_mm)
+        else:
+            combed, bends = np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan)
         for path, on_island, bend in zip(paths, combed.tolist(), bends.tolist()):
             # plain floats: paths are short, and numpy's per-call cost would dominate here
             pts = path.points.tolist()
@@ -271,7 +274,8 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
                     hops += 1
                 if far and on_island and bend[0] == bend[0]:  # bent round a notch (NaN: straight)
                     out.append(f"G0 X{bend[0]:.3f} Y{bend[1]:.3f} {travel_f}")
-                    travels += [math.hypot(bend[0] - position[0], bend[1] - position[1]), math.hypot(sx - bend[0], sy - bend[1])]
+                    travels += [math.hypot(bend[0] - position[0], bend[1] - position[1]),
+                                math.hypot(sx - bend[0], sy - bend[1])]
                 elif distance is not None:
                     travels.append(distance)
                 out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")

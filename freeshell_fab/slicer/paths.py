@@ -8,7 +8,10 @@ points (mm): closed loops (the first point is not repeated) and open infill line
   The bead width is adapted per strip so the loops fill it exactly (see
   :func:`freeshell_fab.slicer.flow.width_filling_strip`).
 - Tiles: ``perimeters`` loops, then solid rectilinear infill: scanlines spaced ``s`` at ``angle_deg``,
-  clipped to the region inside the perimeters with a vectorised even-odd crossing test.
+  clipped to the region inside the perimeters with a vectorised even-odd crossing test, chained
+  nearest-first (:func:`chain_lines_many`).
+- Loops drop their collinear steps (vertices within 0.01 mm of their neighbours' chord,
+  :func:`merge_collinear`): fewer, longer moves.
 
 Example
 -------

@@ -128,7 +128,8 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None, optimi
     get concentric loops at ``connector_speed_mm_s``. With ``optimise`` (the default) loops have
     their collinear steps merged (:data:`.paths.MERGE_TOLERANCE_MM`), infill lines are chained
     nearest-first and islands print in a 2-opt tour; without, every vertex stays, infill is
-    boustrophedon and islands go nearest-first (the baseline of ``bench/travel.py``). Raises SliceError if the plate is empty.
+    boustrophedon and islands go nearest-first (the baseline of ``bench/travel.py``). Raises
+    SliceError if the plate is empty.
 
     >>> toolpaths = slice_plate(plate, resolve_profile("x1-pla"))
     >>> sorted({layer.kind for layer in toolpaths.layers})

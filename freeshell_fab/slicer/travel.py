@@ -111,7 +111,8 @@ def segments_clear(a: np.ndarray, b: np.ndarray, outline: list[np.ndarray], cell
     segment is. Edges and segments meet in a grid of ``cell_mm`` cells, so a big region costs only
     the edges near each segment.
 
-    >>> ring = [np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 9.0], [0.0, 9.0]]), np.array([[3.0, 3.0], [3.0, 6.0], [6.0, 6.0], [6.0, 3.0]])]
+    >>> ring = [np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 9.0], [0.0, 9.0]]),
+    ...         np.array([[3.0, 3.0], [3.0, 6.0], [6.0, 6.0], [6.0, 3.0]])]
     >>> segments_clear(np.array([[1.0, 1.0], [1.0, 1.0]]), np.array([[8.0, 1.0], [8.0, 8.0]]), ring).tolist()
     [True, False]
     """
@@ -134,15 +135,16 @@ def segments_clear(a: np.ndarray, b: np.ndarray, outline: list[np.ndarray], cell
 def outline_edges(outlines: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The edges of each region's contours: start points (k, 2), end points (k, 2) mm and the CSR
     offsets (len(outlines) + 1,) of each region's run of edges."""
-    starts, ends, counts = [], [], []
-    for loops in outlines:
-        counts.append(sum(len(loop) for loop in loops))
-        starts += loops
-        ends += [np.roll(loop, -1, axis=0) for loop in loops]
+    loops = [loop for own in outlines for loop in own]
+    counts = [sum(len(loop) for loop in own) for own in outlines]
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    if not starts:
+    if not loops:
         return np.zeros((0, 2)), np.zeros((0, 2)), offsets
-    return np.concatenate(starts), np.concatenate(ends), offsets
+    sizes = np.array([len(loop) for loop in loops])
+    starts = np.concatenate(loops)
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    index = np.arange(len(starts))
+    return starts, starts[np.where(index == first + np.repeat(sizes, sizes) - 1, first, index + 1)], offsets
 
 
 def segments_inside(a: np.ndarray, b: np.ndarray, owner: np.ndarray, outlines: list[list[np.ndarray]]) -> np.ndarray:
@@ -170,6 +172,27 @@ def segments_inside(a: np.ndarray, b: np.ndarray, owner: np.ndarray, outlines: l
     crossings = np.bincount(seg, weights=hits, minlength=len(a))
     parity = np.bincount(seg, weights=ray, minlength=len(a)) % 2
     return (crossings == 0) & (parity == 1)
+
+
+def reflex_vertices(loops: list[np.ndarray]) -> np.ndarray:
+    """The vertices (k, 2) mm of closed ``loops`` (outer loops counter-clockwise, holes clockwise,
+    as manifold3d gives them) where the region they bound turns inwards: the only places a shortest
+    route inside the region bends.
+
+    >>> notch = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [2.0, 1.0], [0.0, 4.0]])
+    >>> reflex_vertices([notch]).tolist()
+    [[2.0, 1.0]]
+    """
+    if not loops:
+        return np.zeros((0, 2))
+    sizes = np.array([len(loop) for loop in loops])
+    points = np.concatenate(loops)
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    size = np.repeat(sizes, sizes)
+    index = np.arange(len(points))
+    before = points - points[np.where(index == first, index + size - 1, index - 1)]
+    after = points[np.where(index == first + size - 1, first, index + 1)] - points
+    return points[before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0] < 0]
 
 
 def comb_routes(a: np.ndarray, b: np.ndarray, owner: np.ndarray, outlines: list[list[np.ndarray]],
