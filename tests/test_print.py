@@ -331,7 +331,7 @@ def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(
     out = tmp_path / "job"
     forget("cut")
     forget("resumed")
-    port = "mock://?name=cut&fault_at=40000:disconnect"
+    port = "mock://?name=cut&fault_at=20000:disconnect"  # mid-file: the plate is ~28,000 lines
     result = cli("print", mesh, "--size", "60", "--faces", "30", "--profile", "mk4-pla", "--port", port, "--out", out)
     assert result.exit_code == 1
     command = JobReport.model_validate_json((out / "job.json").read_text()).printer.resume_command
