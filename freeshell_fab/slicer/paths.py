@@ -218,29 +218,32 @@ def chain_lines_many(lines: list[np.ndarray]) -> list[np.ndarray]:
     sizes = np.array([len(l) for l in lines], dtype=np.int64)
     if len(lines) == 0 or sizes.max() <= 1:
         return list(lines)
+    # regions by size, largest first: at step k the regions still choosing are a prefix
+    by_size = np.argsort(-sizes, kind="stable")
+    sizes_sorted = sizes[by_size]
     regions, most = len(lines), int(sizes.max())
     padded = np.full((regions, most, 2, 2), 1e9)  # far away: never nearest
-    for i, l in enumerate(lines):
-        padded[i, : len(l)] = l
-    free = np.arange(most)[None, :] < sizes[:, None]
+    for row, i in enumerate(by_size):
+        padded[row, : sizes[i]] = lines[i]
+    free = np.arange(most)[None, :] < sizes_sorted[:, None]
     picks = np.zeros((regions, most), dtype=np.int64)
     flips = np.zeros((regions, most), dtype=bool)
-    every = np.arange(regions)
     free[:, 0] = False
-    position = padded[:, 0, 1]
+    position = padded[:, 0, 1].copy()
     for k in range(1, most):
-        distance = np.hypot(*(padded - position[:, None, None, :]).transpose(3, 0, 1, 2))
-        distance[~free] = np.inf
-        best = np.argmin(distance.reshape(regions, -1), axis=1)
+        n = int(np.searchsorted(-sizes_sorted, -k, side="left"))  # regions with more than k lines
+        rows = np.arange(n)
+        distance = np.hypot(*(padded[:n] - position[:n, None, None, :]).transpose(3, 0, 1, 2))
+        distance[~free[:n]] = np.inf
+        best = np.argmin(distance.reshape(n, -1), axis=1)
         line, end = best // 2, best % 2 == 1
-        active = k < sizes
-        picks[:, k], flips[:, k] = np.where(active, line, 0), active & end
-        free[every[active], line[active]] = False
-        position = np.where(active[:, None], padded[every, line, np.where(end, 0, 1)], position)
-    chained = []
-    for i, l in enumerate(lines):
-        ordered = l[picks[i, : len(l)]]
-        chained.append(np.where(flips[i, : len(l), None, None], ordered[:, ::-1], ordered))
+        picks[:n, k], flips[:n, k] = line, end
+        free[rows, line] = False
+        position[:n] = padded[rows, line, np.where(end, 0, 1)]
+    chained = [None] * regions
+    for row, i in enumerate(by_size):
+        ordered = lines[i][picks[row, : sizes[i]]]
+        chained[i] = np.where(flips[row, : sizes[i], None, None], ordered[:, ::-1], ordered)
     return chained
 
 

@@ -79,18 +79,17 @@ def _cached(cache: dict, params: tuple, region) -> list[Island] | None:
     return None
 
 
-def _order(islands: list[Island], position: np.ndarray, optimise: bool = True) -> tuple[list[Island], np.ndarray]:
-    """Islands in a short tour from ``position`` (:func:`.travel.order_points` over their centres;
-    nearest-first only when not ``optimise``); each closed loop rotated to start at its vertex
-    nearest the previous end, each island's run of infill lines entered from its nearer end.
-    Returns the ordered islands (new Path objects; the inputs stay as they are) and the end position.
+def _order(islands: list[Island], position: np.ndarray,
+           tour: np.ndarray | None = None) -> tuple[list[Island], np.ndarray]:
+    """Islands in the order ``tour`` (indices; None: nearest-first from ``position``); each closed
+    loop rotated to start at its vertex nearest the previous end, each island's run of infill
+    lines entered from its nearer end. Returns the ordered islands (new Path objects; the inputs
+    stay as they are) and the end position.
     """
     if not islands:
         return [], position
-    centres = np.array([island.centre for island in islands])
-    if optimise:
-        tour = order_points(centres, position)
-    else:
+    if tour is None:
+        centres = np.array([island.centre for island in islands])
         tour, left = [], np.ones(len(islands), dtype=bool)
         at = position
         for _ in range(len(islands)):
@@ -149,6 +148,7 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None, optimi
     axes = np.asarray(plate.connector_axes, dtype=float).reshape(-1, 2, 2)
     has_connectors = not plate.connectors.is_empty()
     cache: dict[tuple, list] = {}
+    tours: dict[int, np.ndarray] = {}  # island tours by id of the cached island list
     layers: list[ToolLayer] = []
     position = np.array([0.0, 0.0])
     tile_count = 0
@@ -181,7 +181,16 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None, optimi
                 parts = [part for part in region.decompose() if part.area() > 1e-6]
                 found = tile_islands(parts, width, spacing, process.tile_perimeters, angle, speed, optimise)
             cache.setdefault(params, []).append((region, found))
-        islands, position = _order(found, position, optimise)
+        tour = None
+        if optimise and found:
+            # a repeated layer (the same islands) keeps its tour, run from its nearer end
+            tour = tours.get(id(found))
+            centres = np.array([island.centre for island in found])
+            if tour is None:
+                tour = tours[id(found)] = order_points(centres, position)
+            elif np.hypot(*(centres[tour[-1]] - position)) < np.hypot(*(centres[tour[0]] - position)):
+                tour = tour[::-1]
+        islands, position = _order(found, position, tour)
         layers.append(ToolLayer(len(layers), planned.kind, planned.z_mm, planned.height_mm, region, islands))
         report((index + 1) / len(plan), f"layer {index + 1}/{len(plan)} at z {planned.z_mm:.2f} mm")
     solid = (plate.tiles + plate.connectors).volume() if has_connectors else plate.tiles.volume()
