@@ -15,7 +15,7 @@ import pytest
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer import parse_gcode, read_gcode, save_gcode, slice_plate, write_gcode
 from freeshell_fab.slicer.flow import filament_area_mm2
-from freeshell_fab.slicer.timing import trapezoid_seconds
+from freeshell_fab.slicer.planner import MotionLimits, line_seconds
 from test_slice import make_profile, synthetic_plate
 
 
@@ -162,20 +162,14 @@ def test_header_progress_fan_and_temperatures(job):
 
 def test_estimated_time_within_a_factor_of_the_pure_feed_time(job):
     profile, _, program, moves = job
+    seconds = line_seconds(program.text, MotionLimits.from_printer(profile.printer))
+    assert seconds.sum() == pytest.approx(program.stats.estimated_seconds)  # the header's time is the lines' sum
     xy = np.hypot(*(moves.end[:, :2] - moves.start[:, :2]).T)
-    mask = plate_moves(moves) & (xy > 0)
+    mask = plate_moves(moves) & (xy > 0) & (moves.start[:, 2] == moves.end[:, 2])
     feed_seconds = (xy[mask] / (moves.f[mask] / 60)).sum()
-    # accelerations only add time; the plate's many short moves at most triple it
-    assert feed_seconds < program.stats.estimated_seconds < 3 * feed_seconds
-
-
-def test_trapezoid_time_model():
-    v, a = 100.0, 1000.0
-    long = trapezoid_seconds(np.array([100.0]), v, a)[0]
-    assert long == pytest.approx(100 / v + v / a)  # cruise plus the time lost ramping up and down
-    short = trapezoid_seconds(np.array([1.0]), v, a)[0]
-    assert short == pytest.approx(2 * np.sqrt(1.0 / a))  # never reaches the feed
-    assert trapezoid_seconds(np.array([100.0]), v, a, v_in=v, v_out=v)[0] == pytest.approx(1.0)
+    # the plate's XY moves: accelerations only add time, and its many short moves at most triple it
+    planned = seconds[moves.line[mask] - 1].sum()
+    assert feed_seconds < planned < 3 * feed_seconds
 
 
 # ---------------------------------------------------------------------------- refusals

@@ -7,8 +7,8 @@ layer: viewer comments (``;LAYER_CHANGE``, ``;Z:``, ``;HEIGHT:``, ``;TYPE:Connec
 the first layer, and the moves: absolute XYZ, absolute or relative E as ``printer.relative_e`` says,
 E from the rounded-rectangle flow model, retract and z-hop on travels longer than
 ``retract_min_travel_mm`` and at layer changes, never extrusion during travel. The header gives the
-estimated print time (trapezoidal acceleration model, :mod:`.timing`), the filament length (mm)
-and weight (g).
+estimated print time (the written program planned as a firmware with the printer's limits plans
+it, :mod:`.planner`), the filament length (mm) and weight (g).
 
 Example
 -------
@@ -28,7 +28,7 @@ from pydantic import BaseModel
 from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
-from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
+from freeshell_fab.slicer.planner import MotionLimits, line_seconds
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
@@ -151,23 +151,19 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
     start = fill_template(printer.start_gcode, values, printer.name, "start_gcode")
     end = fill_template(printer.end_gcode, values, printer.name, "end_gcode")
 
-    accel, travel_v = printer.max_accel_mm_s2, printer.travel_speed_mm_s
-    travel_f = f"F{travel_v * 60:.0f}"
+    travel_f = f"F{printer.travel_speed_mm_s * 60:.0f}"
     retract_f = f"F{printer.retract_speed_mm_s * 60:.0f}"
     r_len, hop = printer.retract_length_mm, printer.z_hop_mm
     fan = round(255 * material.fan_speed_percent / 100)
     fan_on = f"M106 P1 S{fan}" if bambu else f"M106 S{fan}"
     relative = printer.relative_e
-    retract_seconds = 2 * r_len / printer.retract_speed_mm_s
 
     e_total = 0.0  # filament fed, mm (the absolute E axis)
     filament = 0.0
     retracts = 0
     position = None
     retracted = False
-    unretracts = 0
     blocks: list[list[str]] = []
-    seconds: list[float] = []
 
     def e_word(delta: float) -> str:
         nonlocal e_total
@@ -178,11 +174,6 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         out: list[str] = [";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}"]
         if bambu:
             out += ["; CHANGE_LAYER", f"; Z_HEIGHT: {layer.z_mm:.3f}", f"; LAYER_HEIGHT: {layer.height_mm:.3f}", f"M73 L{layer.index + 1}"]
-        travels: list[float] = []
-        hops = 0
-        flat: list[list[float]] = []
-        counts: list[int] = []
-        feeds: list[float] = []
         if layer.index == 1:
             out.append(fan_on)
             if temps["nozzle_temp_c"] != temps["first_layer_nozzle_temp_c"]:
@@ -194,7 +185,6 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
             retracted, retracts = True, retracts + 1
         if position is not None:
             out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
-            hops += 1
         # above the layer: lifted here, or wherever the start template left the nozzle
         hopped = True
         kind = None
@@ -212,18 +202,13 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
             if long_travel and not hopped and hop > 0:
                 out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
                 hopped = True
-                hops += 1
             out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")
-            if distance is not None:
-                travels.append(distance)
             if hopped:
                 out.append(f"G1 Z{layer.z_mm:.3f} {travel_f}")
                 hopped = False
-                hops += 1
             if retracted:
                 out.append(f"G1 {e_word(r_len)} {retract_f}")
                 retracted = False
-                unretracts += 1
             if path.kind != kind:
                 kind = path.kind
                 out.append(f";TYPE:{TYPE_NAMES[kind]}")
@@ -240,19 +225,22 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
                 px, py = x, y
             out[first] += f" F{path.speed_mm_s * 60:.0f}"
             filament += e_total - before
-            flat += pts
-            counts.append(len(pts))
-            feeds.append(path.speed_mm_s)
             position = pts[-1]
         blocks.append(out)
-        # each unretract pairs with a retract; z moves are hops of about z_hop_mm
-        moves_s = trapezoid_seconds(np.array(travels + [max(hop, layer.height_mm)] * hops), travel_v, accel).sum()
-        extrude_s = polylines_seconds(np.array(flat), np.array(counts), np.array(feeds), accel).sum()
-        seconds.append(float(moves_s + extrude_s + unretracts * retract_seconds))
-        unretracts = 0
 
-    total = float(sum(seconds))
-    elapsed = np.concatenate([[0.0], np.cumsum(seconds)[:-1]])
+    prelude = [";START_GCODE", start.rstrip("\n"), ";END_START_GCODE", "G90", "M83" if relative else "M82", "G92 E0",
+               "M106 P1 S0" if bambu else "M107"]
+    finale = ["G1 " + e_word(-r_len) + " " + retract_f if r_len > 0 and not retracted else "",
+              f"G1 Z{min(toolpaths.layers[-1].z_mm + PARK_LIFT_MM, printer.max_z_mm):.3f} {travel_f}",
+              "M107" if not bambu else "M106 P1 S0", "M73 P100 R0", ";END_GCODE", end.rstrip("\n")]
+    finale = [f for f in finale if f]
+    # the time of the program as written, start and end templates too; each layer then begins
+    # with the progress a printer shows (M73 moves nothing, so adding it changes no time)
+    body = "\n".join(prelude + [line for block in blocks for line in block] + finale)
+    seconds = line_seconds(body, MotionLimits.from_printer(printer), f"{printer.name} program")
+    total = float(seconds.sum())
+    first = "\n".join(prelude).count("\n") + 1 + np.concatenate([[0], np.cumsum([len(b) for b in blocks])[:-1]])
+    elapsed = np.concatenate([[0.0], np.cumsum(seconds)])[first]
     for block, done in zip(blocks, elapsed):
         block.insert(0, f"M73 P{int(100 * done / total) if total else 0} R{int(round((total - done) / 60))}")
     grams = filament * filament_area_mm2(printer.filament_diameter_mm) * material.density_g_cm3 / 1000.0
@@ -277,12 +265,7 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
                   f"; total filament length [mm] : {filament:.2f}",
                   f"; total filament weight [g] : {grams:.2f}",
                   "; HEADER_BLOCK_END"]
-    prelude = [";START_GCODE", start.rstrip("\n"), ";END_START_GCODE", "G90", "M83" if relative else "M82", "G92 E0",
-               "M106 P1 S0" if bambu else "M107"]
-    finale = ["G1 " + e_word(-r_len) + " " + retract_f if r_len > 0 and not retracted else "",
-              f"G1 Z{min(toolpaths.layers[-1].z_mm + PARK_LIFT_MM, printer.max_z_mm):.3f} {travel_f}",
-              "M107" if not bambu else "M106 P1 S0", "M73 P100 R0", ";END_GCODE", end.rstrip("\n")]
-    lines = header + prelude + [line for block in blocks for line in block] + [f for f in finale if f]
+    lines = header + prelude + [line for block in blocks for line in block] + finale
     text = "\n".join(lines) + "\n"
     stats = GcodeStats(
         flavor=printer.flavor, layers=len(blocks), estimated_seconds=total, filament_mm=filament,
