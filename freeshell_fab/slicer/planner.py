@@ -109,15 +109,14 @@ def read_motion(text: str, name: str = "<gcode>") -> Motion:
         if not raw or raw[0] == ";":
             continue
         cut = raw.find(";")
-        words = (raw if cut < 0 else raw[:cut]).split()
+        words = (raw if cut < 0 else raw[:cut]).upper().split()
         if not words:
             continue
-        head = words[0].upper()
+        head = words[0]
         try:
             if head == "G1" or head == "G0":
-                new = list(pos)
                 for word in words[1:]:
-                    letter = word[0].upper()
+                    letter = word[0]
                     if letter == "F":
                         value = float(word[1:])
                         if value > 0:
@@ -129,10 +128,9 @@ def read_motion(text: str, name: str = "<gcode>") -> Motion:
                     value = float(word[1:])
                     if i == 3:
                         value *= extrude_factor
-                        new[3] = pos[3] + value if not (absolute and absolute_e) else value + base[3]
+                        pos[3] = value + base[3] if absolute and absolute_e else pos[3] + value
                     else:
-                        new[i] = pos[i] + value if not absolute else value + base[i]
-                pos = new
+                        pos[i] = value + base[i] if absolute else pos[i] + value
                 points.append(tuple(pos))
                 speeds.append(speed)
                 accels.append(accel)
@@ -140,7 +138,7 @@ def read_motion(text: str, name: str = "<gcode>") -> Motion:
                 lines.append(number)
                 flush = False
             elif head == "G92":
-                given = {w[0].upper(): float(w[1:]) for w in words[1:] if w[0].upper() in axes}
+                given = {w[0]: float(w[1:]) for w in words[1:] if w[0] in axes}
                 if not given:
                     base = list(pos)
                 for letter, value in given.items():
@@ -149,7 +147,7 @@ def read_motion(text: str, name: str = "<gcode>") -> Motion:
             elif head in _FLUSHES:
                 flush = True
                 if head == "G4":
-                    dwells.append((number, sum(float(w[1:]) for w in words[1:] if w[0].upper() == "P") / 1000.0))
+                    dwells.append((number, sum(float(w[1:]) for w in words[1:] if w[0] == "P") / 1000.0))
                 elif head == "G28":
                     pos[:3] = base[:3] = [0.0, 0.0, 0.0]
             elif head == "G90":
@@ -161,17 +159,17 @@ def read_motion(text: str, name: str = "<gcode>") -> Motion:
             elif head == "M83":
                 absolute_e = False
             elif head == "M204":
-                given = {w[0].upper(): float(w[1:]) for w in words[1:]}
+                given = {w[0]: float(w[1:]) for w in words[1:]}
                 if "S" in given:
                     accel = given["S"]
                 elif "P" in given and "T" in given:
                     accel = min(given["P"], given["T"])
             elif head == "M220":
-                given = {w[0].upper(): float(w[1:]) for w in words[1:]}
+                given = {w[0]: float(w[1:]) for w in words[1:]}
                 factor = given.get("S", 100.0) / 6000.0
                 speed, speed_factor = speed / speed_factor * factor, factor
             elif head == "M221":
-                given = {w[0].upper(): float(w[1:]) for w in words[1:]}
+                given = {w[0]: float(w[1:]) for w in words[1:]}
                 factor = given.get("S", 100.0) / 100.0
                 base[3] = pos[3] - (pos[3] - base[3]) / extrude_factor * factor
                 extrude_factor = factor
@@ -240,8 +238,9 @@ def plan_seconds(motion: Motion, limits: MotionLimits) -> np.ndarray:
         cos_t = -np.einsum("ij,ij->i", unit[1:], unit[:-1])
         sin_h = np.sqrt(np.maximum(0.5 * (1.0 - cos_t), 0.0))
         cos_h = np.sqrt(np.maximum(0.5 * (1.0 + cos_t), 0.0))
-        diff_r = r_e[1:] - r_e[:-1]
-        extruder = np.where(diff_r != 0, (limits.instant_corner_velocity_mm_s / np.where(diff_r != 0, np.abs(diff_r), 1.0)) ** 2, v2[1:])
+        # the extruder's corner: its speed may jump by instantaneous_corner_velocity at most
+        diff_r = np.abs(r_e[1:] - r_e[:-1])
+        extruder = np.where(diff_r > 0, (limits.instant_corner_velocity_mm_s / np.where(diff_r > 0, diff_r, 1.0)) ** 2, v2[1:])
         junction = np.minimum.reduce([v2[1:], v2[:-1], extruder])
         bent = (1.0 - sin_h > 0) & (cos_h > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
