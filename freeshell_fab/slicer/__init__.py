@@ -4,7 +4,8 @@ The plate's tiles and connectors are sliced separately: tiles at the coarse laye
 perimeters and solid infill, connectors at 0.06 mm as concentric loops along their pull axis at
 100 mm/s, merged by print height. Stages: :func:`slice_plate` -> :class:`Toolpaths`,
 :func:`write_gcode` -> :class:`GcodeProgram`, :func:`save_gcode` (``.gcode`` / ``.gcode.3mf``; :func:`save_gcode_plates` for several plates);
-:func:`read_gcode` parses our G-code back (preview, tests).
+:func:`read_gcode` parses our G-code back (preview, tests); :func:`estimate_seconds` plans written
+G-code as a firmware with the printer's :class:`MotionLimits` does (the print-time estimate).
 
 Example
 -------
@@ -16,17 +17,20 @@ Example
 from freeshell_fab.slicer.bambu import check_gcode_output, plate_gcode_names, save_gcode, save_gcode_plates
 from freeshell_fab.slicer.gcode import GcodeProgram, GcodeStats, write_gcode
 from freeshell_fab.slicer.parse import Moves, parse_gcode, read_gcode
+from freeshell_fab.slicer.planner import MotionLimits, estimate_seconds
 from freeshell_fab.slicer.slicing import ToolLayer, Toolpaths, slice_plate
 
 __all__ = [
     "GcodeProgram",
     "GcodeStats",
+    "MotionLimits",
     "Moves",
     "ToolLayer",
     "Toolpaths",
     "parse_gcode",
     "read_gcode",
     "check_gcode_output",
+    "estimate_seconds",
     "plate_gcode_names",
     "save_gcode",
     "save_gcode_plates",
