@@ -237,7 +237,7 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
     # the time of the program as written, start and end templates too; each layer then begins
     # with the progress a printer shows (M73 moves nothing, so adding it changes no time)
     body = "\n".join(prelude + [line for block in blocks for line in block] + finale)
-    seconds = line_seconds(body, MotionLimits.from_printer(printer), f"{printer.name} program")
+    seconds = line_seconds(body, MotionLimits.from_printer(printer), f"the G-code for printer '{printer.name}'")
     total = float(seconds.sum())
     first = "\n".join(prelude).count("\n") + 1 + np.concatenate([[0], np.cumsum([len(b) for b in blocks])[:-1]])
     elapsed = np.concatenate([[0.0], np.cumsum(seconds)])[first]
