@@ -19,7 +19,8 @@ move as Klipper's ``toolhead.py`` and ``kinematics/cartesian.py`` do with ``mini
   trapezoid between its junction speeds;
 - ``G4 P`` dwells add their time; ``M109``/``M190`` add none (how long heating takes depends on the
   room, and Klipper's batch mode does not wait either); homing (``G28``) adds none and leaves the head
-  at the origin; commands the planner has no use for (``M73``, ``G29``, ...) are skipped.
+  at the origin; commands the planner has no use for (``M73``, ``G29``, ...) are skipped, and so
+  are arcs (``G2``/``G3``: our writer makes none).
 
 Example
 -------
