@@ -9,8 +9,8 @@ E from the rounded-rectangle flow model, retract and z-hop on travels longer tha
 ``retract_min_travel_mm`` that leave the printed material (one over it is combed:
 :func:`combed_travels`; the hop rides on the travel) and at layer changes, never extrusion during
 travel. The header gives the
-estimated print time (trapezoidal acceleration model, :mod:`.timing`), the filament length (mm)
-and weight (g).
+estimated print time (the written program planned as a firmware with the printer's limits plans
+it, :mod:`.planner`), the filament length (mm) and weight (g).
 
 Example
 -------
@@ -31,7 +31,7 @@ from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
 from freeshell_fab.slicer.paths import to_loops
-from freeshell_fab.slicer.timing import polylines_seconds, trapezoid_seconds
+from freeshell_fab.slicer.planner import MotionLimits, line_seconds
 from freeshell_fab.slicer.travel import comb_routes, reflex_vertices, segments_clear
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
@@ -132,12 +132,12 @@ def fill_template(template: str, values: dict[str, float], printer_name: str, fi
 def combed_travels(layer, material=None, min_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """For each path of ``layer`` in print order, whether the travel to its start from the end of
     the path before runs over material (combing: it needs no retraction and no z-hop); only
-    travels longer than ``min_mm`` are tested (a shorter one never retracts). Within an
-    island: inside the island's outline, straight or bent once at a reflex vertex of its loops
-    (:func:`.travel.comb_routes`; only there can a bend help). From one island to another: straight and inside ``material``
-    (a CrossSection, mm: what is printed up to the nozzle's height by the end of the layer, e.g.
-    the layer's region and the connectors just printed to the same height; None: never). The first
-    path of a layer is never combed. Returns the mask and the bend points (n, 2) mm (NaN where the
+    travels longer than ``min_mm`` are tested (a shorter one never retracts). Within an island:
+    inside the island's outline, straight or bent once at a reflex vertex of its loops (only there
+    can a bend help; :func:`.travel.comb_routes`). From one island to another: straight and inside
+    ``material`` (a CrossSection, mm: what is printed up to the nozzle's height by the end of the
+    layer, e.g. the layer's region and the connectors just printed to the same height; None:
+    never). The first path of a layer is never combed. Returns the mask and the bend points (n, 2) mm (NaN where the
     route is straight or there is none).
     """
     paths, owner, outlines, vias = [], [], [], []
@@ -191,23 +191,19 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
     start = fill_template(printer.start_gcode, values, printer.name, "start_gcode")
     end = fill_template(printer.end_gcode, values, printer.name, "end_gcode")
 
-    accel, travel_v = printer.max_accel_mm_s2, printer.travel_speed_mm_s
-    travel_f = f"F{travel_v * 60:.0f}"
+    travel_f = f"F{printer.travel_speed_mm_s * 60:.0f}"
     retract_f = f"F{printer.retract_speed_mm_s * 60:.0f}"
     r_len, hop = printer.retract_length_mm, printer.z_hop_mm
     fan = round(255 * material.fan_speed_percent / 100)
     fan_on = f"M106 P1 S{fan}" if bambu else f"M106 S{fan}"
     relative = printer.relative_e
-    retract_seconds = 2 * r_len / printer.retract_speed_mm_s
 
     e_total = 0.0  # filament fed, mm (the absolute E axis)
     filament = 0.0
     retracts = 0
     position = None
     retracted = False
-    unretracts = 0
     blocks: list[list[str]] = []
-    seconds: list[float] = []
 
     def e_word(delta: float) -> str:
         nonlocal e_total
@@ -219,11 +215,6 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
         out: list[str] = [";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}"]
         if bambu:
             out += ["; CHANGE_LAYER", f"; Z_HEIGHT: {layer.z_mm:.3f}", f"; LAYER_HEIGHT: {layer.height_mm:.3f}", f"M73 L{layer.index + 1}"]
-        travels: list[float] = []
-        hops = 0
-        flat: list[list[float]] = []
-        counts: list[int] = []
-        feeds: list[float] = []
         if layer.index == 1:
             out.append(fan_on)
             if temps["nozzle_temp_c"] != temps["first_layer_nozzle_temp_c"]:
@@ -235,7 +226,6 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
             retracted, retracts = True, retracts + 1
         if position is not None:
             out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
-            hops += 1
         # above the layer: lifted here, or wherever the start template left the nozzle
         hopped = True
         kind = None
@@ -266,27 +256,19 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
                 mx, my = (position[0] + sx) / 2.0, (position[1] + sy) / 2.0
                 out += [f"G0 X{mx:.3f} Y{my:.3f} Z{layer.z_mm + hop:.3f} {travel_f}",
                         f"G0 X{sx:.3f} Y{sy:.3f} Z{layer.z_mm:.3f} {travel_f}"]
-                travels += [distance / 2.0, distance / 2.0]
             else:
                 if long_travel and not hopped and hop > 0:
                     out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
                     hopped = True
-                    hops += 1
                 if far and on_island and bend[0] == bend[0]:  # bent round a notch (NaN: straight)
                     out.append(f"G0 X{bend[0]:.3f} Y{bend[1]:.3f} {travel_f}")
-                    travels += [math.hypot(bend[0] - position[0], bend[1] - position[1]),
-                                math.hypot(sx - bend[0], sy - bend[1])]
-                elif distance is not None:
-                    travels.append(distance)
                 out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")
             if hopped:
                 out.append(f"G1 Z{layer.z_mm:.3f} {travel_f}")
                 hopped = False
-                hops += 1
             if retracted:
                 out.append(f"G1 {e_word(r_len)} {retract_f}")
                 retracted = False
-                unretracts += 1
             if path.kind != kind:
                 kind = path.kind
                 out.append(f";TYPE:{TYPE_NAMES[kind]}")
@@ -303,19 +285,22 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
                 px, py = x, y
             out[first] += f" F{path.speed_mm_s * 60:.0f}"
             filament += e_total - before
-            flat += pts
-            counts.append(len(pts))
-            feeds.append(path.speed_mm_s)
             position = pts[-1]
         blocks.append(out)
-        # each unretract pairs with a retract; z moves are hops of about z_hop_mm
-        moves_s = trapezoid_seconds(np.array(travels + [max(hop, layer.height_mm)] * hops), travel_v, accel).sum()
-        extrude_s = polylines_seconds(np.array(flat), np.array(counts), np.array(feeds), accel).sum()
-        seconds.append(float(moves_s + extrude_s + unretracts * retract_seconds))
-        unretracts = 0
 
-    total = float(sum(seconds))
-    elapsed = np.concatenate([[0.0], np.cumsum(seconds)[:-1]])
+    prelude = [";START_GCODE", start.rstrip("\n"), ";END_START_GCODE", "G90", "M83" if relative else "M82", "G92 E0",
+               "M106 P1 S0" if bambu else "M107"]
+    finale = ["G1 " + e_word(-r_len) + " " + retract_f if r_len > 0 and not retracted else "",
+              f"G1 Z{min(toolpaths.layers[-1].z_mm + PARK_LIFT_MM, printer.max_z_mm):.3f} {travel_f}",
+              "M107" if not bambu else "M106 P1 S0", "M73 P100 R0", ";END_GCODE", end.rstrip("\n")]
+    finale = [f for f in finale if f]
+    # the time of the program as written, start and end templates too; each layer then begins
+    # with the progress a printer shows (M73 moves nothing, so adding it changes no time)
+    body = "\n".join(prelude + [line for block in blocks for line in block] + finale)
+    seconds = line_seconds(body, MotionLimits.from_printer(printer), f"the G-code for printer '{printer.name}'")
+    total = float(seconds.sum())
+    first = "\n".join(prelude).count("\n") + 1 + np.concatenate([[0], np.cumsum([len(b) for b in blocks])[:-1]])
+    elapsed = np.concatenate([[0.0], np.cumsum(seconds)])[first]
     for block, done in zip(blocks, elapsed):
         block.insert(0, f"M73 P{int(100 * done / total) if total else 0} R{int(round((total - done) / 60))}")
     grams = filament * filament_area_mm2(printer.filament_diameter_mm) * material.density_g_cm3 / 1000.0
@@ -340,12 +325,7 @@ def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
                   f"; total filament length [mm] : {filament:.2f}",
                   f"; total filament weight [g] : {grams:.2f}",
                   "; HEADER_BLOCK_END"]
-    prelude = [";START_GCODE", start.rstrip("\n"), ";END_START_GCODE", "G90", "M83" if relative else "M82", "G92 E0",
-               "M106 P1 S0" if bambu else "M107"]
-    finale = ["G1 " + e_word(-r_len) + " " + retract_f if r_len > 0 and not retracted else "",
-              f"G1 Z{min(toolpaths.layers[-1].z_mm + PARK_LIFT_MM, printer.max_z_mm):.3f} {travel_f}",
-              "M107" if not bambu else "M106 P1 S0", "M73 P100 R0", ";END_GCODE", end.rstrip("\n")]
-    lines = header + prelude + [line for block in blocks for line in block] + [f for f in finale if f]
+    lines = header + prelude + [line for block in blocks for line in block] + finale
     text = "\n".join(lines) + "\n"
     stats = GcodeStats(
         flavor=printer.flavor, layers=len(blocks), estimated_seconds=total, filament_mm=filament,
