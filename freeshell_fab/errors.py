@@ -50,3 +50,23 @@ class DestinationError(FreeshellError):
     """A printer destination is malformed: a ``--port`` URL, a ``--fleet`` file, a missing
     credential, a link option out of range (``--baud``, ``--window``, ``--resume-from-line``), or
     a file the destination cannot print (bad input: exit 2)."""
+
+
+class PrintStopped(PrinterError):
+    """A print that stopped part-way, typed: which plate (1-based, None for a lone file), which
+    file line the printer had not yet acknowledged (None: resend the plate whole or it never
+    started), the command that finishes the job (``resume``, once the job knows it), the
+    :class:`~freeshell_fab.printers.PlateResult` of every plate, and the serial streamer's
+    :class:`~freeshell_fab.printer.report.StreamReport` of the stopped plate (``report``).
+
+    >>> stop = PrintStopped("link lost at line 300 of plate.gcode (N291)", line=300)
+    >>> stop.line, stop.plate, stop.resume
+    (300, None, None)
+    """
+
+    def __init__(self, message: str, *, plate: int | None = None, line: int | None = None,
+                 resume: str | None = None, results: "list | None" = None, report: "object | None" = None):
+        super().__init__(message)
+        self.plate, self.line, self.resume = plate, line, resume
+        self.results = list(results or [])
+        self.report = report

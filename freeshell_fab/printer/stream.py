@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 from typing import Callable, Iterable
 
-from freeshell_fab.errors import DestinationError, PrinterError
+from freeshell_fab.errors import DestinationError, PrinterError, PrintStopped
 from freeshell_fab.printer.control import StreamControl
 from freeshell_fab.printer.framing import GcodeJob, load_job
 from freeshell_fab.printer.link import Link, LinkLost
@@ -58,9 +58,10 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
     stop; ``timeout_s``: seconds without an answer, on top of what the commands in flight may
     take (heating, homing, moves), before a wait counts as a timeout (5 in a row stop the job).
 
-    Returns a :class:`StreamReport` with ``completed=True``. Raises PrinterError (exit 1) with
-    the file line the job stopped at and the ``--resume-from-line`` that continues it (the error
-    carries the report as ``.report``); SliceError for an unreadable or invalid G-code file.
+    Returns a :class:`StreamReport` with ``completed=True``. Raises
+    :class:`~freeshell_fab.errors.PrintStopped` (exit 1) with the file line the job stopped at
+    (``.line``) and the ``--resume-from-line`` that continues it, its StreamReport as ``.report``;
+    PrinterError when the port does not open; SliceError for an unreadable or invalid G-code file.
     Ctrl-C (KeyboardInterrupt) cancels like ``control.cancel()``; a second one sends M112."""
     job = lines_or_path if isinstance(lines_or_path, GcodeJob) else load_job(lines_or_path)
     first = 1
@@ -117,21 +118,18 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
     return report
 
 
-def _failure(reason: str, session: Session, job: GcodeJob, report: StreamReport) -> PrinterError:
+def _failure(reason: str, session: Session, job: GcodeJob, report: StreamReport) -> PrintStopped:
     if session.log is not None:
         session.log.note(session.link.elapsed(), f"stop while {session.phase.value}: {reason}")
     session.phase = Phase.STOPPED
     resume = session.acked + 1  # the first command not acknowledged
     if resume > len(job):
-        error = PrinterError(f"{reason}; every line had been acknowledged")
-    else:
-        line = int(job.file_lines[resume - 1])
-        report.stopped_at_line = line
-        report.resume_hint = f"--resume-from-line {line}"
-        error = PrinterError(f"{reason} at line {line} of {job.source} (N{resume}); "
-                             f"continue with --resume-from-line {line}")
-    error.report = report
-    return error
+        return PrintStopped(f"{reason}; every line had been acknowledged", report=report)
+    line = int(job.file_lines[resume - 1])
+    report.stopped_at_line = line
+    report.resume_hint = f"--resume-from-line {line}"
+    return PrintStopped(f"{reason} at line {line} of {job.source} (N{resume}); continue with --resume-from-line {line}",
+                        line=line, report=report)
 
 
 def _summary(report: StreamReport, baud: int | None, session: Session | None,
