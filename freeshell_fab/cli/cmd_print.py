@@ -111,7 +111,7 @@ def print_job(
 
     from freeshell_fab.cli.network import open_fleet, uses_network
     from freeshell_fab.cli.progress import stage_progress, stderr_console
-    from freeshell_fab.errors import PrinterError
+    from freeshell_fab.errors import PrinterError, PrintStopped
     from freeshell_fab.job import run_job
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
@@ -124,13 +124,12 @@ def print_job(
         report = run_job(mesh, resolved, out_dir, port=(port or ["mock://"])[0], baud=baud, dry_run=dry_run,
                          mesh_options=options, progress_factory=stage_progress, fleet=printers,
                          max_plate_mm=limit, next_plate=None if yes else _ask_next_plate)
-    except PrinterError as error:
-        session = error.job_report.printer if hasattr(error, "job_report") else None
-        if session is None or session.resume_command is None:
+    except PrintStopped as stop:
+        if stop.resume is None:
             raise
-        if "--resume-from-line" in session.resume_command:
-            raise PrinterError(f"{error}: {session.resume_command}") from None
-        raise PrinterError(f"{error}; the G-code is ready, send it with: {session.resume_command}") from None
+        if stop.line is not None:
+            raise PrinterError(f"{stop}: {stop.resume}") from None
+        raise PrinterError(f"{stop}; the G-code is ready, send it with: {stop.resume}") from None
 
     if json_:
         typer.echo(report.model_dump_json(indent=1))

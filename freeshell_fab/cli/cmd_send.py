@@ -19,22 +19,6 @@ from freeshell_fab.cli.options import JsonOpt
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 250000, 500000, 1000000)
 
 
-def _format_s(seconds: float | None) -> str:
-    if seconds is None:
-        return "--:--"
-    seconds = int(seconds)
-    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
-
-
-def _format_temps(temps: dict) -> str:
-    parts = []
-    for name, label in (("T", "nozzle"), ("B", "bed")):
-        if name in temps:
-            current, target = temps[name]
-            parts.append(f"{label} {current:.0f}/{target:.0f}°C" if target is not None else f"{label} {current:.0f}°C")
-    return "  ".join(parts)
-
-
 def register(app: typer.Typer) -> None:
     """Add the ``send`` command to the app."""
     @app.command("send")
@@ -53,56 +37,56 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Stream FILE.gcode to a Marlin printer and wait until every line is acknowledged, or
         upload it to a network printer and follow the job to its end."""
-        from rich.progress import BarColumn, Progress, TextColumn
-
-        from freeshell_fab.cli.progress import stderr_console
-        from freeshell_fab.errors import DestinationError, PrinterError, SliceError
-        from freeshell_fab.printer import load_job, stream_gcode
-
-        from freeshell_fab.cli.network import open_fleet, send_network, uses_network
+        from freeshell_fab.cli.network import open_fleet, uses_network
+        from freeshell_fab.cli.progress import clock_text, send_bar
+        from freeshell_fab.errors import DestinationError, SliceError
+        from freeshell_fab.printer import load_job
+        from freeshell_fab.printers import Plate, SerialPrinter, SessionLog
 
         ports = port or ([] if fleet is not None else ["mock://"])
-        if uses_network(ports, fleet):  # the one dispatch point: network printers, else the serial streamer
-            serial_only = {"--baud": baud, "--resume-from-line": resume_from_line, "--window": window}
-            return send_network(file, open_fleet(ports, fleet, api_key, access_code), log, json, serial_only, plate)
-        port = ports[0]
-        if plate:
-            raise DestinationError(f"--plate picks the plates of a .gcode.3mf a network printer prints; {port} streams "
-                                   f"{file.name} as it is (send plateK.gcode for plate K)")
-        if baud is not None and baud not in BAUD_RATES:
-            raise DestinationError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")
-        if window is not None and window < 1:
-            raise DestinationError(f"--window {window}: must be at least 1")
-        if not file.is_file():
-            raise SliceError(f"{file}: no such G-code file")
-        job = load_job(file)
-        if not job.commands:
-            raise SliceError(f"{file}: no G-code commands in the file")
-        columns = (
-            TextColumn("[bold]Printing"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
-            TextColumn("{task.fields[lines]}"), TextColumn("{task.fields[layer]}"),
-            TextColumn("ETA {task.fields[eta]}"), TextColumn("{task.fields[temps]}"),
-        )
-        bar = Progress(*columns, console=stderr_console, transient=False)
-        task = bar.add_task("send", total=100.0, lines="", layer="", eta="--:--", temps="")
-
-        def show(status) -> None:
-            """Draw one StreamStatus."""
-            if not bar.live.is_started:
-                bar.start()  # only once the printer answered: a failed open prints just the error
-            layer = f"layer {status.layer}/{status.layers}" if status.layers else ""
-            bar.update(task, completed=status.percent, lines=f"{status.lines_done}/{status.lines_total} lines",
-                       layer=layer, eta=_format_s(status.eta_s), temps=_format_temps(status.temperatures))
-
+        network = uses_network(ports, fleet)
+        if network:  # the one dispatch point: network printers, else the serial streamer
+            printer = open_fleet(ports, fleet, api_key, access_code)
+            given = [name for name, value in (("--baud", baud), ("--resume-from-line", resume_from_line),
+                                              ("--window", window)) if value is not None]
+            if given:
+                raise DestinationError(f"{given[0]} is for a serial port; {printer.label} takes the whole file")
+            if not file.is_file():
+                raise SliceError(f"{file}: no such G-code file")
+            printer.check_file_kind(file.name)
+            if plate and not file.name.lower().endswith(".3mf"):
+                raise DestinationError(f"--plate is for a multi-plate .gcode.3mf; {file.name} is one plate")
+            plates, session = [Plate(file, k) for k in plate or [1]], SessionLog(log)
+        else:
+            if plate:
+                raise DestinationError(f"--plate picks the plates of a .gcode.3mf a network printer prints; {ports[0]} "
+                                       f"streams {file.name} as it is (send plateK.gcode for plate K)")
+            if baud is not None and baud not in BAUD_RATES:
+                raise DestinationError(f"--baud {baud}: not a serial baud rate (use 115200 or 250000)")
+            if window is not None and window < 1:
+                raise DestinationError(f"--window {window}: must be at least 1")
+            if not file.is_file():
+                raise SliceError(f"{file}: no such G-code file")
+            if not load_job(file).commands:
+                raise SliceError(f"{file}: no G-code commands in the file")
+            printer = SerialPrinter(ports[0], baud, window=window, resume_from_line=resume_from_line, full_log=log)
+            plates, session = [Plate(file)], SessionLog()  # --log is the streamer's full log, written as it happens
         try:
-            report = stream_gcode(job, port, baud=baud, resume_from_line=resume_from_line, progress=show,
-                                  log_path=log, window=window)
+            with send_bar() as show:
+                results = printer.print_plates(plates, show, session)
         finally:
-            if bar.live.is_started:  # stopping a bar never drawn prints an empty line before the error
-                bar.stop()
+            session.save()
+        if network:
+            for result in results:
+                typer.echo(f"printed {result.plate} on {result.destination} ({result.bytes} bytes uploaded as "
+                           f"{result.remote_file}) in {clock_text(result.seconds)}", err=True)
+            if json:
+                typer.echo("[" + ",".join(r.model_dump_json(indent=2) for r in results) + "]")
+            return
+        report = results[0].stream
         for warning in report.warnings:
             typer.echo(f"warning: {warning}", err=True)
-        typer.echo(f"sent {report.lines_acked} lines to {port} in {_format_s(report.seconds)} (printer clock), "
+        typer.echo(f"sent {report.lines_acked} lines to {printer.label} in {clock_text(report.seconds)} (printer clock), "
                    f"{report.flow_control}: {report.resends} resends, {report.probes} probes, {report.timeouts} timeouts, "
                    f"{report.resyncs} resyncs", err=True)
         if json:

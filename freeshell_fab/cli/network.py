@@ -1,4 +1,4 @@
-"""The network-printer options of ``send`` and ``print``, and ``send``'s network path.
+"""The network-printer options of ``send`` and ``print``, and the fleet they name.
 
 ``--port`` names a serial port or a network printer; given more than once, or with ``--fleet
 FILE``, the printers form a fleet. ``--api-key`` / ``--access-code`` (or the ``FREESHELL_*``
@@ -67,51 +67,3 @@ PlateOpt = Annotated[
     typer.Option("--plate", metavar="K", min=1, rich_help_panel=_NET,
                  help="Which plates of a multi-plate .gcode.3mf a Bambu printer prints (Metadata/plate_K.gcode; repeatable, default 1)."),
 ]
-
-
-def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, serial_only: dict,
-                 plates: list[int] | None = None) -> None:
-    """``send FILE`` to the fleet: one bar (percent, the printer's state, layer, time left).
-    ``serial_only``: the serial link's options as given (refused here when set); ``plates``: the
-    archive plates to print (a Bambu ``.gcode.3mf``; default plate 1)."""
-    from rich.progress import BarColumn, Progress, TextColumn
-
-    from freeshell_fab.cli.progress import stderr_console
-    from freeshell_fab.cli.cmd_send import _format_s
-    from freeshell_fab.errors import DestinationError, SliceError
-    from freeshell_fab.fileio import write_text_atomic
-    from freeshell_fab.network import Plate, SessionLog
-
-    given = [name for name, value in serial_only.items() if value is not None]
-    if given:
-        raise DestinationError(f"{given[0]} is for a serial port; {fleet.label} takes the whole file")
-    if not file.is_file():
-        raise SliceError(f"{file}: no such G-code file")
-    fleet.check_file_kind(file.name)
-    if plates and not file.name.lower().endswith(".3mf"):
-        raise DestinationError(f"--plate is for a multi-plate .gcode.3mf; {file.name} is one plate")
-    session = SessionLog()
-    columns = (TextColumn("[bold]Printing"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
-               TextColumn("{task.fields[state]}"), TextColumn("{task.fields[layer]}"),
-               TextColumn("left {task.fields[eta]}"))
-    bar = Progress(*columns, console=stderr_console, transient=False)
-    task = bar.add_task("send", total=100.0, state="", layer="", eta="--:--")
-
-    def show(status) -> None:
-        if not bar.live.is_started:
-            bar.start()  # only once a printer answered: a failed check prints just the error
-        layer = f"layer {status.layer}/{status.layers}" if status.layers else ""
-        bar.update(task, completed=status.percent, state=status.state, layer=layer, eta=_format_s(status.eta_s))
-
-    try:
-        results = fleet.print_plates([Plate(file, k) for k in plates or [1]], show, session)
-    finally:
-        if bar.live.is_started:  # stopping a bar never drawn prints an empty line before the error
-            bar.stop()
-        if log is not None:
-            write_text_atomic(log, session.text())
-    for result in results:
-        typer.echo(f"printed {result.plate} on {result.destination} ({result.bytes} bytes uploaded as "
-                   f"{result.remote_file}) in {_format_s(result.seconds)}", err=True)
-    if json:
-        typer.echo("[" + ",".join(r.model_dump_json(indent=2) for r in results) + "]")

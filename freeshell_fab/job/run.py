@@ -44,14 +44,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import shlex
 import time
 from contextlib import nullcontext
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-from freeshell_fab.errors import FreeshellError, LayoutError, OutputError, PlateError, PrinterError
+from freeshell_fab.errors import FreeshellError, LayoutError, OutputError, PlateError
 from freeshell_fab.fileio import check_writable, make_folder, write_text_atomic
 from freeshell_fab.job.instructions import heating_instructions, offline_instructions
 from freeshell_fab.job.model import (
@@ -75,6 +74,7 @@ if TYPE_CHECKING:
     from freeshell_fab.layout import Layout
     from freeshell_fab.mesh import MeshOptions
     from freeshell_fab.network import Fleet
+    from freeshell_fab.printers import Printer
     from freeshell_fab.profiles import Profile
 
 
@@ -89,7 +89,7 @@ def run_job(
     progress_factory: ProgressFactory | None = None,
     fleet: "Fleet | None" = None,
     max_plate_mm: tuple[float, float] | None = None,
-    next_plate: Callable[[PlateFile], bool] | None = None,
+    next_plate: Callable[[PlateFile, str | None], bool] | None = None,
 ) -> JobReport:
     """Run the whole FreeShell job on one mesh and write the job folder.
 
@@ -108,8 +108,9 @@ def run_job(
         each plate goes to the next idle one (:mod:`freeshell_fab.network`).
     max_plate_mm : the largest part (width, depth; mm) the user wants, e.g. for a small pot; the
         layout is split when it is larger (or larger than the bed).
-    next_plate : called with each plate after the first before it is streamed (the user clears
-        the bed); False stops the job there (PrinterError with the commands that print the rest).
+    next_plate : ``next_plate(plate, printer)`` before a plate goes onto a bed that held the last one
+        (the user clears it; ``printer`` is the network printer's label, None for the serial one);
+        False stops the job there (PrintStopped with the commands that print the rest).
         None streams every plate without asking.
 
     Returns
@@ -120,8 +121,8 @@ def run_job(
     Raises
     ------
     The failing stage's FreeshellError (MeshError, ProfileError, LayoutError, PlateError,
-    SliceError, PrinterError), after recording it in ``job.json``; the error carries the
-    stopped job's report as ``.job_report`` (``.printer.resume_command`` continues a print).
+    SliceError, PrinterError), after recording it in ``job.json``; a print that stopped raises
+    :class:`~freeshell_fab.errors.PrintStopped`, whose ``.resume`` continues it.
 
     Example
     -------
@@ -130,6 +131,7 @@ def run_job(
     ('offline', 'plate.gcode.3mf')
     """
     from freeshell_fab.mesh import MeshOptions
+    from freeshell_fab.printers import SerialPrinter
 
     started = time.perf_counter()
     mesh_path = Path(mesh_path)
@@ -172,7 +174,7 @@ def run_job(
                 _write_log(job, f"# checked, nothing sent: {ready}\n" + _offline_log(report.offline))
                 report.status = "dry-run"
             else:
-                job.run("send", lambda p: _network_send_stage(job, fleet, profile, p, next_plate))
+                job.run("send", lambda p: _send_stage(job, fleet, profile, p, next_plate))
                 report.status = "printed"
         elif not profile.printer.can_stream:
             job.add_check("can_stream", False, f"{profile.printer.name} takes no serial stream: "
@@ -188,16 +190,13 @@ def run_job(
                                                       later=later, plates=len(report.plates))
                 _write_log(job, _offline_log(report.offline))
                 report.status = "dry-run"
-            elif len(report.plates) == 1:
-                job.run("send", lambda p: _send_stage(job, profile, port, baud, p))
-                report.status = "printed"
             else:
-                job.run("send", lambda p: _send_plates(job, profile, port, baud, p, next_plate))
+                printer = SerialPrinter(simulated_as(port, profile.printer), baud or profile.printer.baud_rate)
+                job.run("send", lambda p: _send_stage(job, printer, profile, p, next_plate))
                 report.status = "printed"
     except FreeshellError as error:
         report.status = "failed"
         report.error = JobError(stage=job.current, kind=type(error).__name__, message=str(error))
-        error.job_report = report  # the caller's view of the stopped job (e.g. the resume command)
         if job.folder_open:  # a mesh that cannot be used leaves no folder behind
             try:
                 job.finish(started, with_html=report.stage("slice") is not None)
@@ -495,45 +494,48 @@ def simulated_as(port: str, printer: Any) -> str:
     return f"{port}{'&' if '?' in port else '?'}{volume}"
 
 
-def _send_stage(job: _Job, profile: "Profile", port: str, baud: int | None,
-                progress: ProgressCallback) -> tuple[Any, dict]:
-    from freeshell_fab.printer import stream_gcode
+def _send_stage(job: _Job, printer: "Printer", profile: "Profile", progress: ProgressCallback,
+                next_plate: Callable[..., bool] | None) -> tuple[Any, dict]:
+    """Every plate to ``printer`` (:mod:`freeshell_fab.printers`), followed to its end; printer.log
+    is the session, saved after every plate. ``next_plate(plate, printer label or None)`` is asked
+    before a plate goes onto a bed that held the last one (None: never asked). A stop raises
+    PrintStopped with the command that prints the rest (also in ``job.json``)."""
+    from freeshell_fab.errors import PrintStopped
+    from freeshell_fab.printers import Plate, SessionLog, resume_command
 
-    baud = baud or profile.printer.baud_rate
-    port = simulated_as(port, profile.printer)
-    gcode = job.path("gcode")
-    session = PrinterSession(port=port, baud=baud, status="failed", log_file=JOB_FILES["printer_log"])
+    files = job.report.plates
+    # a multi-plate Bambu archive holds every plate: the printer is told which member to print
+    plates = [Plate(job.out / p.file, p.plate if p.member else 1) for p in files]
+    asked = None if next_plate is None else (lambda index, where: next_plate(files[index], where))
+    session = PrinterSession(port=printer.label, baud=printer.baud, status="failed", log_file=JOB_FILES["printer_log"])
     job.report.printer = session
-
-    def on_status(status: Any) -> None:
-        eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
-        progress(status.percent / 100.0, f"layer {status.layer}/{status.layers}{eta}")
-
+    log = SessionLog(job.path("printer_log"))
     try:
-        # the compact session log: summary, every error and resend in context, the last lines
-        result = stream_gcode(gcode, port, baud=baud, progress=on_status, compact_log_path=job.path("printer_log"))
-    except PrinterError as error:
-        stopped = getattr(error, "report", None)  # absent when the port never opened
-        session.error = str(error)
-        resume = []
-        if stopped is not None:
-            session.summary = _model_dict(stopped)
-            resume = stopped.resume_hint.split() if stopped.resume_hint else []
-        session.resume_command = shlex.join(
-            ["freeshell-fab", "send", str(gcode), "--port", port, "--baud", str(baud), *resume])
-        if job.path("printer_log").exists():
-            job.wrote("printer_log")
-        else:  # the port never opened, so the streamer has no session to log
-            _write_log(job, f"# {port} at {baud} baud: {error}\n")
-        raise
+        results = printer.print_plates(plates, lambda status: progress(status.percent / 100.0, status.text()),
+                                       log, bed=_bed(profile), next_plate=asked)
+    except PrintStopped as stop:
+        for file, result in zip(files, stop.results):
+            if result.status != "not sent":
+                file.status = "printed" if result.status == "completed" else "failed"
+        session.error = str(stop)
+        session.summary = printer.summary(stop.results)
+        session.resume_command = resume_command(printer, plates, stop)
+        log.section(f"# stopped: {stop}\n")
+        log.save()
+        job.wrote("printer_log")
+        raise PrintStopped(str(stop), plate=stop.plate, line=stop.line, resume=session.resume_command,
+                           results=stop.results, report=stop.report) from None
+    for file in files:
+        file.status = "printed"
+    log.save()
     job.wrote("printer_log")
     session.status = "completed"
-    session.summary = _model_dict(result)
-    return result, session.summary
+    session.summary = printer.summary(results)
+    return results, session.summary
 
 
 def _bed(profile: "Profile") -> Any:
-    from freeshell_fab.network import BedSize
+    from freeshell_fab.printers import BedSize
 
     return BedSize(profile.printer.bed_x_mm, profile.printer.bed_y_mm, profile.printer.max_z_mm)
 
@@ -542,121 +544,7 @@ def _check_fleet(fleet: "Fleet", profile: "Profile") -> str:
     """The destinations take this profile's file (else DestinationError) and one is ready (else
     PrinterError); returns what was found, one line."""
     fleet.check_file_kind(JOB_FILES["gcode" if profile.printer.can_stream else "gcode_3mf"], profile.printer.name)
-    found = fleet.check(_bed(profile))
-    return "; ".join(f"{name}: {cause or 'ready'}" for name, cause in found)
-
-
-def _network_send_stage(job: _Job, fleet: "Fleet", profile: "Profile", progress: ProgressCallback,
-                        next_plate: Callable[..., bool] | None) -> tuple[Any, dict]:
-    """Each plate to the next idle network printer, followed to its end; printer.log is the session.
-    A printer that printed a plate takes another only when ``next_plate(plate, printer)`` says its
-    bed was cleared (None: never asked)."""
-    from freeshell_fab.network import Plate, SessionLog
-
-    files = job.report.plates
-    # a multi-plate Bambu archive holds every plate: the printer is told which member to print
-    plates = [Plate(job.out / p.file, p.plate if p.member else 1) for p in files]
-    cleared = None if next_plate is None else (lambda printer, index: next_plate(files[index], printer))
-    session = PrinterSession(port=fleet.label, baud=None, status="failed", log_file=JOB_FILES["printer_log"])
-    job.report.printer = session
-    log = SessionLog()
-
-    def on_status(status: Any) -> None:
-        layer = f" layer {status.layer}/{status.layers}" if status.layers else ""
-        eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
-        progress(status.percent / 100.0, f"{status.state}{layer}{eta}")
-
-    try:
-        results = fleet.print_plates(plates, on_status, log, bed=_bed(profile), bed_cleared=cleared)
-    except PrinterError as error:
-        session.error = str(error)
-        results = getattr(error, "results", [])
-        session.summary = {"plates_printed": sum(r.status == "completed" for r in results),
-                           "plates": [r.model_dump() for r in results]}
-        for file, result in zip(files, results):
-            file.status = "printed" if result.status == "completed" else "failed"
-        ports = [arg for d in fleet.destinations for arg in ("--port", d.label)]
-        session.resume_command = "; ".join(
-            shlex.join(["freeshell-fab", "send", str(job.out / file.file), *ports,
-                        *(["--plate", str(file.plate)] if file.member else [])])
-            for file in files if file.status != "printed")
-        _write_log(job, log.text() + f"# stopped: {error}\n")
-        raise
-    for file in files:
-        file.status = "printed"
-    _write_log(job, log.text())
-    session.status = "completed"
-    session.summary = {"plates_printed": len(results), "plates": [r.model_dump() for r in results]}
-    return results, session.summary
-
-
-def _send_plates(job: _Job, profile: "Profile", port: str, baud: int | None, progress: ProgressCallback,
-                 next_plate: Callable[[PlateFile], bool] | None) -> tuple[Any, dict]:
-    """Stream every plate's G-code in order, asking ``next_plate`` before each after the first (the
-    bed must be cleared). ``printer.log`` holds every plate's session, one after the other. A stop
-    or a failure raises PrinterError naming the plate and the commands that print the rest."""
-    from freeshell_fab.printer import stream_gcode
-
-    baud = baud or profile.printer.baud_rate
-    port = simulated_as(port, profile.printer)
-    session = PrinterSession(port=port, baud=baud, status="failed", log_file=JOB_FILES["printer_log"])
-    job.report.printer = session
-    plates = job.report.plates
-    logs: list[str] = []
-    totals: dict[str, Any] = {}
-
-    def rest_commands(first: int) -> str:
-        return "; ".join(shlex.join(["freeshell-fab", "send", str(job.out / p.file), "--port", port, "--baud", str(baud)])
-                         for p in plates[first:])
-
-    for index, plate in enumerate(plates):
-        if index and next_plate is not None and not next_plate(plate):
-            _write_log(job, "".join(logs))
-            session.error = f"stopped before plate {plate.plate} of {len(plates)}"
-            session.resume_command = rest_commands(index)
-            raise PrinterError(f"stopped before plate {plate.plate} of {len(plates)} (plate {plate.plate - 1} is printed); "
-                               "clear the bed")
-        scratch = job.out / f".printer.plate{plate.plate}.log"
-        gcode = job.out / plate.file
-
-        def on_status(status: Any, share: float = index / len(plates)) -> None:
-            eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
-            progress(share + status.percent / 100.0 / len(plates),
-                     f"plate {plate.plate}/{len(plates)}, layer {status.layer}/{status.layers}{eta}")
-
-        try:
-            result = stream_gcode(gcode, port, baud=baud, progress=on_status, log_path=scratch)
-        except PrinterError as error:
-            plate.status = "failed"
-            stopped = getattr(error, "report", None)
-            resume = stopped.resume_hint.split() if stopped is not None and stopped.resume_hint else []
-            if scratch.exists():
-                logs.append(f"# plate {plate.plate} of {len(plates)}: {plate.file}\n" + scratch.read_text(encoding="utf-8"))
-                scratch.unlink()
-            else:
-                logs.append(f"# plate {plate.plate} of {len(plates)}: {port} at {baud} baud: {error}\n")
-            _write_log(job, "".join(logs))
-            session.error = f"plate {plate.plate} of {len(plates)}: {error}"
-            session.summary = {**totals, **(_model_dict(stopped) if stopped is not None else {})}
-            session.resume_command = shlex.join(["freeshell-fab", "send", str(gcode), "--port", port, "--baud", str(baud), *resume])
-            if index + 1 < len(plates):
-                session.resume_command += "; then " + rest_commands(index + 1)
-            raise PrinterError(f"plate {plate.plate} of {len(plates)}: {error}") from None
-        logs.append(f"# plate {plate.plate} of {len(plates)}: {plate.file}\n" + scratch.read_text(encoding="utf-8"))
-        scratch.unlink()
-        _write_log(job, "".join(logs))  # after every plate, so the log is whole wherever the job stops
-        plate.status = "printed"
-        summary = _model_dict(result)
-        for key, value in summary.items():  # counts and lists add up over the plates, the rest is the last plate's
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                totals[key] = totals.get(key, 0) + value
-            elif isinstance(value, list):
-                totals[key] = totals.get(key, []) + value
-            else:
-                totals[key] = value
-    session.status = "completed"
-    session.summary = {**totals, "plates": len(plates)}
-    return None, session.summary
+    return fleet.check(_bed(profile))
 
 
 def _write_log(job: _Job, text: str) -> None:

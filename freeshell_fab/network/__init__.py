@@ -14,7 +14,7 @@ Example
 
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
 from freeshell_fab.network.fleet import Fleet, load_fleet
-from freeshell_fab.network.remote import BedSize, Plate, PlateResult, RemoteStatus, SessionLog
+from freeshell_fab.printers import BedSize, Plate, PlateResult, SendStatus, SessionLog
 
-__all__ = ["BedSize", "Destination", "Fleet", "Plate", "PlateResult", "RemoteStatus", "SessionLog",
+__all__ = ["BedSize", "Destination", "Fleet", "Plate", "PlateResult", "SendStatus", "SessionLog",
            "is_network_port", "load_fleet", "parse_destination"]

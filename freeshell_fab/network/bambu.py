@@ -48,7 +48,8 @@ import time
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.destination import Destination
-from freeshell_fab.network.remote import START_GRACE_S, BedSize, Plate, RemotePrinter, RemoteStatus
+from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
+from freeshell_fab.printers import BedSize, Plate, SendStatus
 
 USER = "bblp"
 TIMEOUT_S = 10.0
@@ -148,17 +149,17 @@ class Bambu(RemotePrinter):
             raise PrinterError(f"{self.label}: the printer refused the print command ({reason}); {DEVELOPER_MODE_HINT}")
         return name
 
-    def poll(self) -> RemoteStatus:
+    def poll(self) -> SendStatus:
         with self.updated:  # one view: the report and whether it has shown our job running
             report = dict(self.report)
             self._seen_at_poll = self._seen_running
         minutes = report.get("mc_remaining_time")
         self._error_at_poll = int(report.get("print_error") or 0)
-        return RemoteStatus(state=report.get("gcode_state", "?"), percent=float(report.get("mc_percent") or 0),
+        return SendStatus(state=report.get("gcode_state", "?"), percent=float(report.get("mc_percent") or 0),
                             eta_s=60.0 * minutes if minutes is not None else None,
                             layer=report.get("layer_num"), layers=report.get("total_layer_num") or None)
 
-    def outcome(self, status: RemoteStatus) -> str | None:
+    def outcome(self, status: SendStatus) -> str | None:
         seen = self._seen_at_poll  # of the same report as status: a newer one may have come since
         if status.state in _RUNNING and (seen or time.monotonic() - self._started_at <= START_GRACE_S):
             return None

@@ -40,9 +40,10 @@ from typing import Callable, Sequence
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from freeshell_fab.errors import DestinationError, PrinterError
+from freeshell_fab.errors import DestinationError, PrinterError, PrintStopped
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
-from freeshell_fab.network.remote import BedSize, Plate, PlateResult, RemotePrinter, RemoteStatus, SessionLog, print_plate
+from freeshell_fab.network.remote import RemotePrinter, print_plate
+from freeshell_fab.printers import BedSize, NextPlate, Plate, PlateResult, Printer, SendStatus, SessionLog
 
 #: what each kind of destination prints, and the printer profiles that make it
 FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf"}
@@ -77,8 +78,9 @@ def open_printer(destination: Destination) -> RemotePrinter:
     return Bambu(destination)
 
 
-class Fleet:
-    """The destinations of one job, in the order given (the first idle one gets the first plate)."""
+class Fleet(Printer):
+    """The destinations of one job, in the order given (the first idle one gets the first plate):
+    the :class:`~freeshell_fab.printers.Printer` of every network printer, one or several."""
 
     def __init__(self, destinations: Sequence[Destination], names: Sequence[str] | None = None,
                  ask_cancel: Callable[[], bool] = lambda: False, warn: Callable[[str], None] = lambda message: None):
@@ -129,7 +131,12 @@ class Fleet:
                         else "use a Marlin/Klipper printer profile (e.g. --profile mk4-pla)")
                 raise DestinationError(f"{destination.label} prints {wants} files but {fix}")
 
-    def check(self, bed: BedSize | None = None) -> list[tuple[str, str | None]]:
+    def check(self, bed: BedSize | None = None) -> str:
+        """Check every printer (nothing is uploaded); returns ``name: ready`` or ``name: cause``
+        for each, one line. Raises the first PrinterError when none is ready."""
+        return "; ".join(f"{name}: {cause or 'ready'}" for name, cause in self.check_each(bed))
+
+    def check_each(self, bed: BedSize | None = None) -> list[tuple[str, str | None]]:
         """Check every printer (nothing is uploaded); returns (name, None when ready or the
         one-line cause). Raises the first PrinterError when none is ready."""
         found = []
@@ -147,19 +154,23 @@ class Fleet:
                                "no printer is ready: " + "; ".join(cause for _, cause in found))
         return found
 
-    def print_plates(self, plates: Sequence[Plate], progress: Callable[[RemoteStatus], None], log: SessionLog,
-                     bed: BedSize | None = None,
-                     bed_cleared: Callable[[str, int], bool] | None = None) -> list[PlateResult]:
+    def print_plates(self, plates: Sequence[Plate], progress: Callable[[SendStatus], None], log: SessionLog,
+                     bed: BedSize | None = None, next_plate: NextPlate | None = None) -> list[PlateResult]:
         """Print every plate, each on the next idle printer; returns one PlateResult per plate, in
         order. ``progress`` gets the fleet's status (percent over all plates). A printer that
-        finished a plate takes the next only once ``bed_cleared(printer label, plate index)`` says
+        finished a plate takes the next only once ``next_plate(plate index, printer label)`` says
         its bed is clear (asked one printer at a time; None: never asked, e.g. ``--yes``); False
-        leaves that printer out. Raises PrinterError (``.results`` holds them all) when a plate
+        leaves that printer out. Raises PrintStopped (``.results`` holds them all) when a plate
         fails, is cancelled, or no printer is left for it."""
         for plate in plates:
             self.check_file_kind(plate.path.name)
+        results = [PlateResult(plate=p.name, destination="") for p in plates]
+        try:
+            found = self.check_each(bed)
+        except PrinterError as error:
+            raise PrintStopped(str(error), results=results) from None
         ready = []
-        for (name, cause), destination in zip(self.check(bed), self.destinations):
+        for (name, cause), destination in zip(found, self.destinations):
             if cause is None:
                 ready.append(destination)
             else:
@@ -168,8 +179,7 @@ class Fleet:
         todo: queue.Queue[int] = queue.Queue()
         for index in range(len(plates)):
             todo.put(index)
-        results = [PlateResult(plate=p.name, destination="") for p in plates]
-        statuses = [RemoteStatus(state="waiting") for _ in plates]
+        statuses = [SendStatus(state="waiting") for _ in plates]
         stop, detach = threading.Event(), threading.Event()  # cancel the remote jobs / stop following them
         lock = threading.Lock()
 
@@ -178,7 +188,7 @@ class Fleet:
                 running = [s for s in statuses if s.state != "waiting"]
                 etas = [s.eta_s for s in running if s.eta_s is not None]
                 first = running[0] if running else statuses[0]
-                progress(RemoteStatus(
+                progress(SendStatus(
                     state=", ".join(sorted({s.state for s in running})) or "waiting",
                     percent=sum(s.percent for s in statuses) / len(statuses),
                     eta_s=max(etas) if etas else None, layer=first.layer if len(plates) == 1 else None,
@@ -193,16 +203,16 @@ class Fleet:
                     index = todo.get_nowait()
                 except queue.Empty:
                     return
-                if printed and bed_cleared is not None:  # the last plate is still on this bed
+                if printed and next_plate is not None:  # the last plate is still on this bed
                     with asking:
-                        cleared = bed_cleared(destination.label, index)
+                        cleared = next_plate(index, destination.label)
                     if not cleared:
                         results[index].error = f"{destination.label}'s bed was not cleared for it"
                         todo.put(index)  # another printer may still take it
                         return
                 results[index].destination = destination.label
 
-                def on_status(status: RemoteStatus, index=index) -> None:
+                def on_status(status: SendStatus, index=index) -> None:
                     statuses[index] = status
                     report()
 
@@ -211,8 +221,8 @@ class Fleet:
                                                  stop=stop, detach=detach)
                     statuses[index].percent = 100.0
                     printed += 1
-                except PrinterError as error:
-                    results[index] = error.result
+                except PrintStopped as ended:
+                    results[index] = ended.results[0]
                     return  # this printer stops taking plates; the others go on
                 except Exception as error:  # a client bug must not hang the fleet: report it as the cause
                     results[index].status, results[index].error = "failed", f"{destination.label}: {error!r}"
@@ -248,19 +258,26 @@ class Fleet:
             (stop if cancel else detach).set()
             wait_all()
             if not cancel:
-                raise PrinterError("stopped following (Ctrl-C); the printers go on with their jobs: "
-                                   + ", ".join(f"{r.plate} on {r.destination}" for r in results if r.destination)) from None
+                raise PrintStopped("stopped following (Ctrl-C); the printers go on with their jobs: "
+                                   + ", ".join(f"{r.plate} on {r.destination}" for r in results if r.destination),
+                                   results=results) from None
         failed = [r for r in results if r.status != "completed"]
         if failed:
             for result in failed:
                 if result.status == "not sent" and result.error is None:
                     result.error = "no idle printer was left for it"
-            error = PrinterError(failed[0].error if len(results) == 1 else
-                                 f"{len(failed)} of {len(results)} plates not printed: "
-                                 + "; ".join(f"{r.plate}: {r.error}" for r in failed))
-            error.results = results
-            raise error
+            raise PrintStopped(failed[0].error if len(results) == 1 else
+                               f"{len(failed)} of {len(results)} plates not printed: "
+                               + "; ".join(f"{r.plate}: {r.error}" for r in failed), results=results)
         return results
+
+    def send_args(self) -> list[str]:
+        return [arg for destination in self.destinations for arg in ("--port", destination.label)]
+
+    def summary(self, results: Sequence[PlateResult]) -> dict:
+        """How many plates printed, and every plate's result."""
+        return {"plates_printed": sum(r.status == "completed" for r in results),
+                "plates": [r.model_dump() for r in results]}
 
 
 def load_fleet(path: Path) -> FleetFile:

@@ -29,7 +29,8 @@ import time
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.destination import Destination
 from freeshell_fab.network.http import UPLOAD_TIMEOUT_S, HttpClient, error_text
-from freeshell_fab.network.remote import START_GRACE_S, BedSize, Plate, RemotePrinter, RemoteStatus
+from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
+from freeshell_fab.printers import BedSize, Plate, SendStatus
 
 _QUERY = "/printer/objects/query?print_stats&virtual_sdcard&toolhead"
 
@@ -87,7 +88,7 @@ class Moonraker(RemotePrinter):
         self._started_at = time.monotonic()
         return self.remote_name
 
-    def poll(self) -> RemoteStatus:
+    def poll(self) -> SendStatus:
         status = self._get(_QUERY).get("status", {})
         stats = status.get("print_stats", {})
         progress = float(status.get("virtual_sdcard", {}).get("progress") or 0.0)
@@ -96,10 +97,10 @@ class Moonraker(RemotePrinter):
         info = stats.get("info") or {}
         state = stats.get("state", "unknown")
         self._last_stats = stats
-        return RemoteStatus(state=state, percent=100.0 * progress, eta_s=eta,
+        return SendStatus(state=state, percent=100.0 * progress, eta_s=eta,
                             layer=info.get("current_layer"), layers=info.get("total_layer"))
 
-    def outcome(self, status: RemoteStatus) -> str | None:
+    def outcome(self, status: SendStatus) -> str | None:
         stats = self._last_stats
         ours = stats.get("filename") == self.remote_name
         if status.state in ("printing", "paused"):

@@ -30,7 +30,8 @@ from urllib.parse import quote
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.destination import Destination
 from freeshell_fab.network.http import UPLOAD_TIMEOUT_S, HttpClient, error_text
-from freeshell_fab.network.remote import START_GRACE_S, BedSize, Plate, RemotePrinter, RemoteStatus
+from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
+from freeshell_fab.printers import BedSize, Plate, SendStatus
 
 #: states of a printer that is not connected or in error: nothing can be printed
 _DOWN = ("Offline", "Error", "Closed", "Offline after error", "Opening serial connection",
@@ -91,16 +92,16 @@ class OctoPrint(RemotePrinter):
         self._started_at = time.monotonic()
         return stored
 
-    def poll(self) -> RemoteStatus:
+    def poll(self) -> SendStatus:
         job = self._get("/api/job")
         progress = job.get("progress") or {}
-        status = RemoteStatus(state=job.get("state", "Unknown"), percent=float(progress.get("completion") or 0.0),
+        status = SendStatus(state=job.get("state", "Unknown"), percent=float(progress.get("completion") or 0.0),
                               eta_s=progress.get("printTimeLeft"))
         if job.get("error"):
             status.state += f": {job['error']}"
         return status
 
-    def outcome(self, status: RemoteStatus) -> str | None:
+    def outcome(self, status: SendStatus) -> str | None:
         state = status.state
         if state.startswith(_DOWN):
             return f"printer error: {state} while printing {self.remote_name}"

@@ -5,12 +5,12 @@ A client (:mod:`~freeshell_fab.network.octoprint`, :mod:`~freeshell_fab.network.
 
 ``check(bed)``      reachable, authenticated, idle, bed as the profile's (where reported)
 ``start(plate)``    upload the file and start it; returns the name it has on the printer
-``poll()``          one :class:`RemoteStatus` (state, percent, time left, layer)
+``poll()``          one :class:`~freeshell_fab.printers.SendStatus` (state, percent, time left, layer)
 ``outcome(s)``      None while the job runs; ``completed``, ``failed: <cause>`` or ``cancelled``
 ``cancel()``        ask the printer to cancel the job it runs
 
-:func:`print_plate` runs check -> start -> poll until an outcome, and logs each step in a
-:class:`SessionLog` (never a credential). Every failure is a PrinterError whose one line starts
+:func:`print_plate` runs check -> start -> poll until an outcome, and logs each step in the
+job's :class:`~freeshell_fab.printers.SessionLog` (never a credential). Every failure is a PrinterError whose one line starts
 with the destination's label.
 
 Example
@@ -27,82 +27,14 @@ import hashlib
 import threading
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
-from pydantic import BaseModel
-
-from freeshell_fab.errors import PrinterError
+from freeshell_fab.errors import PrinterError, PrintStopped
+from freeshell_fab.printers import BedSize, Plate, PlateResult, SendStatus, SessionLog
 
 POLL_S = 1.0
 #: seconds a printer may take to show a job it accepted as running
 START_GRACE_S = 30.0
-
-
-@dataclass(frozen=True)
-class Plate:
-    """One plate to print: a ``.gcode`` file, or plate ``index`` of a Bambu ``.gcode.3mf``
-    (``Metadata/plate_<index>.gcode``)."""
-
-    path: Path
-    index: int = 1
-
-    @property
-    def name(self) -> str:
-        return self.path.name if self.index == 1 else f"{self.path.name} plate {self.index}"
-
-
-@dataclass(frozen=True)
-class BedSize:
-    """The bed the G-code was made for (mm), from the printer profile."""
-
-    x_mm: float
-    y_mm: float
-    z_mm: float
-
-
-@dataclass
-class RemoteStatus:
-    """A printer's report on the job: its own state word, percent done (0..100), seconds left,
-    layer and layers when reported."""
-
-    state: str
-    percent: float = 0.0
-    eta_s: float | None = None
-    layer: int | None = None
-    layers: int | None = None
-
-
-class PlateResult(BaseModel):
-    """How one plate went: where, under which name, how many bytes (SHA-256), the outcome:
-    ``completed``, ``failed``, ``cancelled``, ``running`` (no longer followed) or ``not sent``."""
-
-    plate: str
-    destination: str
-    status: str = "not sent"
-    remote_file: str | None = None
-    bytes: int = 0
-    sha256: str | None = None
-    seconds: float = 0.0
-    error: str | None = None
-
-
-class SessionLog:
-    """Timed lines of what was said to the printers (thread-safe); ``text()`` for printer.log."""
-
-    def __init__(self) -> None:
-        self._lines: list[str] = []
-        self._lock = threading.Lock()
-        self._t0 = time.monotonic()
-
-    def __call__(self, label: str, message: str) -> None:
-        with self._lock:
-            self._lines.append(f"{time.monotonic() - self._t0:9.3f} {label} {message}")
-
-    def text(self) -> str:
-        with self._lock:
-            return "".join(line + "\n" for line in self._lines)
 
 
 class RemotePrinter(ABC):
@@ -122,11 +54,11 @@ class RemotePrinter(ABC):
         """Upload ``data`` (the plate's file) and start it; returns its name on the printer."""
 
     @abstractmethod
-    def poll(self) -> RemoteStatus:
+    def poll(self) -> SendStatus:
         """The printer's current report on the job."""
 
     @abstractmethod
-    def outcome(self, status: RemoteStatus) -> str | None:
+    def outcome(self, status: SendStatus) -> str | None:
         """None while the job started by :meth:`start` runs (or has yet to show), else
         ``completed``, ``cancelled`` or ``failed: <cause>``."""
 
@@ -138,15 +70,15 @@ class RemotePrinter(ABC):
         """Release connections (MQTT sessions); nothing for HTTP clients."""
 
 
-def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[RemoteStatus], None],
+def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[SendStatus], None],
                 log: SessionLog, bed: BedSize | None = None, stop: threading.Event | None = None,
                 detach: threading.Event | None = None, poll_s: float = POLL_S) -> PlateResult:
     """Check the printer, upload and start ``plate``, follow it until it ends.
 
-    ``progress`` gets every :class:`RemoteStatus`; ``stop`` set by another thread cancels the
+    ``progress`` gets every :class:`SendStatus`; ``stop`` set by another thread cancels the
     remote job (a Ctrl-C the user confirmed). Returns the PlateResult of a completed job; raises
-    PrinterError (``.result`` carries the PlateResult) when the check, the upload or the job fails
-    or is cancelled; ``detach`` set stops following and leaves the job running (PrinterError)."""
+    PrintStopped (``.results``: this PlateResult) when the check, the upload or the job fails
+    or is cancelled; ``detach`` set stops following and leaves the job running (PrintStopped)."""
     result = PlateResult(plate=plate.name, destination=printer.label)
     started = time.monotonic()
     ended = "failed"  # how the job ended when an error stops following it
@@ -189,8 +121,7 @@ def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[Remote
         result.status = ended if result.remote_file else "not sent"
         result.error = str(error)
         log(printer.label, f"stopped: {error}")
-        error.result = result
-        raise
+        raise PrintStopped(str(error), results=[result]) from None
     finally:
         result.seconds = round(time.monotonic() - started, 3)
         printer.close()
