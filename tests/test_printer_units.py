@@ -9,7 +9,7 @@ from freeshell_fab.errors import SliceError
 from freeshell_fab.printer.framing import checksum, frame, load_job, strip_command
 from freeshell_fab.printer.replies import parse_reply, parse_temperatures
 from freeshell_fab.printer.resend import ResendJudge, ResendLoop
-from freeshell_fab.printer.sessionlog import CONTEXT_LINES, TAIL_LINES, SessionLog
+from freeshell_fab.printer.linklog import CONTEXT_LINES, TAIL_LINES, LinkLog
 from freeshell_fab.printer.state import modal_state, resume_prelude
 from freeshell_fab.printer.watchdog import Allowance, ReplyTimer, command_seconds
 from freeshell_fab.printer.window import AdvancedWindow, PingPong
@@ -146,7 +146,7 @@ def test_reply_timer_learns_the_answer_time_within_its_floor_and_ceiling():
 
 
 def test_session_log_keeps_events_with_context_and_the_tail():
-    log = SessionLog()
+    log = LinkLog()
     for n in range(1, 200):
         log.sent(n, f"N{n} G1 X{n}*0")
         log.received(n, "ok")

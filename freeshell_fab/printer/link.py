@@ -39,7 +39,7 @@ class LinkStalled(Exception):
 
 
 class Link:
-    """An open printer port. ``log`` (a :class:`~freeshell_fab.printer.sessionlog.SessionLog`)
+    """An open printer port. ``log`` (a :class:`~freeshell_fab.printer.linklog.LinkLog`)
     records every line sent and received."""
 
     def __init__(self, port: str, baud: int | None = None, log=None) -> None:

@@ -6,7 +6,7 @@ The pieces: :mod:`~freeshell_fab.printer.framing` numbers and frames the command
 what the printer says, :mod:`~freeshell_fab.printer.window` decides when the next line may go,
 :mod:`~freeshell_fab.printer.resend` judges resend requests, :mod:`~freeshell_fab.printer.watchdog`
 sets the deadlines, :mod:`~freeshell_fab.printer.protocol` is the state machine and
-:mod:`~freeshell_fab.printer.sessionlog` keeps the record. This module is the entry point.
+:mod:`~freeshell_fab.printer.linklog` keeps the record. This module is the entry point.
 
 Error classes: *resend-pending* (line-number and checksum errors: a resend request follows and
 is honoured), *recoverable* warnings (out-of-range move, unknown command, cold extrusion: counted,
@@ -33,7 +33,7 @@ from freeshell_fab.printer.framing import GcodeJob, load_job
 from freeshell_fab.printer.link import Link, LinkLost
 from freeshell_fab.printer.protocol import Phase, Session, Stop
 from freeshell_fab.printer.report import StreamReport, StreamStatus
-from freeshell_fab.printer.sessionlog import SessionLog
+from freeshell_fab.printer.linklog import LinkLog
 
 __all__ = ["StreamControl", "StreamReport", "StreamStatus", "stream_gcode"]
 
@@ -72,7 +72,7 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
         if first > len(job):
             raise DestinationError(f"--resume-from-line {resume_from_line}: {job.source} has no command at or after that line")
     report = StreamReport(port=port, lines_total=len(job) - first + 1)
-    log = SessionLog(log_path) if log_path is not None or compact_log_path is not None else None
+    log = LinkLog(log_path) if log_path is not None or compact_log_path is not None else None
     failure: PrinterError | DestinationError | None = None
     session = None
     try:

@@ -1,16 +1,17 @@
-"""The record of a printer session, kept two ways.
+"""The record of one serial link's session, kept two ways (the job's whole session with its
+printers is :class:`freeshell_fab.printers.SessionLog`, which takes this compact log per plate).
 
 The *full* log (``send --log FILE``) is every line sent (``>``) and received (``<``) and every
 note of the streamer (``#``), with the link-clock time in seconds, written as it happens (line
 buffered: a killed or hung session still leaves it on disk). If the file system refuses a write
-(a full disk), the full log is removed and :attr:`SessionLog.full_error` says so: the print goes on. The *compact* log is what a job
+(a full disk), the full log is removed and :attr:`LinkLog.full_error` says so: the print goes on. The *compact* log is what a job
 folder keeps as ``printer.log``: a summary of the session, every error, resend request, probe,
 timeout and resynchronisation with the lines around it, and the last :data:`TAIL_LINES` lines
 — kilobytes where the full log of a print is tens of megabytes.
 
 Example
 -------
->>> log = SessionLog()
+>>> log = LinkLog()
 >>> log.sent(0.0, "N1 G28*18"); log.received(0.1, "Error:checksum mismatch, Last Line: 0")
 >>> log.events[0].lines[-1]
 '       0.100 < Error:checksum mismatch, Last Line: 0'
@@ -39,7 +40,7 @@ class Event:
     after: int = CONTEXT_LINES  # lines still to add after the last event line
 
 
-class SessionLog:
+class LinkLog:
     """Collects a session; ``full_path`` (optional) receives the full log as it happens."""
 
     def __init__(self, full_path: str | os.PathLike | None = None) -> None:
