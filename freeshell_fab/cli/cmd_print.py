@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
-from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt
+from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt, PasswordOpt
 from freeshell_fab.cli.options import (
     DEFAULT_PRESET,
     EdgeOpt,
@@ -47,7 +47,7 @@ _LINK = "Printer link"
 PortOpt = Annotated[
     Optional[list[str]],
     typer.Option("--port", metavar="URL", help="Device path (/dev/ttyACM0), pyserial URL, mock:// (the embedded mock Marlin, the default), "
-                 "or a network printer: octoprint://, moonraker://, bambu://; repeat for several printers.", rich_help_panel=_LINK),
+                 "or a network printer: octoprint://, moonraker://, bambu://, prusalink://; repeat for several printers.", rich_help_panel=_LINK),
 ]
 BaudOpt = Annotated[
     Optional[int],
@@ -94,6 +94,7 @@ def print_job(
     json_: JsonOpt = False,
     api_key: ApiKeyOpt = None,
     access_code: AccessCodeOpt = None,
+    password: PasswordOpt = None,
     fleet: FleetOpt = None,
 ) -> None:
     """Run the whole job: mesh -> layout -> plate -> G-code -> printer, with a report.
@@ -119,7 +120,7 @@ def print_job(
     limit = max_plate(max_plate_)
     out_dir = out if out is not None else Path(f"{mesh.stem}-job")
     ports = port or ([] if fleet is not None else ["mock://"])
-    printers = open_fleet(ports, fleet, api_key, access_code) if uses_network(ports, fleet) else None
+    printers = open_fleet(ports, fleet, api_key, access_code, password) if uses_network(ports, fleet) else None
     try:
         report = run_job(mesh, resolved, out_dir, port=(port or ["mock://"])[0], baud=baud, dry_run=dry_run,
                          mesh_options=options, progress_factory=stage_progress, fleet=printers,

@@ -1,5 +1,5 @@
 """``freeshell-fab send FILE.gcode --port URL``: stream a G-code file to a Marlin printer, or
-upload it to a network printer (OctoPrint, Moonraker, Bambu LAN: see :mod:`freeshell_fab.cli.network`).
+upload it to a network printer (OctoPrint, Moonraker, Bambu LAN, PrusaLink: see :mod:`freeshell_fab.cli.network`).
 
 Shows a live display (lines, percent, layer, ETA, temperatures) on stderr and exits 0 only when
 every line was acknowledged. A stopped job prints where it stopped and the
@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt, PlateOpt
+from freeshell_fab.cli.network import AccessCodeOpt, ApiKeyOpt, FleetOpt, PasswordOpt, PlateOpt
 from freeshell_fab.cli.options import JsonOpt
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 250000, 500000, 1000000)
@@ -24,7 +24,7 @@ def register(app: typer.Typer) -> None:
     @app.command("send")
     def send(
         file: Annotated[Path, typer.Argument(metavar="FILE.gcode", help="The G-code file to print.")],
-        port: Annotated[Optional[list[str]], typer.Option("--port", metavar="URL", help="Serial device or pyserial URL (mock:// is the simulated Marlin), or octoprint://, moonraker://, bambu://; repeat for several printers.")] = None,
+        port: Annotated[Optional[list[str]], typer.Option("--port", metavar="URL", help="Serial device or pyserial URL (mock:// is the simulated Marlin), or octoprint://, moonraker://, bambu://, prusalink://; repeat for several printers.")] = None,
         baud: Annotated[Optional[int], typer.Option("--baud", help="Baud rate of a real port: 115200 or 250000 (default 115200).")] = None,
         resume_from_line: Annotated[Optional[int], typer.Option("--resume-from-line", metavar="N", help="Start at line N of the file (from a stopped job's message).")] = None,
         log: Annotated[Optional[Path], typer.Option("--log", metavar="FILE", help="Write the full session log (every line sent and received, timed) here, as it happens.")] = None,
@@ -32,6 +32,7 @@ def register(app: typer.Typer) -> None:
         json: JsonOpt = False,
         api_key: ApiKeyOpt = None,
         access_code: AccessCodeOpt = None,
+        password: PasswordOpt = None,
         fleet: FleetOpt = None,
         plate: PlateOpt = None,
     ) -> None:
@@ -46,7 +47,7 @@ def register(app: typer.Typer) -> None:
         ports = port or ([] if fleet is not None else ["mock://"])
         network = uses_network(ports, fleet)
         if network:  # the one dispatch point: network printers, else the serial streamer
-            printer = open_fleet(ports, fleet, api_key, access_code)
+            printer = open_fleet(ports, fleet, api_key, access_code, password)
             given = [name for name, value in (("--baud", baud), ("--resume-from-line", resume_from_line),
                                               ("--window", window)) if value is not None]
             if given:

@@ -1,13 +1,14 @@
 """The network-printer options of ``send`` and ``print``, and the fleet they name.
 
 ``--port`` names a serial port or a network printer; given more than once, or with ``--fleet
-FILE``, the printers form a fleet. ``--api-key`` / ``--access-code`` (or the ``FREESHELL_*``
-variables) are the credentials; they are never echoed.
+FILE``, the printers form a fleet. ``--api-key`` / ``--access-code`` / ``--password`` (or the
+``FREESHELL_*`` variables) are the credentials; they are never echoed.
 
 Example
 -------
 $ freeshell-fab send plate.gcode --port octoprint://octopi.local --api-key KEY
 $ freeshell-fab print mask.obj --profile x1-pla --port "bambu://192.168.1.40?serial=00M09A350100123" --access-code 12345678
+$ freeshell-fab print mask.obj --profile mk4-pla --port prusalink://192.168.1.50 --password PASSWORD
 """
 
 from __future__ import annotations
@@ -26,7 +27,13 @@ _NET = "Network printers"
 ApiKeyOpt = Annotated[
     Optional[str],
     typer.Option("--api-key", metavar="KEY", show_default=False, rich_help_panel=_NET,
-                 help="OctoPrint / Moonraker API key (else FREESHELL_OCTOPRINT_API_KEY / FREESHELL_MOONRAKER_API_KEY)."),
+                 help="OctoPrint / Moonraker / PrusaLink API key (else FREESHELL_OCTOPRINT_API_KEY / "
+                      "FREESHELL_MOONRAKER_API_KEY / FREESHELL_PRUSALINK_API_KEY)."),
+]
+PasswordOpt = Annotated[
+    Optional[str],
+    typer.Option("--password", metavar="PASSWORD", show_default=False, rich_help_panel=_NET,
+                 help="PrusaLink password of user maker, instead of an API key (else FREESHELL_PRUSALINK_PASSWORD)."),
 ]
 AccessCodeOpt = Annotated[
     Optional[str],
@@ -36,7 +43,7 @@ AccessCodeOpt = Annotated[
 FleetOpt = Annotated[
     Optional[Path],
     typer.Option("--fleet", metavar="FILE", rich_help_panel=_NET,
-                 help="A TOML file of \\[\\[printer]] tables (port, name, api_key_env / access_code_env): each plate goes to the next idle one."),
+                 help="A TOML file of \\[\\[printer]] tables (port, name, api_key_env / access_code_env / password_env): each plate goes to the next idle one."),
 ]
 
 
@@ -54,11 +61,12 @@ def ask_cancel() -> bool:
     return typer.confirm("\nCancel the print on the printer too?", default=False, err=True)
 
 
-def open_fleet(ports: list[str], fleet_file: Path | None, api_key: str | None, access_code: str | None) -> "Fleet":
+def open_fleet(ports: list[str], fleet_file: Path | None, api_key: str | None, access_code: str | None,
+               password: str | None = None) -> "Fleet":
     """The fleet for the command line, warning on stderr about printers left out."""
     from freeshell_fab.network import Fleet
 
-    return Fleet.from_options(ports, fleet_file, api_key, access_code, ask_cancel=ask_cancel,
+    return Fleet.from_options(ports, fleet_file, api_key, access_code, password=password, ask_cancel=ask_cancel,
                               warn=lambda line: typer.echo(f"warning: {line}", err=True))
 
 

@@ -8,13 +8,20 @@
                                     (``ftp_port=``, ``mqtt_port=`` change them); print options
                                     ``use_ams``, ``bed_leveling``, ``timelapse``, ``flow_cali``,
                                     ``vibration_cali``, ``layer_inspect`` (``=0`` or ``=1``)
+``prusalink://HOST[:PORT]``         a Prusa printer's PrusaLink (default port 80), or Prusa's
+                                    PrusaLink on a Raspberry Pi; ``prusalink+https://`` for
+                                    TLS; ``print_after=1`` uploads and starts in one request
+                                    (default: upload, then start); ``user=`` the digest user
+                                    (default ``maker``)
 ==================================  =========================================================
 
 Credentials never go in the URL (a URL ends up in logs, job.json and shell history): the
-OctoPrint / Moonraker API key comes from ``--api-key`` or ``FREESHELL_OCTOPRINT_API_KEY`` /
-``FREESHELL_MOONRAKER_API_KEY``, the Bambu LAN access code from ``--access-code`` or
-``FREESHELL_BAMBU_ACCESS_CODE``. They are held as :class:`pydantic.SecretStr` and appear in no
-message, log or report: :attr:`Destination.label` is what is shown.
+OctoPrint / Moonraker / PrusaLink API key comes from ``--api-key`` or ``FREESHELL_OCTOPRINT_API_KEY``
+/ ``FREESHELL_MOONRAKER_API_KEY`` / ``FREESHELL_PRUSALINK_API_KEY``, PrusaLink's password (HTTP
+digest, instead of a key) from ``--password`` or ``FREESHELL_PRUSALINK_PASSWORD``, the Bambu LAN
+access code from ``--access-code`` or ``FREESHELL_BAMBU_ACCESS_CODE``. They are held as
+:class:`pydantic.SecretStr` and appear in no message, log or report: :attr:`Destination.label`
+is what is shown.
 
 Example
 -------
@@ -33,7 +40,7 @@ from pydantic import BaseModel, SecretStr
 
 from freeshell_fab.errors import DestinationError
 
-Kind = Literal["octoprint", "moonraker", "bambu"]
+Kind = Literal["octoprint", "moonraker", "bambu", "prusalink"]
 
 #: scheme -> (kind, TLS, default port)
 SCHEMES: dict[str, tuple[Kind, bool, int]] = {
@@ -42,6 +49,8 @@ SCHEMES: dict[str, tuple[Kind, bool, int]] = {
     "moonraker": ("moonraker", False, 7125),
     "moonraker+https": ("moonraker", True, 443),
     "bambu": ("bambu", True, 8883),
+    "prusalink": ("prusalink", False, 80),
+    "prusalink+https": ("prusalink", True, 443),
 }
 
 #: environment variables holding the credential of each kind
@@ -49,7 +58,10 @@ CREDENTIAL_ENV = {
     "octoprint": "FREESHELL_OCTOPRINT_API_KEY",
     "moonraker": "FREESHELL_MOONRAKER_API_KEY",
     "bambu": "FREESHELL_BAMBU_ACCESS_CODE",
+    "prusalink": "FREESHELL_PRUSALINK_API_KEY",
 }
+#: PrusaLink's password (HTTP digest), when it has no API key
+PASSWORD_ENV = "FREESHELL_PRUSALINK_PASSWORD"
 
 _BAMBU_FLAGS = {"use_ams": "0", "bed_leveling": "1", "timelapse": "0", "flow_cali": "0",
                 "vibration_cali": "0", "layer_inspect": "0"}
@@ -58,11 +70,14 @@ OPTIONS: dict[str, dict[str, str]] = {
     "octoprint": {},
     "moonraker": {},
     "bambu": {"serial": "", "ftp_port": "990", **_BAMBU_FLAGS},
+    "prusalink": {"print_after": "0", "user": "maker"},
 }
+_FLAGS = {*_BAMBU_FLAGS, "print_after"}
 
 
 class Destination(BaseModel):
-    """One network printer: where it is, how to reach it, its credential (never shown)."""
+    """One network printer: where it is, how to reach it, its credential (never shown):
+    ``secret`` the API key or access code, ``password`` PrusaLink's digest password."""
 
     kind: Kind
     host: str
@@ -70,6 +85,7 @@ class Destination(BaseModel):
     tls: bool
     options: dict[str, str]
     secret: SecretStr | None = None
+    password: SecretStr | None = None
 
     @property
     def label(self) -> str:
@@ -78,7 +94,9 @@ class Destination(BaseModel):
         No credential."""
         scheme = next(s for s, (kind, tls, _) in SCHEMES.items() if kind == self.kind and tls == self.tls)
         if self.kind != "bambu":
-            return f"{scheme}://{self.host}" + (f":{self.port}" if self.port != SCHEMES[scheme][2] else "")
+            query = "&".join(f"{key}={value}" for key, value in self.options.items() if value != OPTIONS[self.kind][key])
+            return (f"{scheme}://{self.host}" + (f":{self.port}" if self.port != SCHEMES[scheme][2] else "")
+                    + (f"?{query}" if query else ""))
         query = [f"serial={self.options['serial']}"]
         if self.port != SCHEMES[scheme][2]:
             query.append(f"mqtt_port={self.port}")
@@ -87,7 +105,7 @@ class Destination(BaseModel):
         return f"{scheme}://{self.host}?" + "&".join(query)
 
     def flag(self, name: str) -> bool:
-        """A Bambu print option (``use_ams``, ``bed_leveling`` ...) as a bool."""
+        """A print option (Bambu's ``use_ams``, ``bed_leveling`` ..., PrusaLink's ``print_after``) as a bool."""
         return self.options[name] == "1"
 
 
@@ -98,12 +116,13 @@ def is_network_port(port: str) -> bool:
 
 
 def parse_destination(url: str, api_key: str | None = None, access_code: str | None = None,
-                      env: Mapping[str, str] | None = None) -> Destination:
+                      env: Mapping[str, str] | None = None, password: str | None = None) -> Destination:
     """Parse a network ``--port`` URL and attach its credential.
 
-    ``api_key`` (OctoPrint, Moonraker) and ``access_code`` (Bambu) come from the command line;
-    when None, from ``env`` (default ``os.environ``, see :data:`CREDENTIAL_ENV`). OctoPrint and
-    Bambu need theirs; Moonraker's is optional (servers with ``[authorization]`` off take none).
+    ``api_key`` (OctoPrint, Moonraker, PrusaLink), ``access_code`` (Bambu) and ``password``
+    (PrusaLink) come from the command line; when None, from ``env`` (default ``os.environ``, see
+    :data:`CREDENTIAL_ENV`, :data:`PASSWORD_ENV`). OctoPrint and Bambu need theirs, PrusaLink a
+    key or a password; Moonraker's is optional (servers with ``[authorization]`` off take none).
     Raises DestinationError (exit 2) naming the URL part that is wrong.
     """
     env = os.environ if env is None else env
@@ -133,7 +152,7 @@ def parse_destination(url: str, api_key: str | None = None, access_code: str | N
         elif key not in options:
             known = ", ".join([*OPTIONS[kind], *(["mqtt_port"] if kind == "bambu" else [])]) or "none"
             raise DestinationError(f"--port {url}: unknown option {key!r} for {kind} (known: {known})")
-        elif key in _BAMBU_FLAGS and value not in ("0", "1"):
+        elif key in _FLAGS and value not in ("0", "1"):
             raise DestinationError(f"--port {url}: {key}={value!r} must be 0 or 1")
         else:
             options[key] = value
@@ -144,12 +163,18 @@ def parse_destination(url: str, api_key: str | None = None, access_code: str | N
         _port_number(url, "ftp_port", options["ftp_port"])
     secret = access_code if kind == "bambu" else api_key
     secret = secret if secret is not None else env.get(CREDENTIAL_ENV[kind])
-    if not secret and kind != "moonraker":
+    if kind == "prusalink":
+        password = password if password is not None else env.get(PASSWORD_ENV)
+        if not secret and not password:
+            raise DestinationError(f"{url}: no API key or password (printer: Settings > Network > PrusaLink); give "
+                                   f"--api-key or --password, or set {CREDENTIAL_ENV[kind]} or {PASSWORD_ENV}")
+    elif not secret and kind != "moonraker":
         what = "LAN access code (printer screen: Settings > LAN only)" if kind == "bambu" else "API key (OctoPrint: Settings > API)"
         option = "--access-code" if kind == "bambu" else "--api-key"
         raise DestinationError(f"{url}: no {what}; give {option} or set {CREDENTIAL_ENV[kind]}")
     return Destination(kind=kind, host=parts.hostname, port=port, tls=tls, options=options,
-                       secret=SecretStr(secret) if secret else None)
+                       secret=SecretStr(secret) if secret else None,
+                       password=SecretStr(password) if kind == "prusalink" and password and not secret else None)
 
 
 def _port_number(url: str, key: str, value: str) -> int:

@@ -11,9 +11,13 @@ A fleet comes from ``--port`` given more than once, or from ``--fleet fleet.toml
     port = "bambu://192.168.1.40?serial=00M09A350100123"
     access_code_env = "X1_ACCESS_CODE"
 
-A printer's credential is ``api_key_env`` / ``access_code_env`` (an environment variable), else
-``--api-key`` / ``--access-code``, else the kind's ``FREESHELL_*`` variable. The file holds no
-secret itself.
+    [[printer]]
+    port = "prusalink://192.168.1.50"
+    password_env = "MK4_PASSWORD"       # or api_key_env
+
+A printer's credential is ``api_key_env`` / ``access_code_env`` / ``password_env`` (an
+environment variable), else ``--api-key`` / ``--access-code`` / ``--password``, else the kind's
+``FREESHELL_*`` variable. The file holds no secret itself.
 
 :meth:`Fleet.print_plates` checks every printer (reachable, authenticated, idle, bed), gives
 each idle one a plate, and when one finishes it takes the next plate; printers that are busy,
@@ -46,7 +50,8 @@ from freeshell_fab.network.remote import RemotePrinter, print_plate
 from freeshell_fab.printers import BedSize, NextPlate, Plate, PlateResult, Printer, SendStatus, SessionLog
 
 #: what each kind of destination prints, and the printer profiles that make it
-FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf"}
+FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf", "prusalink": ".gcode"}
+_NETWORK = "octoprint://, moonraker://, bambu://, prusalink://"
 
 
 class FleetPrinter(BaseModel):
@@ -57,6 +62,7 @@ class FleetPrinter(BaseModel):
     port: str
     api_key_env: str | None = None
     access_code_env: str | None = None
+    password_env: str | None = None
 
 
 class FleetFile(BaseModel):
@@ -74,6 +80,9 @@ def open_printer(destination: Destination) -> RemotePrinter:
     if destination.kind == "moonraker":
         from freeshell_fab.network.moonraker import Moonraker
         return Moonraker(destination)
+    if destination.kind == "prusalink":
+        from freeshell_fab.network.prusalink import PrusaLinkPrinter
+        return PrusaLinkPrinter(destination)
     from freeshell_fab.network.bambu import Bambu
     return Bambu(destination)
 
@@ -92,7 +101,8 @@ class Fleet(Printer):
 
     @classmethod
     def from_options(cls, ports: Sequence[str], fleet_file: Path | None = None, api_key: str | None = None,
-                     access_code: str | None = None, env: dict[str, str] | None = None, **callbacks) -> "Fleet":
+                     access_code: str | None = None, env: dict[str, str] | None = None,
+                     password: str | None = None, **callbacks) -> "Fleet":
         """The fleet named by ``--port`` (repeated) and ``--fleet FILE``; every port must be a
         network printer (DestinationError otherwise, exit 2)."""
         env = dict(os.environ) if env is None else env
@@ -100,16 +110,17 @@ class Fleet(Printer):
         for port in ports:
             if not is_network_port(port):
                 raise DestinationError(f"--port {port}: several printers must all be network printers "
-                                       "(octoprint://, moonraker://, bambu://); send to a serial port on its own")
-            destinations.append(parse_destination(port, api_key, access_code, env))
+                                       f"({_NETWORK}); send to a serial port on its own")
+            destinations.append(parse_destination(port, api_key, access_code, env, password))
             names.append(destinations[-1].label)
         for entry in load_fleet(fleet_file).printer if fleet_file is not None else []:
             if not is_network_port(entry.port):
                 raise DestinationError(f"{fleet_file}: printer {entry.name or entry.port}: port {entry.port!r} "
-                                       "is not a network printer (octoprint://, moonraker://, bambu://)")
+                                       f"is not a network printer ({_NETWORK})")
             key = _from_env(fleet_file, entry, "api_key_env", env) or api_key
             code = _from_env(fleet_file, entry, "access_code_env", env) or access_code
-            destinations.append(parse_destination(entry.port, key, code, env))
+            secret = _from_env(fleet_file, entry, "password_env", env) or password
+            destinations.append(parse_destination(entry.port, key, code, env, secret))
             names.append(entry.name or destinations[-1].label)
         return cls(destinations, names, **callbacks)
 
@@ -120,7 +131,7 @@ class Fleet(Printer):
 
     def check_file_kind(self, file_name: str, printer_name: str | None = None) -> None:
         """DestinationError (exit 2) unless every destination prints ``file_name``'s kind:
-        ``.gcode.3mf`` for bambu://, plain ``.gcode`` for OctoPrint and Moonraker.
+        ``.gcode.3mf`` for bambu://, plain ``.gcode`` for OctoPrint, Moonraker and PrusaLink.
         ``printer_name`` (the profile's printer) makes the message say what to change."""
         is_3mf = file_name.lower().endswith(".3mf")
         for destination in self.destinations:

@@ -47,16 +47,23 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import quote
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.http import TIMEOUT_S, UPLOAD_TIMEOUT_S, DigestAuth, HttpClient, error_text
+from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
+from freeshell_fab.printers import BedSize, Plate, SendStatus
+
+if TYPE_CHECKING:
+    from freeshell_fab.network.destination import Destination
 
 USERNAME = "maker"
 #: states in which the printer takes a new job (FINISHED and STOPPED wait for the bed to be cleared
 #: on the firmware; the Python server takes a new job about 11 s after them)
 READY_STATES = ("IDLE", "READY", "FINISHED", "STOPPED")
+#: states of a job that goes on (ATTENTION: it waits for the user at the printer, e.g. filament)
+_RUNNING = ("PRINTING", "PAUSED", "BUSY", "ATTENTION")
 #: how long a start retries a 404 right after the upload (the server's file list lags behind)
 START_RETRY_S = 2.0
 #: how long a start waits for a printer that has just FINISHED or STOPPED to take a new job
@@ -227,3 +234,68 @@ class PrusaLink:
         if status != 200 or not isinstance(body, dict):
             raise refusal(self.label, status, body, f"GET {path}")
         return body
+
+
+class PrusaLinkPrinter(RemotePrinter):
+    """A ``prusalink://`` destination as a :class:`~freeshell_fab.network.remote.RemotePrinter`:
+    check (:meth:`PrusaLink.check`), upload and start (one request with ``print_after=1``, else an
+    upload then a start, which waits out a printer that has just finished), follow the job by its
+    id to FINISHED (completed), STOPPED (cancelled) or ERROR, and cancel it."""
+
+    suffixes = (".gcode", ".bgcode")
+
+    def __init__(self, destination: "Destination"):
+        self.label = destination.label
+        key = destination.secret.get_secret_value() if destination.secret else None
+        password = destination.password.get_secret_value() if destination.password else None
+        self.client = PrusaLink(self.label, destination.host, destination.port, destination.tls, api_key=key,
+                                password=password, username=destination.options["user"])
+        self.print_after = destination.flag("print_after")
+        self.remote_name: str | None = None
+        self._earlier_job: int | None = None  # the job the printer reported before ours started
+        self.job_id: int | None = None  # ours, once the printer reports it
+        self._last: PrusaStatus | None = None
+        self._started_at = 0.0
+
+    def check(self, bed: BedSize | None) -> str:
+        """Reachable, the credential accepted, ready for a job (PrusaLink does not report its bed)."""
+        return self.client.check()
+
+    def start(self, plate: Plate, data: bytes) -> str:
+        name = plate.path.name
+        self._earlier_job = self.client.status().job_id
+        self.remote_name = self.client.upload(name, data, print_after=self.print_after)
+        if not self.print_after:
+            self.client.start(name)
+        self._started_at = time.monotonic()
+        return self.remote_name
+
+    def poll(self) -> SendStatus:
+        status = self._last = self.client.status()
+        if status.job_id is not None and status.job_id != self._earlier_job and status.state in _RUNNING:
+            self.job_id = status.job_id
+        temperatures = {name: (current, target) for name, current, target in
+                        (("T", status.temp_nozzle, status.target_nozzle), ("B", status.temp_bed, status.target_bed))
+                        if current is not None}
+        return SendStatus(state=status.state, percent=float(status.progress or 0.0), eta_s=status.time_remaining_s,
+                          temperatures=temperatures)
+
+    def outcome(self, status: SendStatus) -> str | None:
+        ours = self.job_id is not None and self._last is not None and self._last.job_id == self.job_id
+        fresh = self._last is not None and self._last.job_id not in (None, self._earlier_job)
+        if status.state in _RUNNING:
+            return None
+        if (ours or fresh) and status.state == "FINISHED":
+            return "completed"
+        if (ours or fresh) and status.state == "STOPPED":
+            return "cancelled"
+        if status.state == "ERROR":
+            return f"printer error: the printer is in ERROR while printing {self.remote_name}; see its screen"
+        if self.job_id is not None or time.monotonic() - self._started_at > START_GRACE_S:
+            return f"the print of {self.remote_name} stopped (state {status.state})"
+        return None
+
+    def cancel(self) -> None:
+        job = self.job_id if self.job_id is not None else self.client.status().job_id
+        if job is not None:
+            self.client.cancel(job)
