@@ -277,12 +277,16 @@ class PrusaLinkPrinter(RemotePrinter):
         temperatures = {name: (current, target) for name, current, target in
                         (("T", status.temp_nozzle, status.target_nozzle), ("B", status.temp_bed, status.target_bed))
                         if current is not None}
-        return SendStatus(state=status.state, percent=float(status.progress or 0.0), eta_s=status.time_remaining_s,
-                          temperatures=temperatures)
+        done = status.state == "FINISHED" and self.job_id is not None and status.progress is None
+        return SendStatus(state=status.state, percent=100.0 if done else float(status.progress or 0.0),
+                          eta_s=status.time_remaining_s, temperatures=temperatures)
 
     def outcome(self, status: SendStatus) -> str | None:
-        ours = self.job_id is not None and self._last is not None and self._last.job_id == self.job_id
-        fresh = self._last is not None and self._last.job_id not in (None, self._earlier_job)
+        # ours: the job seen running since the start, still reported or (the Python server, once
+        # the job ended) no longer listed; fresh: a new job id ended before a poll saw it run
+        last = self._last.job_id if self._last is not None else None
+        ours = self.job_id is not None and last in (None, self.job_id)
+        fresh = last not in (None, self._earlier_job)
         if status.state in _RUNNING:
             return None
         if (ours or fresh) and status.state == "FINISHED":
