@@ -6,7 +6,8 @@ announces itself over mDNS), as a plain script without pytest::
     unshare --net -- sh -c 'ip link set lo up && exec "$@"' netns python tests/prusalink_driver.py OUT.json
 
 It starts one server, runs every scenario against it in turn and writes what it saw to OUT.json
-(one object per scenario: the values, the errors' messages, the mock's journal, the stored bytes);
+(one object per scenario: the values, the errors' messages, the mock's journal, the stored bytes;
+the last two run ``freeshell-fab send`` and ``freeshell-fab print`` as a user does);
 the test asserts on that. A scenario that raises is recorded with its traceback and the next runs.
 The API key and the password come from ``PRUSALINK_KEY`` and ``PRUSALINK_PASSWORD``.
 """
@@ -77,6 +78,13 @@ def failure(call) -> str | None:
     except PrinterError as error:
         return str(error)
     return None
+
+
+def holding(secrets: list[str], folder: Path, output: str) -> list[str]:
+    """The files under ``folder`` (and ``output`` itself) that hold any of ``secrets``."""
+    found = [str(path) for path in folder.rglob("*") if path.is_file()
+             and any(secret.encode() in path.read_bytes() for secret in secrets)]
+    return found + (["the command's output"] if any(secret in output for secret in secrets) else [])
 
 
 def run(out: Path) -> None:
@@ -170,6 +178,67 @@ def run(out: Path) -> None:
     def _():
         return {"refused": failure(lambda: PrusaLink("prusalink://127.0.0.1", "127.0.0.1", free_port(),
                                                      api_key=key).status())}
+
+    cli_env = {k: v for k, v in os.environ.items() if not k.startswith("FREESHELL_PRUSALINK_")}
+    cli = [sys.executable, "-m", "freeshell_fab"]
+
+    @scenario("cli_send")
+    def _():
+        folder = out.parent / "cli-send"
+        folder.mkdir(exist_ok=True)
+        data = job(1990)
+        gcode = folder / "cli-send.gcode"
+        gcode.write_bytes(data)
+        mark = len(device.journal)
+        done = subprocess.run([*cli, "send", str(gcode), "--port", server.url, "--api-key", key,
+                               "--log", str(folder / "session.log")],
+                              capture_output=True, text=True, timeout=DEADLINE_S, env=cli_env)
+        return {"exit": done.returncode, "output": (done.stdout + done.stderr)[-3000:], "lines": len(data.splitlines()),
+                "sent": numbered_since(device, mark), "expected": commands(data), "state": printer.status().state,
+                "same_bytes": (server.gcodes_dir / "cli-send.gcode").read_bytes() == data,
+                "credential_in": holding([key, password], folder, done.stdout + done.stderr)}
+
+    @scenario("cli_print")
+    def _():
+        import pty
+        import signal
+
+        folder = out.parent / "cli-print"
+        folder.mkdir(exist_ok=True)
+        mesh, job_dir = folder / "car.obj", folder / "job"
+        subprocess.run([*cli, "example", "car", "-o", str(mesh)], check=True, capture_output=True, env=cli_env)
+        wait_state(printer, {"IDLE", "READY", "FINISHED", "STOPPED"}, 60)
+        mark = len(device.journal)
+        # stdin a terminal: Ctrl-C asks whether to cancel the job on the printer, as a user sees it
+        terminal, stdin = pty.openpty()
+        output = folder / "output.txt"
+        with output.open("w") as sink:
+            run_print = subprocess.Popen(
+                [*cli, "print", str(mesh), "--size", "60", "--faces", "30", "--profile", "mk3s-pla", "--yes",
+                 "--port", server.url, "--out", str(job_dir)], stdin=stdin, stdout=sink, stderr=subprocess.STDOUT,
+                env={**cli_env, "FREESHELL_PRUSALINK_API_KEY": key})
+            os.close(stdin)
+            job_id = wait_state(printer, {"PRINTING"}).job_id
+            end = time.monotonic() + 60  # the printer has run some of the plate's lines
+            while len(numbered_since(device, mark)) < 50 and time.monotonic() < end:
+                time.sleep(0.2)
+            run_print.send_signal(signal.SIGINT)  # Ctrl-C
+            end = time.monotonic() + 30
+            while "Cancel the print on the printer too?" not in output.read_text() and time.monotonic() < end:
+                time.sleep(0.1)
+            os.write(terminal, b"y\n")
+            code = run_print.wait(DEADLINE_S)
+        os.close(terminal)
+        stopped = wait_state(printer, {"STOPPED", "IDLE"}, 60).state
+        end = time.monotonic() + 30  # the state changes first; PrusaLink's M603 follows it to the printer
+        while not any(text == "M603" for _, text in device.journal[mark:]) and time.monotonic() < end:
+            time.sleep(0.1)
+        plate = (job_dir / "plate.gcode").read_bytes()
+        return {"exit": code, "output": output.read_text()[-3000:], "job_id": job_id, "stopped": stopped,
+                "journal": journal_since(device, mark), "expected": commands(plate),
+                "same_bytes": (server.gcodes_dir / "plate.gcode").read_bytes() == plate,
+                "job": json.loads((job_dir / "job.json").read_text()),
+                "credential_in": holding([key, password], folder, output.read_text())}
 
     results["unknown_commands"] = device.unknown
     server.stop()

@@ -121,5 +121,29 @@ def test_server_down_is_one_line(run):
     assert scenario(run, "down")["refused"].startswith("prusalink://127.0.0.1: connection refused (is the server")
 
 
+def test_cli_send_of_a_2000_line_job_exits_0_at_finished_every_line_in_order(run):
+    sent = scenario(run, "cli_send")
+    assert sent["exit"] == 0, sent["output"]
+    assert sent["lines"] >= 2000 and sent["state"] == "FINISHED" and sent["same_bytes"]
+    assert sent["sent"] == sent["expected"]  # every command of the file reached the printer once, in order
+    assert sent["credential_in"] == []
+
+
+def test_cli_print_to_prusalink_starts_its_plate_and_ctrl_c_cancels_it_on_the_printer(run):
+    printed = scenario(run, "cli_print")
+    assert printed["exit"] == 1, printed["output"]
+    error = [line for line in printed["output"].splitlines() if line.startswith("error:")]
+    assert len(error) == 1 and "the print of plate.gcode was cancelled on request" in error[0]
+    assert "the G-code is ready, send it with: freeshell-fab send " in error[0]
+    assert printed["same_bytes"] and printed["stopped"] in ("STOPPED", "IDLE")
+    numbered = [text for n, text in printed["journal"] if n is not None]
+    assert 50 <= len(numbered) < len(printed["expected"]) and numbered == printed["expected"][:len(numbered)]
+    assert "M603" in [text for n, text in printed["journal"] if n is None]  # the cancel reached the printer
+    job = printed["job"]
+    assert job["status"] == "failed" and job["plates"][0]["status"] == "failed"
+    assert job["printer"]["summary"]["plates"][0]["status"] == "cancelled"
+    assert printed["credential_in"] == []  # neither the key nor the password in any file or output
+
+
 def test_the_mock_answered_everything_prusalink_asked(run):
     assert run["unknown_commands"] == []
