@@ -1,9 +1,10 @@
-"""Network printers: OctoPrint, Moonraker (Klipper) and Bambu Lab LAN mode, one or a fleet.
+"""Network printers: OctoPrint, Moonraker (Klipper), Bambu Lab LAN mode and PrusaLink, one or a fleet.
 
 The data flow ends here for printers reached over the network: a plate file (``.gcode``, or a
 Bambu ``.gcode.3mf``) is uploaded, started and followed to its end. ``--port`` URLs are parsed by
 :mod:`~freeshell_fab.network.destination`; each kind has its client module; :mod:`~freeshell_fab.network.fleet`
-sends plates to the next idle printer. The MQTT client (Bambu) is the ``network`` extra.
+sends plates to the next idle printer and is their :class:`~freeshell_fab.printers.Printer`.
+The MQTT client (Bambu) is the ``network`` extra.
 
 Example
 -------

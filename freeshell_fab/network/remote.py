@@ -1,7 +1,8 @@
 """What every network printer does, and the loop that prints one plate on one of them.
 
 A client (:mod:`~freeshell_fab.network.octoprint`, :mod:`~freeshell_fab.network.moonraker`,
-:mod:`~freeshell_fab.network.bambu`) is a small state machine behind :class:`RemotePrinter`:
+:mod:`~freeshell_fab.network.bambu`, :mod:`~freeshell_fab.network.prusalink`) is a small state
+machine behind :class:`RemotePrinter`:
 
 ``check(bed)``      reachable, authenticated, idle, bed as the profile's (where reported)
 ``start(plate)``    upload the file and start it; returns the name it has on the printer
