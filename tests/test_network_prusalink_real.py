@@ -132,9 +132,11 @@ def test_cli_send_of_a_2000_line_job_exits_0_at_finished_every_line_in_order(run
 def test_cli_print_to_prusalink_starts_its_plate_and_ctrl_c_cancels_it_on_the_printer(run):
     printed = scenario(run, "cli_print")
     assert printed["exit"] == 1, printed["output"]
-    error = [line for line in printed["output"].splitlines() if line.startswith("error:")]
-    assert len(error) == 1 and "the print of plate.gcode was cancelled on request" in error[0]
-    assert "the G-code is ready, send it with: freeshell-fab send " in error[0]
+    # the answer to the prompt is echoed on the terminal, not in the output: the error follows the prompt
+    assert printed["output"].count("Cancel the print on the printer too? [y/N]: ") == 1
+    [_, error] = printed["output"].split("error: ")
+    assert "the print of plate.gcode was cancelled on request" in error and "\n" not in error.rstrip("\n")
+    assert "the G-code is ready, send it with: freeshell-fab send " in error
     assert printed["same_bytes"] and printed["stopped"] in ("STOPPED", "IDLE")
     numbered = [text for n, text in printed["journal"] if n is not None]
     assert 50 <= len(numbered) < len(printed["expected"]) and numbered == printed["expected"][:len(numbered)]
