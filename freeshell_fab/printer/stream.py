@@ -6,7 +6,7 @@ The pieces: :mod:`~freeshell_fab.printer.framing` numbers and frames the command
 what the printer says, :mod:`~freeshell_fab.printer.window` decides when the next line may go,
 :mod:`~freeshell_fab.printer.resend` judges resend requests, :mod:`~freeshell_fab.printer.watchdog`
 sets the deadlines, :mod:`~freeshell_fab.printer.protocol` is the state machine and
-:mod:`~freeshell_fab.printer.sessionlog` keeps the record. This module is the entry point.
+:mod:`~freeshell_fab.printer.linklog` keeps the record. This module is the entry point.
 
 Error classes: *resend-pending* (line-number and checksum errors: a resend request follows and
 is honoured), *recoverable* warnings (out-of-range move, unknown command, cold extrusion: counted,
@@ -27,13 +27,13 @@ from __future__ import annotations
 import os
 from typing import Callable, Iterable
 
-from freeshell_fab.errors import DestinationError, PrinterError
+from freeshell_fab.errors import DestinationError, PrinterError, PrintStopped
 from freeshell_fab.printer.control import StreamControl
 from freeshell_fab.printer.framing import GcodeJob, load_job
 from freeshell_fab.printer.link import Link, LinkLost
 from freeshell_fab.printer.protocol import Phase, Session, Stop
 from freeshell_fab.printer.report import StreamReport, StreamStatus
-from freeshell_fab.printer.sessionlog import SessionLog
+from freeshell_fab.printer.linklog import LinkLog
 
 __all__ = ["StreamControl", "StreamReport", "StreamStatus", "stream_gcode"]
 
@@ -58,9 +58,10 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
     stop; ``timeout_s``: seconds without an answer, on top of what the commands in flight may
     take (heating, homing, moves), before a wait counts as a timeout (5 in a row stop the job).
 
-    Returns a :class:`StreamReport` with ``completed=True``. Raises PrinterError (exit 1) with
-    the file line the job stopped at and the ``--resume-from-line`` that continues it (the error
-    carries the report as ``.report``); SliceError for an unreadable or invalid G-code file.
+    Returns a :class:`StreamReport` with ``completed=True``. Raises
+    :class:`~freeshell_fab.errors.PrintStopped` (exit 1) with the file line the job stopped at
+    (``.line``) and the ``--resume-from-line`` that continues it, its StreamReport as ``.report``;
+    PrinterError when the port does not open; SliceError for an unreadable or invalid G-code file.
     Ctrl-C (KeyboardInterrupt) cancels like ``control.cancel()``; a second one sends M112."""
     job = lines_or_path if isinstance(lines_or_path, GcodeJob) else load_job(lines_or_path)
     first = 1
@@ -71,7 +72,7 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
         if first > len(job):
             raise DestinationError(f"--resume-from-line {resume_from_line}: {job.source} has no command at or after that line")
     report = StreamReport(port=port, lines_total=len(job) - first + 1)
-    log = SessionLog(log_path) if log_path is not None or compact_log_path is not None else None
+    log = LinkLog(log_path) if log_path is not None or compact_log_path is not None else None
     failure: PrinterError | DestinationError | None = None
     session = None
     try:
@@ -117,21 +118,18 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
     return report
 
 
-def _failure(reason: str, session: Session, job: GcodeJob, report: StreamReport) -> PrinterError:
+def _failure(reason: str, session: Session, job: GcodeJob, report: StreamReport) -> PrintStopped:
     if session.log is not None:
         session.log.note(session.link.elapsed(), f"stop while {session.phase.value}: {reason}")
     session.phase = Phase.STOPPED
     resume = session.acked + 1  # the first command not acknowledged
     if resume > len(job):
-        error = PrinterError(f"{reason}; every line had been acknowledged")
-    else:
-        line = int(job.file_lines[resume - 1])
-        report.stopped_at_line = line
-        report.resume_hint = f"--resume-from-line {line}"
-        error = PrinterError(f"{reason} at line {line} of {job.source} (N{resume}); "
-                             f"continue with --resume-from-line {line}")
-    error.report = report
-    return error
+        return PrintStopped(f"{reason}; every line had been acknowledged", report=report)
+    line = int(job.file_lines[resume - 1])
+    report.stopped_at_line = line
+    report.resume_hint = f"--resume-from-line {line}"
+    return PrintStopped(f"{reason} at line {line} of {job.source} (N{resume}); continue with --resume-from-line {line}",
+                        line=line, report=report)
 
 
 def _summary(report: StreamReport, baud: int | None, session: Session | None,
