@@ -235,13 +235,20 @@ def test_the_profile_edge_gives_way_to_one_whose_folds_can_be_joined(example_mas
 
 
 def test_an_edge_the_user_chose_is_kept_and_the_error_says_why_it_fails(example_mask, tmp_path, cli):
+    # at 12 mm the folds split 3.6 mm tiles into 8 groups no connector within PLA's rate can join,
+    # and the linkages the layout keeps across them overlap by ~0.65 mm, well past the plate's 0.2 mm
+    # tolerance. (The profile's 2.4 mm tiles leave 4 groups whose one forced overlap is 0.1995 mm with
+    # the compiled energy and 0.2064 mm without: on the tolerance, no test of a refusal.)
     out = tmp_path / "job"
-    result = cli("print", example_mask, "--edge", "12", "--profile", "x1-pla", "--out", out)
-    assert result.exit_code == 2
+    result = cli("print", example_mask, "--edge", "12", "--profile", "x1-pla",
+                 "--set", "process.tile_thickness_mm=3.6", "--out", out)
+    assert result.exit_code == 2, result.output
     line = error_line(result)
     assert "groups no connector within the rate can join" in line and "--edge" in line
     report = JobReport.model_validate_json((out / "job.json").read_text())
-    assert "joinable_groups_by_edge_mm" not in report.stages[0].metrics
+    assert report.status == "failed"
+    mesh = report.stages[0].metrics  # remeshed at 12 mm as asked: no other edge tried
+    assert "joinable_groups_by_edge_mm" not in mesh and "edge_mm" not in mesh
     assert not (out / "plate.3mf").exists() and leftovers(out) == []
 
 

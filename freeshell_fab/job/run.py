@@ -344,10 +344,11 @@ def _joinable_mesh(mesh_path: Path, options: "MeshOptions", profile: "Profile",
                    progress: ProgressCallback) -> tuple[Any, dict]:
     """Remesh at the profile's edge length, or else at the nearest of :data:`_EDGE_FACTORS` x it
     whose folds connectors within the material's rate can join (one joinable group, see
-    :func:`~freeshell_fab.flatten.targets.joinable_groups`). On the example mask 12 mm edges
-    leave 4 groups (a one-tile strip between an eye hole and the edge folds too sharply) and
-    11 mm leave 1. Returns (prepared mesh, metrics: the edge used and the groups at each edge
-    tried); the profile's edge when none is joinable (the shrink check then says why)."""
+    :func:`~freeshell_fab.flatten.targets.joinable_groups`). On the example mask at PLA's 0.14
+    and 2.4 mm tiles 12 mm edges (349 faces) leave 4 groups (a one-tile strip between an eye hole
+    and the edge folds too sharply) and 11 mm (416 faces) leave 1. Returns (prepared mesh,
+    metrics: the edge used and the groups at each edge tried); the profile's edge when none is
+    joinable (the flatten's shrink check or the plate's overlap check then says why)."""
     from freeshell_fab.flatten.targets import joinable_groups
     from freeshell_fab.flatten.tiles import build_tile_graph
     from freeshell_fab.mesh import prepare_mesh
