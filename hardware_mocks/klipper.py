@@ -170,7 +170,7 @@ class Klippy:
     """A working copy of Klipper in ``folder`` (copied from :func:`klipper_source` when missing)
     and the environment that runs it; :meth:`run` runs one G-code file.
 
-    Raises KlipperUnavailable when the sources are missing or no C compiler is found.
+    Raises KlipperUnavailable when the sources are missing, no C compiler is found or the C helper does not build.
     """
 
     def __init__(self, folder: Path, source: Path | None = None):
@@ -182,6 +182,15 @@ class Klippy:
             for path in [self.root, *self.root.rglob("*")]:  # the shared copy is read-only
                 path.chmod(path.stat().st_mode | 0o200)
         self.python = klippy_python()
+        self._build_c_helper()
+
+    def _build_c_helper(self) -> None:
+        """Build klippy's C helper once, now: klippy builds it lazily on its first run, and runs
+        started together from one copy then race to build it (and hang)."""
+        built = subprocess.run([str(self.python), "-c", "import chelper; chelper.get_ffi()"], cwd=self.root / "klippy",
+                               capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+        if built.returncode != 0:
+            raise KlipperUnavailable(f"klippy's C helper did not build: {(built.stderr or built.stdout).strip()[-500:]}")
 
     def run(self, config_text: str, gcode: Path, dictionaries: tuple[str, ...], work: Path | None = None) -> BatchRun:
         """Run ``gcode`` through klippy with ``config_text`` and the MCU ``dictionaries`` (file names in

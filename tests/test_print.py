@@ -186,10 +186,10 @@ def test_too_weak_material_stops_before_the_plate(small_mesh, tmp_path, cli, mon
 
 
 def test_tiny_bed_is_refused_with_the_profile(small_mesh, tmp_path, cli):
-    # the MK4's purge line runs to X76: a 50 mm bed is refused before any stage runs
+    # the MK4's purge line runs to X81: a 50 mm bed is refused before any stage runs
     result = cli("print", small_mesh, "--profile", "mk4-pla", "--set", "printer.bed_x_mm=50", "--out", tmp_path / "job")
     assert result.exit_code == 2
-    assert "X70 is outside the printer" in error_line(result)
+    assert "X75 is outside the printer" in error_line(result)
     assert not (tmp_path / "job").exists()
 
 
