@@ -57,14 +57,53 @@ class StockConfig:
     dictionaries: tuple[str, ...]
 
 
-#: the stock config each Marlin-flavour printer profile is checked with (the board nearest the real one)
+#: the stock config each printer profile is checked with (for a Marlin-flavour one, the board nearest the real one)
 STOCK_CONFIGS = {
     "mk4": StockConfig("generic-prusa-buddy.cfg", ("stm32f407.dict",)),  # the MK4's xBuddy is an STM32F427
     "mk3s": StockConfig("generic-einsy-rambo.cfg", ("atmega2560.dict",)),
     "ender3": StockConfig("printer-creality-ender3-2018.cfg", ("atmega1284p.dict",)),
     "cr10-s5": StockConfig("printer-creality-cr10s-2017.cfg", ("atmega2560.dict",)),
     "generic-marlin": StockConfig("generic-ramps.cfg", ("atmega2560.dict",)),
+    "voron24": StockConfig("kit-voron2-250mm.cfg", ("atmega2560.dict", "z=atmega2560.dict")),  # two Arduino Megas
 }
+
+#: What a Klipper printer's own printer.cfg adds to a stock config, for a ``klipper`` flavour profile:
+#: the sections Moonraker needs (virtual_sdcard, pause_resume, display_status) and the PRINT_START /
+#: PRINT_END macros our start and end code call, written as the Voron docs' macros are.
+KLIPPER_MACROS = """
+[virtual_sdcard]
+path: ~/printer_data/gcodes
+[pause_resume]
+[display_status]
+[gcode_macro PRINT_START]
+gcode:
+    {% set bed = params.BED|default(60)|float %}
+    {% set extruder = params.EXTRUDER|default(215)|float %}
+    M140 S{bed}
+    G90
+    G28
+    M190 S{bed}
+    QUAD_GANTRY_LEVEL
+    G28 Z
+    M109 S{extruder}
+    G1 X10 Y5 Z5 F12000
+    G1 Z0.3 F900
+    M83
+    G1 X110 E15 F1500
+    G1 X115 F12000
+    G1 Z2 F900
+[gcode_macro PRINT_END]
+gcode:
+    M400
+    G91
+    G1 E-2 F2400
+    G1 Z10 F900
+    G90
+    G1 X{printer.toolhead.axis_maximum.x / 2} Y{printer.toolhead.axis_maximum.y - 2} F12000
+    TURN_OFF_HEATERS
+    M107
+    M84
+"""
 
 
 class KlipperUnavailable(RuntimeError):
@@ -109,7 +148,8 @@ def square_corner_velocity(junction_deviation_mm: float, accel_mm_s2: float) -> 
 def printer_config(printer, stock_text: str) -> str:
     """A klippy config for a printer profile: ``stock_text`` (a stock config) followed by the
     profile's limits, which override the stock values. The axes span the bed (0..bed mm, 0..max_z
-    mm); an endstop the stock config put at an axis maximum moves to the new maximum."""
+    mm); an endstop the stock config put at an axis maximum moves to the new maximum. A ``klipper``
+    flavour printer also gets :data:`KLIPPER_MACROS`."""
     endstops = _stock_endstops(stock_text)
     velocity = max(printer.max_print_speed_mm_s, printer.travel_speed_mm_s)
     lines = [
@@ -136,7 +176,8 @@ def printer_config(printer, stock_text: str) -> str:
         f"max_extrude_only_velocity: {printer.max_e_speed_mm_s:g}",
         f"max_extrude_only_accel: {printer.retract_accel_mm_s2:g}",
     ]
-    return stock_text.rstrip("\n") + "\n" + "\n".join(lines) + "\n"
+    macros = KLIPPER_MACROS if printer.flavor == "klipper" else ""
+    return stock_text.rstrip("\n") + "\n" + "\n".join(lines) + "\n" + macros
 
 
 def _stock_endstops(stock_text: str) -> dict[str, tuple[float, float]]:

@@ -19,9 +19,10 @@ from freeshell_fab.slicer.timing import trapezoid_seconds
 from test_slice import make_profile, synthetic_plate
 
 
-@pytest.fixture(scope="module", params=["x1-pla", "mk4-pla", "mk4-absolute"])
+@pytest.fixture(scope="module", params=["x1-pla", "mk4-pla", "mk4-absolute", "voron24-pla"])
 def job(request):
-    """(profile, toolpaths, program, moves) for the Bambu X1, the MK4, and the MK4 in absolute E."""
+    """(profile, toolpaths, program, moves) for the Bambu X1, the MK4, the MK4 in absolute E, and
+    the Voron 2.4 (Klipper)."""
     name = request.param
     profile = make_profile("mk4-pla", relative_e=False) if name == "mk4-absolute" else make_profile(name)
     toolpaths = slice_plate(synthetic_plate(profile, tiles=8), profile)
@@ -144,7 +145,7 @@ def test_header_progress_fan_and_temperatures(job):
     temps = {"first_layer_nozzle_temp_c": profile.material.first_layer_nozzle_temp_c or profile.material.nozzle_temp_c,
              "first_layer_bed_temp_c": profile.material.first_layer_bed_temp_c or profile.material.bed_temp_c}
     template = profile.printer.start_gcode
-    if "{first_layer_nozzle_temp_c" in template:
+    if "{first_layer_nozzle_temp_c" in template and profile.printer.flavor != "klipper":  # M104 S..; Klipper's below
         assert f"S{temps['first_layer_nozzle_temp_c']:.0f}" in start
     plate = text.split(";END_START_GCODE")[1].split(";END_GCODE")[0]
     for code in ("M104", "M109", "M140", "M190"):
@@ -158,6 +159,15 @@ def test_header_progress_fan_and_temperatures(job):
         assert "; HEADER_BLOCK_START" in header and "; CHANGE_LAYER" in text and "M106 P1 S" in text
     else:
         assert "; CHANGE_LAYER" not in text and re.search(r"^M106 S\d+", text, re.M)
+    if profile.printer.flavor == "klipper":
+        # the printer's own macro heats, and Klipper's print_stats counts the layers
+        assert start.strip().splitlines()[0].startswith(
+            f"PRINT_START BED={temps['first_layer_bed_temp_c']:.0f} EXTRUDER={temps['first_layer_nozzle_temp_c']:.0f}")
+        assert re.findall(r"^SET_PRINT_STATS_INFO TOTAL_LAYER=(\d+)$", text, re.M) == [str(stats.layers)]
+        layers = [int(n) for n in re.findall(r"^SET_PRINT_STATS_INFO CURRENT_LAYER=(\d+)$", text, re.M)]
+        assert layers == list(range(1, stats.layers + 1)) and text.rstrip().endswith(profile.printer.end_gcode.strip())
+    else:
+        assert "SET_PRINT_STATS_INFO" not in text
 
 
 def test_estimated_time_within_a_factor_of_the_pure_feed_time(job):

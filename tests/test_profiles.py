@@ -34,6 +34,7 @@ PRINTER_BEDS = {
     "mk3s": (250, 210, 210),
     "ender3": (220, 220, 250),
     "cr10-s5": (500, 500, 500),
+    "voron24": (250, 250, 230),
 }
 SHIPPED = list_profiles()
 
@@ -63,6 +64,9 @@ def test_every_shipped_printer_loads(name):
     start = printer.render_gcode(printer.start_gcode, values)
     end = printer.render_gcode(printer.end_gcode, values)
     assert "{" not in start and "{" not in end
+    if printer.flavor == "klipper":  # homing, heating and parking are the printer's own macros
+        assert start.split()[:3] == ["PRINT_START", "BED=60", "EXTRUDER=215"] and end.split()[0] == "PRINT_END"
+        return
     assert "G28" in start
     assert "M104 S0" in end and "M140 S0" in end
     # heats the bed and waits for bed and nozzle before printing

@@ -136,8 +136,8 @@ def test_start_code_must_leave_the_extruder_mode_the_profile_declares(cli, tmp_p
 
 
 def test_value_of_the_wrong_type(cli):
-    line = _fails(cli, "profiles", "show", "x1-pla", "--set", "printer.flavor=klipper")
-    assert line == "error: --set: printer.flavor = 'klipper': Input should be 'marlin' or 'bambu'"
+    line = _fails(cli, "profiles", "show", "x1-pla", "--set", "printer.flavor=reprap")
+    assert line == "error: --set: printer.flavor = 'reprap': Input should be 'marlin', 'klipper' or 'bambu'"
     line = _fails(cli, "profiles", "show", "x1-pla", "--set", "printer.bed_x_mm=wide")
     assert "printer.bed_x_mm = 'wide'" in line and "valid number" in line
 

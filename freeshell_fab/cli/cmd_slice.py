@@ -44,6 +44,7 @@ from freeshell_fab.cli.options import (
 
 class Flavor(str, Enum):
     marlin = "marlin"
+    klipper = "klipper"
     bambu = "bambu"
 
 
@@ -83,7 +84,7 @@ def slice_command(
     """Slice a mesh or a layout into G-code: tiles at the coarse layer height, connectors as 0.06 mm
     concentric loops along their pull direction at 100 mm/s.
 
-    Writes .gcode (Marlin or Bambu flavour) or .gcode.3mf (Bambu SD-card archive)."""
+    Writes .gcode (Marlin, Klipper or Bambu flavour) or .gcode.3mf (Bambu SD-card archive)."""
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import LayoutError, MeshError
     from freeshell_fab.slicer import check_gcode_output

@@ -111,7 +111,7 @@ class PrinterProfile(_Strict):
 
     name: str
     description: str = ""
-    flavor: Literal["marlin", "bambu"]
+    flavor: Literal["marlin", "klipper", "bambu"]
     bed_x_mm: float = Field(gt=0, le=2000)
     bed_y_mm: float = Field(gt=0, le=2000)
     max_z_mm: float = Field(gt=0, le=2000)

@@ -1,10 +1,11 @@
-"""G-code writer: ordered toolpaths to a Marlin or Bambu G-code program.
+"""G-code writer: ordered toolpaths to a Marlin, Klipper or Bambu G-code program.
 
 ``write_gcode(toolpaths, profile)`` fills the printer's start and end templates, then prints every
 layer: viewer comments (``;LAYER_CHANGE``, ``;Z:``, ``;HEIGHT:``, ``;TYPE:Connector`` /
 ``;TYPE:Tile perimeter`` / ``;TYPE:Tile infill``; Bambu's ``; CHANGE_LAYER``, ``; Z_HEIGHT:``,
-``; FEATURE:`` and ``M73 L`` as well), ``M73 P.. R..`` progress, fan and temperature changes after
-the first layer, and the moves: absolute XYZ, absolute or relative E as ``printer.relative_e`` says,
+``; FEATURE:`` and ``M73 L`` as well; Klipper's ``SET_PRINT_STATS_INFO`` layer numbers),
+``M73 P.. R..`` progress, fan and temperature changes after the first layer, and the moves:
+absolute XYZ, absolute or relative E as ``printer.relative_e`` says,
 E from the rounded-rectangle flow model, retract and z-hop on travels longer than
 ``retract_min_travel_mm`` and at layer changes, never extrusion during travel. The header gives the
 estimated print time (trapezoidal acceleration model, :mod:`.timing`), the filament length (mm)
@@ -137,6 +138,8 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
     """
     printer, material, process = profile.printer, profile.material, profile.process
     bambu = printer.flavor == "bambu"
+    # Klipper's print_stats shows the layer (Mainsail, Fluidd, Moonraker's API) only when told
+    klipper = printer.flavor == "klipper"
     temps = _check_temperatures(material)
     if not toolpaths.layers:
         raise SliceError("the toolpaths have no layers to print")
@@ -178,6 +181,8 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         out: list[str] = [";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}"]
         if bambu:
             out += ["; CHANGE_LAYER", f"; Z_HEIGHT: {layer.z_mm:.3f}", f"; LAYER_HEIGHT: {layer.height_mm:.3f}", f"M73 L{layer.index + 1}"]
+        if klipper:
+            out.append(f"SET_PRINT_STATS_INFO CURRENT_LAYER={layer.index + 1}")
         travels: list[float] = []
         hops = 0
         flat: list[list[float]] = []
@@ -279,6 +284,8 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
                   "; HEADER_BLOCK_END"]
     prelude = [";START_GCODE", start.rstrip("\n"), ";END_START_GCODE", "G90", "M83" if relative else "M82", "G92 E0",
                "M106 P1 S0" if bambu else "M107"]
+    if klipper:
+        prelude.append(f"SET_PRINT_STATS_INFO TOTAL_LAYER={len(blocks)}")
     finale = ["G1 " + e_word(-r_len) + " " + retract_f if r_len > 0 and not retracted else "",
               f"G1 Z{min(toolpaths.layers[-1].z_mm + PARK_LIFT_MM, printer.max_z_mm):.3f} {travel_f}",
               "M107" if not bambu else "M106 P1 S0", "M73 P100 R0", ";END_GCODE", end.rstrip("\n")]
