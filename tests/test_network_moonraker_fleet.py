@@ -267,3 +267,23 @@ def test_a_split_job_waits_for_a_cleared_bed(moonraker, split_car, tmp_path):
     assert all(f"send {tmp_path / 'job' / p['file']}" in resume for p in report["plates"][1:])
     assert report["plates"][0]["file"] not in resume
     assert_no_secret(moonraker.api_key, result, [tmp_path])
+
+
+def test_the_klipper_preset_prints_through_moonraker(moonraker, small_plates, tmp_path):
+    """The Voron 2.4 (voron24-pla) on a Klipper whose axes span its 250 x 250 mm bed: checked,
+    uploaded, started and followed to the end; the file calls the printer's own PRINT_START."""
+    toolhead = moonraker.klippy.objects["toolhead"]
+    before = toolhead["axis_maximum"]
+    toolhead["axis_maximum"] = [250.0, 250.0, 230.0, 0.0]
+    try:
+        result = run_cli("print", small_plates.mesh, "--size", "60", "--faces", "30", "--profile", "voron24-pla",
+                         "--port", moonraker.url, "--api-key", moonraker.api_key, "--out", tmp_path / "job")
+    finally:
+        toolhead["axis_maximum"] = before
+    assert result.exit_code == 0, result.output
+    [plate] = json.loads((tmp_path / "job" / "job.json").read_text())["plates"]
+    assert plate["status"] == "printed"
+    sent = (moonraker.gcodes_dir / plate["file"]).read_text()
+    assert sent == (tmp_path / "job" / plate["file"]).read_text()
+    assert sent.split(";START_GCODE\n")[1].startswith("PRINT_START BED=")
+    assert moonraker.klippy.scripts[-1] == f'SDCARD_PRINT_FILE FILENAME="{plate["file"]}"'
