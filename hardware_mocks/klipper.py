@@ -148,8 +148,10 @@ def square_corner_velocity(junction_deviation_mm: float, accel_mm_s2: float) -> 
 def printer_config(printer, stock_text: str) -> str:
     """A klippy config for a printer profile: ``stock_text`` (a stock config) followed by the
     profile's limits, which override the stock values. The axes span the bed (0..bed mm, 0..max_z
-    mm); an endstop the stock config put at an axis maximum moves to the new maximum. A ``klipper``
-    flavour printer also gets :data:`KLIPPER_MACROS`."""
+    mm); an endstop the stock config put at an axis maximum moves to the new maximum. The stock
+    config's TMC drivers are left out (:func:`_without_tmc_drivers`). A ``klipper`` flavour printer
+    also gets :data:`KLIPPER_MACROS`."""
+    stock_text = _without_tmc_drivers(stock_text)
     endstops = _stock_endstops(stock_text)
     velocity = max(printer.max_print_speed_mm_s, printer.travel_speed_mm_s)
     lines = [
@@ -178,6 +180,33 @@ def printer_config(printer, stock_text: str) -> str:
     ]
     macros = KLIPPER_MACROS if printer.flavor == "klipper" else ""
     return stock_text.rstrip("\n") + "\n" + "\n".join(lines) + "\n" + macros
+
+
+_TMC_SECTION = re.compile(r"\[tmc\w+ (\w+)\]")
+_VIRTUAL_ENDSTOP = re.compile(r"^(endstop_pin:\s*)tmc\d+_(\w+):virtual_endstop\s*$", re.M)
+
+
+def _without_tmc_drivers(stock_text: str) -> str:
+    """``stock_text`` without its ``[tmc2130 ...]``/``[tmc2209 ...]`` driver sections. Batch mode
+    simulates no driver (every register reads 0), and Klipper's check of a driver's status runs
+    on a wall-clock timer: whenever it fires during a run it shuts the printer down ("cs_actual=0
+    (Reset?)"), so a long file failed or not by the machine's load. The drivers set currents and
+    microstep modes, nothing the planner uses; a stepper that homes on its driver's stall output
+    (``tmc2209_stepper_x:virtual_endstop``) homes on that output's pin (``diag_pin``) instead."""
+    kept, diag, section = [], {}, None
+    for line in stock_text.splitlines():
+        stripped = line.split("#")[0].strip()
+        if stripped.startswith("["):
+            header = _TMC_SECTION.fullmatch(stripped)
+            section = header.group(1) if header else None
+        elif section is not None:
+            key, _, value = stripped.partition(":")
+            if key.strip() in ("diag_pin", "diag1_pin"):
+                diag[section] = value.strip()
+        if section is None:
+            kept.append(line)
+    text = "\n".join(kept) + "\n"
+    return _VIRTUAL_ENDSTOP.sub(lambda m: m.group(1) + diag[m.group(2)], text)
 
 
 def _stock_endstops(stock_text: str) -> dict[str, tuple[float, float]]:
@@ -283,7 +312,10 @@ def parse_log(log: Path) -> BatchRun:
             unknown.setdefault(match.group(1).split()[0].upper() if match.group(1).strip() else "", None)
         elif line.strip() and not line.startswith(("See the ", "Stats ", "Dumping ")):
             messages.append(line.strip())
-    refused = None if print_time is not None else (messages[0] if messages else "klippy stopped without a message")
+    # a shutdown (not a refused command) logs its reason just before Klipper's advice on it
+    shutdown = next((i for i, line in enumerate(messages) if line.startswith("Once the underlying issue is corrected")), 0)
+    reason = messages[shutdown - 1] if shutdown else (messages[0] if messages else "klippy stopped without a message")
+    refused = None if print_time is not None else reason
     return BatchRun(print_time is not None, print_time, refused, tuple(unknown), log)
 
 

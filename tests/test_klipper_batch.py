@@ -36,6 +36,17 @@ def test_config_carries_the_profile_limits(name):
             assert 0 <= config.getfloat(f"stepper_{axis}", "position_endstop") <= config.getfloat(f"stepper_{axis}", "position_max")
     assert config.getfloat("extruder", "max_extrude_only_velocity") == printer.max_e_speed_mm_s
     assert config.getfloat("extruder", "nozzle_diameter") == printer.nozzle_diameter_mm
+    # no simulated TMC driver, whose status check would stop a long run; nothing homes on one
+    assert not [section for section in config.sections() if section.startswith("tmc")]
+    assert not [section for section in config.sections()
+                if "tmc" in config.get(section, "endstop_pin", fallback="")]
+
+
+def test_a_stall_endstop_homes_on_the_drivers_diag_pin():
+    stock = (klipper_source() / "config" / "generic-prusa-buddy.cfg").read_text(encoding="utf-8")
+    assert "endstop_pin: tmc2209_stepper_x:virtual_endstop" in stock
+    config = _config(printer_config(load_printer("mk4"), stock))
+    assert config.get("stepper_x", "endstop_pin") == "^PE2" and config.get("stepper_y", "endstop_pin") == "^PE1"
 
 
 def test_square_corner_velocity_of_marlin_junction_deviation():
