@@ -22,6 +22,9 @@ from typer.testing import CliRunner
 from freeshell_fab.profiles.loader import load_printer
 from hardware_mocks.klipper import STOCK_CONFIGS
 
+# six printers' jobs, 2.6 million lines of G-code through klippy: minutes on a loaded 2-core machine
+pytestmark = pytest.mark.timeout(2400)
+
 CALIBRATIONS = ("gap-rate", "shrink", "tile-speed")
 
 #: the commands a printer may send that Klipper does not know: each one's own firmware's
