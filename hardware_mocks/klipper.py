@@ -69,7 +69,7 @@ STOCK_CONFIGS = {
 
 #: What a Klipper printer's own printer.cfg adds to a stock config, for a ``klipper`` flavour profile:
 #: the sections Moonraker needs (virtual_sdcard, pause_resume, display_status) and the PRINT_START /
-#: PRINT_END macros our start and end code call, written as the Voron docs' macros are.
+#: PRINT_END macros our start and end code call, doing what the Voron docs' macros do.
 KLIPPER_MACROS = """
 [virtual_sdcard]
 path: ~/printer_data/gcodes
@@ -240,7 +240,8 @@ class Klippy:
     """A working copy of Klipper in ``folder`` (copied from :func:`klipper_source` when missing)
     and the environment that runs it; :meth:`run` runs one G-code file.
 
-    Raises KlipperUnavailable when the sources are missing, no C compiler is found or the C helper does not build.
+    Raises KlipperUnavailable when the sources are missing or no C compiler is found, and
+    RuntimeError when the C helper does not build with the compiler there is (a failure, not a skip).
     """
 
     def __init__(self, folder: Path, source: Path | None = None):
@@ -260,7 +261,7 @@ class Klippy:
         built = subprocess.run([str(self.python), "-c", "import chelper; chelper.get_ffi()"], cwd=self.root / "klippy",
                                capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
         if built.returncode != 0:
-            raise KlipperUnavailable(f"klippy's C helper did not build: {(built.stderr or built.stdout).strip()[-500:]}")
+            raise RuntimeError(f"klippy's C helper did not build: {(built.stderr or built.stdout).strip()[-500:]}")
 
     def run(self, config_text: str, gcode: Path, dictionaries: tuple[str, ...], work: Path | None = None) -> BatchRun:
         """Run ``gcode`` through klippy with ``config_text`` and the MCU ``dictionaries`` (file names in
