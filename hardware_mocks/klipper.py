@@ -57,14 +57,53 @@ class StockConfig:
     dictionaries: tuple[str, ...]
 
 
-#: the stock config each Marlin-flavour printer profile is checked with (the board nearest the real one)
+#: the stock config each printer profile is checked with (for a Marlin-flavour one, the board nearest the real one)
 STOCK_CONFIGS = {
     "mk4": StockConfig("generic-prusa-buddy.cfg", ("stm32f407.dict",)),  # the MK4's xBuddy is an STM32F427
     "mk3s": StockConfig("generic-einsy-rambo.cfg", ("atmega2560.dict",)),
     "ender3": StockConfig("printer-creality-ender3-2018.cfg", ("atmega1284p.dict",)),
     "cr10-s5": StockConfig("printer-creality-cr10s-2017.cfg", ("atmega2560.dict",)),
     "generic-marlin": StockConfig("generic-ramps.cfg", ("atmega2560.dict",)),
+    "voron24": StockConfig("kit-voron2-250mm.cfg", ("atmega2560.dict", "z=atmega2560.dict")),  # two Arduino Megas
 }
+
+#: What a Klipper printer's own printer.cfg adds to a stock config, for a ``klipper`` flavour profile:
+#: the sections Moonraker needs (virtual_sdcard, pause_resume, display_status) and the PRINT_START /
+#: PRINT_END macros our start and end code call, doing what the Voron docs' macros do.
+KLIPPER_MACROS = """
+[virtual_sdcard]
+path: ~/printer_data/gcodes
+[pause_resume]
+[display_status]
+[gcode_macro PRINT_START]
+gcode:
+    {% set bed = params.BED|default(60)|float %}
+    {% set extruder = params.EXTRUDER|default(215)|float %}
+    M140 S{bed}
+    G90
+    G28
+    M190 S{bed}
+    QUAD_GANTRY_LEVEL
+    G28 Z
+    M109 S{extruder}
+    G1 X10 Y5 Z5 F12000
+    G1 Z0.3 F900
+    M83
+    G1 X110 E15 F1500
+    G1 X115 F12000
+    G1 Z2 F900
+[gcode_macro PRINT_END]
+gcode:
+    M400
+    G91
+    G1 E-2 F2400
+    G1 Z10 F900
+    G90
+    G1 X{printer.toolhead.axis_maximum.x / 2} Y{printer.toolhead.axis_maximum.y - 2} F12000
+    TURN_OFF_HEATERS
+    M107
+    M84
+"""
 
 
 class KlipperUnavailable(RuntimeError):
@@ -109,7 +148,10 @@ def square_corner_velocity(junction_deviation_mm: float, accel_mm_s2: float) -> 
 def printer_config(printer, stock_text: str) -> str:
     """A klippy config for a printer profile: ``stock_text`` (a stock config) followed by the
     profile's limits, which override the stock values. The axes span the bed (0..bed mm, 0..max_z
-    mm); an endstop the stock config put at an axis maximum moves to the new maximum."""
+    mm); an endstop the stock config put at an axis maximum moves to the new maximum. The stock
+    config's TMC drivers are left out (:func:`_without_tmc_drivers`). A ``klipper`` flavour printer
+    also gets :data:`KLIPPER_MACROS`."""
+    stock_text = _without_tmc_drivers(stock_text)
     endstops = _stock_endstops(stock_text)
     velocity = max(printer.max_print_speed_mm_s, printer.travel_speed_mm_s)
     lines = [
@@ -136,7 +178,35 @@ def printer_config(printer, stock_text: str) -> str:
         f"max_extrude_only_velocity: {printer.max_e_speed_mm_s:g}",
         f"max_extrude_only_accel: {printer.retract_accel_mm_s2:g}",
     ]
-    return stock_text.rstrip("\n") + "\n" + "\n".join(lines) + "\n"
+    macros = KLIPPER_MACROS if printer.flavor == "klipper" else ""
+    return stock_text.rstrip("\n") + "\n" + "\n".join(lines) + "\n" + macros
+
+
+_TMC_SECTION = re.compile(r"\[tmc\w+ (\w+)\]")
+_VIRTUAL_ENDSTOP = re.compile(r"^(endstop_pin:\s*)tmc\d+_(\w+):virtual_endstop\s*$", re.M)
+
+
+def _without_tmc_drivers(stock_text: str) -> str:
+    """``stock_text`` without its ``[tmc2130 ...]``/``[tmc2209 ...]`` driver sections. Batch mode
+    simulates no driver (every register reads 0), and Klipper's check of a driver's status runs
+    on a wall-clock timer: whenever it fires during a run it shuts the printer down ("cs_actual=0
+    (Reset?)"), so a long file failed or not by the machine's load. The drivers set currents and
+    microstep modes, nothing the planner uses; a stepper that homes on its driver's stall output
+    (``tmc2209_stepper_x:virtual_endstop``) homes on that output's pin (``diag_pin``) instead."""
+    kept, diag, section = [], {}, None
+    for line in stock_text.splitlines():
+        stripped = line.split("#")[0].strip()
+        if stripped.startswith("["):
+            header = _TMC_SECTION.fullmatch(stripped)
+            section = header.group(1) if header else None
+        elif section is not None:
+            key, _, value = stripped.partition(":")
+            if key.strip() in ("diag_pin", "diag1_pin"):
+                diag[section] = value.strip()
+        if section is None:
+            kept.append(line)
+    text = "\n".join(kept) + "\n"
+    return _VIRTUAL_ENDSTOP.sub(lambda m: m.group(1) + diag[m.group(2)], text)
 
 
 def _stock_endstops(stock_text: str) -> dict[str, tuple[float, float]]:
@@ -170,7 +240,8 @@ class Klippy:
     """A working copy of Klipper in ``folder`` (copied from :func:`klipper_source` when missing)
     and the environment that runs it; :meth:`run` runs one G-code file.
 
-    Raises KlipperUnavailable when the sources are missing or no C compiler is found.
+    Raises KlipperUnavailable when the sources are missing or no C compiler is found, and
+    RuntimeError when the C helper does not build with the compiler there is (a failure, not a skip).
     """
 
     def __init__(self, folder: Path, source: Path | None = None):
@@ -182,6 +253,15 @@ class Klippy:
             for path in [self.root, *self.root.rglob("*")]:  # the shared copy is read-only
                 path.chmod(path.stat().st_mode | 0o200)
         self.python = klippy_python()
+        self._build_c_helper()
+
+    def _build_c_helper(self) -> None:
+        """Build klippy's C helper once, now: klippy builds it lazily on its first run, and runs
+        started together from one copy then race to build it (and hang)."""
+        built = subprocess.run([str(self.python), "-c", "import chelper; chelper.get_ffi()"], cwd=self.root / "klippy",
+                               capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+        if built.returncode != 0:
+            raise RuntimeError(f"klippy's C helper did not build: {(built.stderr or built.stdout).strip()[-500:]}")
 
     def run(self, config_text: str, gcode: Path, dictionaries: tuple[str, ...], work: Path | None = None) -> BatchRun:
         """Run ``gcode`` through klippy with ``config_text`` and the MCU ``dictionaries`` (file names in
@@ -233,7 +313,10 @@ def parse_log(log: Path) -> BatchRun:
             unknown.setdefault(match.group(1).split()[0].upper() if match.group(1).strip() else "", None)
         elif line.strip() and not line.startswith(("See the ", "Stats ", "Dumping ")):
             messages.append(line.strip())
-    refused = None if print_time is not None else (messages[0] if messages else "klippy stopped without a message")
+    # a shutdown (not a refused command) logs its reason just before Klipper's advice on it
+    shutdown = next((i for i, line in enumerate(messages) if line.startswith("Once the underlying issue is corrected")), 0)
+    reason = messages[shutdown - 1] if shutdown else (messages[0] if messages else "klippy stopped without a message")
+    refused = None if print_time is not None else reason
     return BatchRun(print_time is not None, print_time, refused, tuple(unknown), log)
 
 

@@ -1,6 +1,6 @@
 """The print-time estimate (freeshell_fab/slicer/planner.py): hand-made moves with known answers,
 and real jobs within 5 % of the print time of Klipper's own planner (klippy batch mode) on each
-Marlin-flavour printer's config."""
+printer's config (Marlin and Klipper flavour)."""
 
 from __future__ import annotations
 
@@ -109,12 +109,15 @@ def test_malformed_numbers_name_the_line():
 def _klippy_seconds(klippy, printer, gcode, work) -> float:
     """Klippy's print time of ``gcode`` on the printer's config, less its time for the homing alone:
     batch mode has no endstops, so G28 moves each axis its whole homing distance, time a real
-    printer does not spend and the estimate does not count. The extrusion check is made generous:
+    printer does not spend and the estimate does not count; for a Klipper printer, less its time for
+    the start code, whose PRINT_START macro (homing, gantry levelling, purge) lives in the printer's
+    config, where the estimate cannot see it. The extrusion check is made generous:
     it is test_klipper_batch's subject, not this file's."""
     stock = (klippy.root / "config" / STOCK_CONFIGS[printer.name].file).read_text(encoding="utf-8")
     config = printer_config(printer, stock) + "[extruder]\nmax_extrude_cross_section: 1.0\n"
     homing = work / "homing.gcode"
-    homing.write_text("G28\n", encoding="utf-8")
+    start = gcode.read_text(encoding="utf-8").split(";START_GCODE\n")[1].split(";END_START_GCODE")[0]
+    homing.write_text(start if printer.flavor == "klipper" else "G28\n", encoding="utf-8")
     runs = [klippy.run(config, path, STOCK_CONFIGS[printer.name].dictionaries, work / path.stem) for path in (homing, gcode)]
     for run in runs:
         assert run.completed, run.refused
