@@ -14,9 +14,14 @@ Example
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from typing import Callable
 
 ProgressCallback = Callable[[float, str], None]
+
+#: ``factory(stage_title)`` -> a context manager yielding the stage's :data:`ProgressCallback`
+#: (the CLI passes its rich ``stage_progress``)
+ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
 
 
 def no_progress(fraction: float, message: str = "") -> None:

@@ -41,7 +41,7 @@ def _designed(shape: str, what: tuple, folder: str, meshes: str = ""):
     """The job's mesh stage and its flattening for a preset with the material, process and XY
     tolerance ``what`` stands for: (profile, layout). ``meshes``: the shared meshes' folder."""
     from freeshell_fab.flatten import flatten_mesh
-    from freeshell_fab.job.run import _joinable_mesh  # the job's own mesh stage: an edge whose tiles can join
+    from freeshell_fab.pipeline import prepare_target  # every command's mesh stage: an edge whose tiles can join
 
     profile = resolve_profile(what[0])
     if shape == "face":
@@ -49,8 +49,7 @@ def _designed(shape: str, what: tuple, folder: str, meshes: str = ""):
     elif shape == "demo":  # make demo: the example mask at the paper's 241 faces
         prepared = prepare_mesh(_example("mask", folder), MeshOptions(faces=241))
     else:
-        prepared = _joinable_mesh(_example(shape, folder), MeshOptions(edge_mm=profile.process.edge_length_mm), profile,
-                                  lambda *_: None)[0]
+        prepared = prepare_target(_example(shape, folder), MeshOptions(), profile).prepared
     return profile, flatten_mesh(prepared, profile)
 
 

@@ -23,7 +23,10 @@ def test_plate_writes_3mf_and_folded_preview_and_json(cli, cap_json, tmp_path):
     out, folded = tmp_path / "plate.3mf", tmp_path / "folded.stl"
     result = cli("plate", cap_json, "--profile", "x1-pla", "-o", out, "--folded", folded, "--json")
     assert result.exit_code == 0, result.output
-    metrics = json.loads(result.stdout)
+    summary = json.loads(result.stdout)
+    assert (summary["parts"], summary["joins"], len(summary["plates"])) == (1, 0, 1)  # one plate: N = 1 of the split schema
+    metrics = summary["plates"][0]
+    assert metrics["plate"] == 1 and metrics["parts"] == []
     assert metrics["tiles"] == 184 and metrics["valid"] and metrics["fits_bed"]
     assert metrics["flat_overlap_mm3"] < 1e-6 and metrics["clearance_violation_mm3"] < 1e-4
     scene = trimesh.load(out)
@@ -117,6 +120,19 @@ def test_mirrored_tile_through_the_cli(cli, tmp_path):
     assert "mirrored tile(s) (first: tile 3)" in result.stderr
 
 
+def test_split_plates_print_the_one_plate_schema_per_plate(cli, cap_json, tmp_path):
+    one = json.loads(cli("plate", cap_json, "--profile", "x1-pla", "-o", tmp_path / "one.3mf", "--json").stdout)
+    result = cli("plate", cap_json, "--profile", "x1-pla", "--max-plate", "60x60", "-o", tmp_path / "parts.3mf", "--json")
+    assert result.exit_code == 0, result.output
+    split = json.loads(result.stdout)
+    assert split.keys() == one.keys() and split["parts"] > 1 and split["joins"] > 0
+    assert all(plate.keys() == one["plates"][0].keys() for plate in split["plates"])
+    # every part on exactly one plate, every tile in exactly one part
+    parts = sorted(part for plate in split["plates"] for part in plate["parts"])
+    assert parts == list(range(1, split["parts"] + 1))
+    assert sum(plate["tiles"] for plate in split["plates"]) == one["plates"][0]["tiles"] == 184
+
+
 def test_overlapping_tiles_are_refused_unless_forced(cli, tmp_path):
     path = tmp_path / "touching.json"
     save_layout(cylinder_layout(spread=1.0), path)
@@ -126,7 +142,7 @@ def test_overlapping_tiles_are_refused_unless_forced(cli, tmp_path):
     assert not (tmp_path / "plate.3mf").exists()
     forced = cli("plate", path, "-o", tmp_path / "plate.3mf", "--force", "--json")
     assert forced.exit_code == 0
-    metrics = json.loads(forced.stdout)
+    metrics = json.loads(forced.stdout)["plates"][0]
     assert metrics["flat_overlap_mm3"] > 0.01 and metrics["min_flat_gap_mm"] < -0.3
 
 
@@ -135,7 +151,7 @@ def test_forced_plate_too_large_reports_it(cli, tmp_path):
     save_layout(cylinder_layout(radius=200, angle_deg=180, nu=16, nv=6, length=300, spread=1.1), big)
     result = cli("plate", big, "--profile", "mk4-pla", "-o", tmp_path / "plate.stl", "--force", "--json")
     assert result.exit_code == 0
-    assert json.loads(result.stdout)["fits_bed"] is False
+    assert json.loads(result.stdout)["plates"][0]["fits_bed"] is False
 
 
 def test_prusa_project_is_one_object_with_two_parts_and_fine_band_layers(cli, cap_json, tmp_path):
@@ -147,7 +163,7 @@ def test_prusa_project_is_one_object_with_two_parts_and_fine_band_layers(cli, ca
     project = tmp_path / "plate.prusa.3mf"
     result = cli("plate", cap_json, "-o", tmp_path / "plate.3mf", "--prusa", project, "--json")
     assert result.exit_code == 0, result.output
-    metrics = json.loads(result.stdout)
+    metrics = json.loads(result.stdout)["plates"][0]
     with zipfile.ZipFile(project) as archive:
         config = ET.fromstring(archive.read("Metadata/Slic3r_PE_model.config"))
         ranges = ET.fromstring(archive.read("Metadata/Prusa_Slicer_layer_config_ranges.xml"))
@@ -185,7 +201,7 @@ def test_plate_from_a_mesh_runs_mesh_and_flatten_first(cli, tmp_path):
     out = tmp_path / "plate.3mf"
     result = cli("plate", mesh_path, "--faces", "143", "--profile", "mk4-pla", "-o", out, "--json")
     assert result.exit_code == 0, result.output
-    metrics = json.loads(result.stdout)
+    metrics = json.loads(result.stdout)["plates"][0]
     assert 120 < metrics["tiles"] < 170 and metrics["valid"] and metrics["fits_bed"]
     assert metrics["bed_mm"] == [250.0, 210.0] and out.stat().st_size > 0
 

@@ -160,12 +160,12 @@ def flatten_command(
         from freeshell_fab.cli.progress import stage_progress
         from freeshell_fab.flatten import flatten_mesh
         from freeshell_fab.layout import save_layout
-        from freeshell_fab.mesh import prepare_mesh
+        from freeshell_fab.pipeline import prepare_target
 
         timing["startup_seconds"] = startup_seconds()
         start = time.perf_counter()
         with stage_progress("Mesh") as report:
-            prepared = prepare_mesh(source, mesh_options(size, scale, edge, faces, no_remesh))
+            prepared = prepare_target(source, mesh_options(size, scale, edge, faces, no_remesh), resolved, report).prepared
             report(1.0, f"{prepared.stats.faces} faces")
         timing["mesh_seconds"] = time.perf_counter() - start
         with stage_progress("Flattening") as report:

@@ -73,7 +73,9 @@ def plate_command(
     """Build the flat plate: bevelled tiles, connectors in clearance slots, snap interlocks on cut
     linkages, centred on the printer's bed, with every check measured."""
     from freeshell_fab.cli.progress import stage_progress
-    from freeshell_fab.errors import LayoutError, MeshError, PlateError
+    from freeshell_fab.errors import LayoutError, PlateError
+    from freeshell_fab.pipeline import plate_layout, source_layout
+    from freeshell_fab.plate import fold_tiles, save_plates, save_prusa_project
 
     for path in (output, folded):
         if path is not None and path.suffix.lower() not in (".3mf", ".stl"):
@@ -84,53 +86,29 @@ def plate_command(
         raise LayoutError(f"{layout_out}: a layout is written as .json")
     limit = max_plate(max_plate_)
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
-    is_layout = source.suffix.lower() == ".json"
-    if not source.is_file():
-        raise (LayoutError if is_layout else MeshError)(f"{source}: no such file")
-    if is_layout:
-        from freeshell_fab.layout import load_layout
-
-        layout = load_layout(source)
-    else:
-        from freeshell_fab.flatten import flatten_mesh
-        from freeshell_fab.mesh import prepare_mesh
-
-        with stage_progress("Mesh") as report:
-            prepared = prepare_mesh(source, mesh_options(size, scale, edge, faces, no_remesh))
-            report(1.0, f"{prepared.stats.faces} faces")
-        with stage_progress("Flattening") as report:
-            layout = flatten_mesh(prepared, resolved, progress=report)
-
-    from freeshell_fab.plate import build_plates, fold_tiles, save_plates, save_prusa_project
-    from freeshell_fab.plate.split import fit_layout
-
+    layout = source_layout(source, mesh_options(size, scale, edge, faces, no_remesh), resolved, stage_progress)
     with stage_progress("Plate") as report:
-        if not force:  # --force shows the layout as it is, on one plate, even when it does not fit
-            layout = fit_layout(layout, resolved, limit)
-        plates = build_plates(layout, resolved, progress=report, strict=not force)
+        # --force shows the layout as it is, on one plate, even when it does not fit
+        built = plate_layout(layout, resolved, limit, progress=report, strict=not force)
+        plates = built.plates
         if len(plates) > 1 and (prusa is not None or output.suffix.lower() != ".3mf"):
             raise PlateError(f"{prusa if prusa is not None else output}: the layout is split over {len(plates)} plates; "
                              "write them as one .3mf (-o plate.3mf) and open that in the slicer")
         save_plates(plates, output)
         if folded is not None:
-            _save_folded(fold_tiles(plates[0]) if len(plates) == 1 else fold_tiles(layout, resolved), folded)
+            _save_folded(fold_tiles(plates[0]) if len(plates) == 1 else fold_tiles(built.layout, resolved), folded)
         if prusa is not None:
             save_prusa_project(plates[0], resolved, prusa)
         if layout_out is not None:
             from freeshell_fab.layout import save_layout
 
-            save_layout(layout, layout_out)
+            save_layout(built.layout, layout_out)
     if json_:
-        if len(plates) == 1:
-            typer.echo(plates[0].metrics.model_dump_json(indent=2))
-        else:
-            typer.echo(json.dumps({"parts": len(layout.split.parts), "joins": len(layout.split.joins),
-                                   "plates": [{"plate": p.index, "parts": list(p.parts), **p.metrics.model_dump()}
-                                              for p in plates]}, indent=2))
+        typer.echo(json.dumps(built.summary(), indent=2))
     elif len(plates) == 1:
         _print_table(plates[0].metrics, output, folded, prusa)
     else:
-        _print_plates(layout, plates, output)
+        _print_plates(built.layout, plates, output)
 
 
 def _save_folded(mesh, path: Path) -> None:

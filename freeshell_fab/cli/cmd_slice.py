@@ -85,63 +85,39 @@ def slice_command(
 
     Writes .gcode (Marlin or Bambu flavour) or .gcode.3mf (Bambu SD-card archive)."""
     from freeshell_fab.cli.progress import stage_progress, stderr_console
-    from freeshell_fab.errors import LayoutError, MeshError
-    from freeshell_fab.slicer import check_gcode_output
+    from freeshell_fab.pipeline import is_layout_file, plate_layout, slice_plates, source_layout
+    from freeshell_fab.plate import save_plates
+    from freeshell_fab.slicer import check_gcode_output, save_gcode_plates
 
     resolved = profile_from_options(profile, printer, material, set_, profiles_dir, temperature)
     if flavor is not None and flavor.value != resolved.printer.flavor:
         resolved = resolved.model_copy(update={"printer": resolved.printer.model_copy(update={"flavor": flavor.value})})
     check_gcode_output(output, resolved)
     limit = max_plate(max_plate_)
-    is_layout = source.suffix.lower() == ".json"
-    if not source.is_file():
-        error = LayoutError if is_layout else MeshError
-        raise error(f"{source}: no such file")
-
     base = output.parent / _stem(output)
-    if is_layout:
-        from freeshell_fab.layout import load_layout
-
-        layout = load_layout(source)
-    else:
-        from freeshell_fab.flatten import flatten_mesh
-        from freeshell_fab.mesh import prepare_mesh, save_mesh
-
-        with stage_progress("Mesh") as report:
-            prepared = prepare_mesh(source, mesh_options(size, scale, edge, faces, no_remesh))
-            report(1.0, f"{prepared.stats.faces} faces")
-        if keep:
-            save_mesh(f"{base}.target.obj", prepared.vertices, prepared.faces)
-        with stage_progress("Flattening") as report:
-            layout = flatten_mesh(prepared, resolved, progress=report)
-
-    from freeshell_fab.plate import build_plates, save_plates
-    from freeshell_fab.plate.split import fit_layout
-    from freeshell_fab.slicer import save_gcode_plates, slice_plate, write_gcode
-
+    layout = source_layout(source, mesh_options(size, scale, edge, faces, no_remesh), resolved, stage_progress,
+                           target_path=f"{base}.target.obj" if keep else None)
     with stage_progress("Plate") as report:
-        layout = fit_layout(layout, resolved, limit)
-        plates = build_plates(layout, resolved, progress=report)
+        built = plate_layout(layout, resolved, limit, progress=report)
+        plates = built.plates
         report(1.0, f"{sum(p.metrics.tiles for p in plates)} tiles, {sum(p.metrics.connectors for p in plates)} connectors"
                     + (f" on {len(plates)} plates" if len(plates) > 1 else ""))
     if keep:
         from freeshell_fab.layout import save_layout
 
-        save_layout(layout, f"{base}.layout.json")
+        save_layout(built.layout, f"{base}.layout.json")
         save_plates(plates, f"{base}.plate.3mf")
-    all_toolpaths = []
-    for plate in plates:
-        title = "Slicing" if len(plates) == 1 else f"Slicing plate {plate.index}"
-        with stage_progress(title) as report:
-            all_toolpaths.append(slice_plate(plate, resolved, progress=report))
+    with stage_progress("Slicing") as report:
+        sliced = slice_plates(plates, resolved, progress=report)
     with stage_progress("G-code") as report:
-        programs = [write_gcode(toolpaths, resolved) for toolpaths in all_toolpaths]
+        programs = [s.program for s in sliced]
         written = save_gcode_plates(programs, output, resolved)
         report(1.0, f"{sum(p.stats.lines for p in programs)} lines")
+    is_layout = is_layout_file(source)
     if len(plates) > 1:
-        _multi_summary(programs, written, layout, json_, keep, base, is_layout)
+        _multi_summary(programs, written, built.layout, json_, keep, base, is_layout)
         return
-    program, toolpaths = programs[0], all_toolpaths[0]
+    program, toolpaths = sliced[0].program, sliced[0].toolpaths
     stats = program.stats
     summary = {
         "output": str(output),

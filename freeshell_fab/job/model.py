@@ -11,15 +11,13 @@ Example
 
 from __future__ import annotations
 
-from contextlib import AbstractContextManager
-from typing import Any, Callable, Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
 from freeshell_fab import __version__
 from freeshell_fab.fidelity.tolerances import ToleranceMetrics
 from freeshell_fab.flatten.closing import ClosingDesign
-from freeshell_fab.progress import ProgressCallback
 
 JOB_FORMAT = "freeshell-job/1"
 
@@ -50,8 +48,6 @@ STAGE_TITLES = {
     "slice": "Slicing",
     "send": "Printing",
 }
-
-ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
 
 
 class StageReport(BaseModel):

@@ -66,10 +66,9 @@ from freeshell_fab.job.model import (
     PlateFile,
     PrinterSession,
     ProfileSummary,
-    ProgressFactory,
     StageReport,
 )
-from freeshell_fab.progress import ProgressCallback, no_progress
+from freeshell_fab.progress import ProgressCallback, ProgressFactory, no_progress
 
 if TYPE_CHECKING:
     from freeshell_fab.layout import Layout
@@ -134,9 +133,9 @@ def run_job(
     started = time.perf_counter()
     mesh_path = Path(mesh_path)
     out = Path(out_dir)
+    from freeshell_fab.pipeline import target_options
+
     options = mesh_options or MeshOptions()
-    edge_is_ours = options.remesh and options.edge_mm is None and options.faces is None
-    options = _with_profile_edge(options, profile)
     factory = progress_factory or (lambda title: nullcontext(no_progress))
     _refuse_overwriting_input(mesh_path, out)
     ready = _check_fleet(fleet, profile) if fleet is not None else None  # before minutes of flattening
@@ -146,12 +145,12 @@ def run_job(
         mesh=str(mesh_path),
         out_dir=str(out),
         profile=_profile_summary(profile),
-        mesh_options=dataclasses.asdict(options),
+        mesh_options=dataclasses.asdict(target_options(options, profile)),
         dry_run=dry_run,
     )
     job = _Job(report, out, factory)
     try:
-        prepared = job.run("mesh", lambda p: _mesh_stage(job, mesh_path, options, profile if edge_is_ours else None, p))
+        prepared = job.run("mesh", lambda p: _mesh_stage(job, mesh_path, options, profile, p))
         layout = job.run("flatten", lambda p: _flatten_stage(job, prepared, profile, p))
         report.heating = heating_instructions(layout, profile)
         job.check_shrink(layout, profile)
@@ -321,54 +320,18 @@ class _Job:
         write_text_atomic(self.path("job"), self.report.model_dump_json(indent=1))
 
 
-def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions", profile: "Profile | None",
+def _mesh_stage(job: _Job, mesh_path: Path, options: "MeshOptions", profile: "Profile",
                 progress: ProgressCallback) -> tuple[Any, dict]:
-    """Prepare the target; with ``profile`` (the edge length is the profile's, not the user's) an
-    edge length whose tiles connectors within the rate can join (:func:`_joinable_mesh`)."""
-    from freeshell_fab.mesh import prepare_mesh, save_mesh
+    """Prepare the target (:func:`~freeshell_fab.pipeline.prepare_target`: with the profile's
+    edge, one whose tiles connectors within the rate can join), then open the folder and save it."""
+    from freeshell_fab.mesh import save_mesh
+    from freeshell_fab.pipeline import prepare_target
 
-    if profile is None:
-        prepared, metrics = prepare_mesh(mesh_path, options, progress=progress), {}
-    else:
-        prepared, metrics = _joinable_mesh(mesh_path, options, profile, progress)
+    target = prepare_target(mesh_path, options, profile, progress)
     job.open_folder()
-    save_mesh(job.path("target"), prepared.vertices, prepared.faces)
+    save_mesh(job.path("target"), target.prepared.vertices, target.prepared.faces)
     job.wrote("target")
-    return prepared, {**prepared.stats.model_dump(), **metrics}
-
-
-#: edge lengths tried, as factors of the profile's, nearest first
-_EDGE_FACTORS = (1.0, 11 / 12, 13 / 12, 10 / 12, 14 / 12, 9 / 12, 15 / 12)
-
-
-def _joinable_mesh(mesh_path: Path, options: "MeshOptions", profile: "Profile",
-                   progress: ProgressCallback) -> tuple[Any, dict]:
-    """Remesh at the profile's edge length, or else at the nearest of :data:`_EDGE_FACTORS` x it
-    whose folds connectors within the material's rate can join (one joinable group, see
-    :func:`~freeshell_fab.flatten.targets.joinable_groups`). On the example mask 12 mm edges
-    leave 4 groups (a one-tile strip between an eye hole and the edge folds too sharply) and
-    11 mm leave 1. Returns (prepared mesh, metrics: the edge used and the groups at each edge
-    tried); the profile's edge when none is joinable (the shrink check then says why)."""
-    from freeshell_fab.flatten.targets import joinable_groups
-    from freeshell_fab.flatten.tiles import build_tile_graph
-    from freeshell_fab.mesh import prepare_mesh
-
-    tried, first = {}, None
-    for factor in _EDGE_FACTORS:
-        trial = dataclasses.replace(options, edge_mm=options.edge_mm * factor)
-        prepared = prepare_mesh(mesh_path, trial, progress=progress)
-        groups = joinable_groups(build_tile_graph(prepared.vertices, prepared.faces), profile.shrink_rate(),
-                                 profile.process.tile_thickness_mm)[0]
-        tried[f"{trial.edge_mm:.1f}"] = groups
-        first = first or (prepared, trial)
-        if groups == 1:
-            break
-    else:
-        prepared, trial = first
-    if trial.edge_mm != options.edge_mm:
-        progress(1.0, f"{len(prepared.faces)} faces at {trial.edge_mm:.1f} mm edges ({options.edge_mm:g} mm left "
-                      f"{tried[f'{options.edge_mm:.1f}']} tile groups no connector can join)")
-    return prepared, {"edge_mm": trial.edge_mm, "joinable_groups_by_edge_mm": tried}
+    return target.prepared, target.metrics()
 
 
 def _flatten_stage(job: _Job, prepared: Any, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
@@ -407,16 +370,16 @@ def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: Prog
     ``layout.json`` and ``layout.svg`` with the parts, then build and save the plates."""
     from freeshell_fab.flatten.svg import layout_svg
     from freeshell_fab.layout import save_layout
-    from freeshell_fab.plate import build_plates, save_plates
-    from freeshell_fab.plate.split import fit_layout
+    from freeshell_fab.pipeline import plate_layout
+    from freeshell_fab.plate import save_plates
 
-    layout = fit_layout(layout, profile, max_plate_mm)
-    if layout.split is not None:
-        job.layout = layout
-        save_layout(layout, job.path("layout"))
-        write_text_atomic(job.path("layout_svg"), layout_svg(layout))
-        progress(0.05, f"split into {len(layout.split.parts)} parts ({len(layout.split.joins)} joins) to fit the bed")
-    plates = build_plates(layout, profile, progress=progress if layout.split is not None else None)
+    def save_split(split: "Layout") -> None:
+        job.layout = split
+        save_layout(split, job.path("layout"))
+        write_text_atomic(job.path("layout_svg"), layout_svg(split))
+
+    built = plate_layout(layout, profile, max_plate_mm, progress, on_split=save_split)
+    plates = built.plates
     save_plates(plates, job.path("plate"))
     job.wrote("plate")
     tiles, connectors = sum(p.metrics.tiles for p in plates), sum(p.metrics.connectors for p in plates)
@@ -426,8 +389,8 @@ def _plate_stage(job: _Job, layout: "Layout", profile: "Profile", progress: Prog
     progress(1.0, f"{len(plates)} plates, {tiles} tiles, {connectors} connectors")
     metrics = _plates_metrics([p.metrics.model_dump() for p in plates], ("tiles", "connectors", "interlocks",
                               "interlocks_shortened", "interlocks_skipped", "tile_volume_mm3", "connector_volume_mm3"))
-    metrics.update(parts=len(layout.split.parts), part_joins=len(layout.split.joins),
-                   new_cuts=int(layout.metrics["cut"] - job.report.stage("flatten").metrics["cut"]))
+    metrics.update(parts=built.parts, part_joins=built.joins,
+                   new_cuts=int(built.layout.metrics["cut"] - job.report.stage("flatten").metrics["cut"]))
     return plates, metrics
 
 
@@ -438,22 +401,11 @@ def _plates_metrics(per_plate: list[dict], summed: tuple[str, ...]) -> dict:
 
 
 def _slice_stage(job: _Job, plates: list, profile: "Profile", progress: ProgressCallback) -> tuple[Any, dict]:
-    from freeshell_fab.slicer import save_gcode, save_gcode_plates, slice_plate, write_gcode
+    from freeshell_fab.pipeline import slice_plates
+    from freeshell_fab.slicer import save_gcode, save_gcode_plates
 
-    programs, per_plate = [], []
-    for plate in plates:
-        share = len(programs) / len(plates)
-        toolpaths = slice_plate(plate, profile, progress=lambda f, text="": progress(share + f / len(plates), text))
-        program = write_gcode(toolpaths, profile)
-        programs.append(program)
-        metrics = _model_dict(program.stats)
-        metrics.update(
-            tile_layers=sum(layer.kind == "tile" for layer in toolpaths.layers),
-            connector_layers=sum(layer.kind == "connector" for layer in toolpaths.layers),
-            solid_volume_mm3=toolpaths.solid_volume_mm3,
-            slicing_seconds=toolpaths.seconds,
-        )
-        per_plate.append(metrics)
+    sliced = slice_plates(plates, profile, progress)
+    programs, per_plate = [s.program for s in sliced], [s.metrics() for s in sliced]
     role = "gcode" if profile.printer.can_stream else "gcode_3mf"
     if len(programs) == 1:  # the one-plate path, as it always was
         save_gcode(programs[0], job.path(role), profile)
@@ -691,13 +643,6 @@ def _profile_summary(profile: "Profile") -> ProfileSummary:
         material_shrink_rate=rate,
         usable_shrink_rate=rate - profile.process.shrink_safety_margin,
     )
-
-
-def _with_profile_edge(options: "MeshOptions", profile: "Profile") -> "MeshOptions":
-    """The profile's remeshing edge length when the user asked for neither an edge nor a count."""
-    if options.remesh and options.edge_mm is None and options.faces is None:
-        return dataclasses.replace(options, edge_mm=profile.process.edge_length_mm)
-    return options
 
 
 def _refuse_overwriting_input(mesh_path: Path, out: Path) -> None:
