@@ -293,8 +293,7 @@ class _Job:
         xmin, ymin, xmax, ymax = plate.metrics.bbox_mm
         width, depth = xmax - xmin, ymax - ymin
         printer = profile.printer
-        usable_x = printer.bed_x_mm - 2 * printer.bed_margin_mm
-        usable_y = printer.bed_y_mm - 2 * printer.bed_margin_mm
+        usable_x, usable_y = printer.usable_bed_mm
         if not plate.metrics.fits_bed:
             message = (f"plate is {width:.1f} x {depth:.1f} mm but {printer.name}'s bed takes "
                        f"{usable_x:.1f} x {usable_y:.1f} mm inside its {printer.bed_margin_mm:g} mm margin "

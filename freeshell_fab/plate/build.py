@@ -120,8 +120,7 @@ def build_plates(layout, profile, progress: ProgressCallback | None = None, stri
     folded = folded_checks(geom, link_faces)  # the whole shell, wherever the parts are printed
     part = layout.part_array()
     split = layout.split
-    area = PartArea(*split.area_mm, diameter=(printer.bed_x_mm - 2 * printer.bed_margin_mm)
-                    if printer.bed_shape == "circular" else None)
+    area = PartArea(*split.area_mm, diameter=printer.usable_bed_mm[0] if printer.bed_shape == "circular" else None)
     points = geom.flat_vertices[..., :2]
     placements = pack_parts([points[tiles].reshape(-1, 2) for tiles in split.parts], printer, area)
     # every plate in one frame, side by side, so the interlocks see only their own plate's tiles
@@ -213,7 +212,7 @@ def _assemble(geom: TileGeometry, conns: ConnectorGeometry, locks: Interlocks, b
         solid.status() == manifold3d.Error.NoError for solid in (tiles, strips)
     ) and not tiles.is_empty()
     lo, hi = _bounds_xy([tiles, strips])
-    usable = _usable_area(printer)
+    usable = np.array(printer.usable_bed_mm)
     fits = _fits(lo, hi, printer)
     if strict and not fits:
         raise PlateError(_misfit_message(hi - lo, printer, usable))
@@ -419,10 +418,6 @@ def _clearance_violation(tiles, conns, band) -> float:
     return float((envelope ^ tiles).volume())
 
 
-def _usable_area(printer) -> np.ndarray:
-    return np.array([printer.bed_x_mm, printer.bed_y_mm]) - 2 * printer.bed_margin_mm
-
-
 def _bounds_xy(solids) -> tuple[np.ndarray, np.ndarray]:
     boxes = np.array([s.bounding_box() for s in solids if not s.is_empty()])
     return boxes[:, :2].min(axis=0), boxes[:, 3:5].max(axis=0)
@@ -440,13 +435,14 @@ def _fits(lo: np.ndarray, hi: np.ndarray, printer, tolerance: float = 1e-6) -> b
 
 def _place_on_bed(geom: TileGeometry, printer, strict: bool) -> tuple[float, TileGeometry]:
     """Rotate (if that is what makes it fit) and centre the tiles on the bed."""
+    from freeshell_fab.plate.split import half_turn, rotated_extents
+
     points = geom.flat_vertices[..., :2].reshape(-1, 2)
-    usable = _usable_area(printer)
-    angles = np.radians(np.arange(0.0, 180.0, _ANGLE_STEP_DEG))
+    usable = np.array(printer.usable_bed_mm)
+    angles = half_turn(_ANGLE_STEP_DEG)
     c, s = np.cos(angles), np.sin(angles)
-    x = points[:, 0][None] * c[:, None] - points[:, 1][None] * s[:, None]
-    y = points[:, 0][None] * s[:, None] + points[:, 1][None] * c[:, None]
-    size = np.stack([x.max(axis=1) - x.min(axis=1), y.max(axis=1) - y.min(axis=1)], axis=1)
+    extents = rotated_extents(points[None], -angles)[0]  # the points turned by each angle
+    size = extents[:, [1, 3]] - extents[:, [0, 2]]
     if printer.bed_shape == "circular":
         overflow = np.linalg.norm(size, axis=1) - min(usable)
     else:
@@ -481,6 +477,8 @@ def _overlap_message(gaps: np.ndarray, link_faces: np.ndarray, volume: float, th
 
 
 def _misfit_message(size: np.ndarray, printer, usable: np.ndarray) -> str:
+    from freeshell_fab.plate.split import printers_that_fit
+
     if printer.bed_shape == "circular":
         over = float(np.linalg.norm(size) - min(usable))
         area = f"a {min(usable):.1f} mm circle"
@@ -491,19 +489,5 @@ def _misfit_message(size: np.ndarray, printer, usable: np.ndarray) -> str:
         f"plate is {size[0]:.1f} x {size[1]:.1f} mm, {over:.1f} mm too large for printer '{printer.name}' "
         f"(printable area {area}: bed {printer.bed_x_mm:g} x {printer.bed_y_mm:g} mm less "
         f"{printer.bed_margin_mm:g} mm margins, any rotation); scale the mesh down (--size) or use a bigger printer"
-        f"{_printers_that_fit(size)}"
+        f"{printers_that_fit(size)}"
     )
-
-
-def _printers_that_fit(size: np.ndarray) -> str:
-    """', such as printer 'x'' for the rectangular printer profiles whose printable area holds a
-    ``size`` (2,) mm footprint (turned either way), or ''."""
-    from freeshell_fab.profiles.loader import list_profiles, load_printer
-
-    fitting = []
-    for name in sorted(list_profiles()["printer"]):
-        other = load_printer(name)
-        if other.bed_shape == "rectangular" and np.all(np.sort(size) <= np.sort(_usable_area(other))):
-            fitting.append(f"'{name}'")
-    return f", such as printer {' or '.join(fitting)} (--printer NAME --material NAME)" if fitting else ""
-

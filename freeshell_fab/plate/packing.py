@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from freeshell_fab.errors import PlateError
-from freeshell_fab.plate.split import SLACK_MM, PartArea, _extents, overflow_mm
+from freeshell_fab.plate.split import SLACK_MM, PartArea, overflow_mm, rotated_extents
 
 #: Free space (mm) between two parts on one plate, beyond their tabs' slack.
 PART_SPACING_MM = 4.0
@@ -49,7 +49,7 @@ def pack_parts(parts: list[np.ndarray], printer, area: PartArea, slack_mm: float
     ``printer``: bed size, margin and shape; ``area``: what one part must fit. Raises PlateError
     when a part does not fit ``area`` at any rotation.
     Example: see the module docstring."""
-    usable = np.array([printer.bed_x_mm, printer.bed_y_mm]) - 2 * printer.bed_margin_mm
+    usable = np.array(printer.usable_bed_mm)
     boxes = []  # (part, rotation, width along x, depth along y, lower-left of the rotated points)
     for index, points in enumerate(parts):
         rotation, lo, size = _turn(points, area, slack_mm, long_along_x=usable[0] >= usable[1])
@@ -80,7 +80,7 @@ def _turn(points: np.ndarray, area: PartArea, slack_mm: float, long_along_x: boo
         raise PlateError(f"a part is {over:.1f} mm too large for its {area.short:.0f} x {area.long:.0f} mm plate at any rotation")
     degrees = np.arange(0.0, 360.0, 1.0)
     # the turned points' x and y ranges at every angle: R p = (x c - y s, x s + y c)
-    extents = _extents(points[None], -np.radians(degrees))[0]
+    extents = rotated_extents(points[None], -np.radians(degrees))[0]
     lo, hi = extents[:, [0, 2]] - slack_mm, extents[:, [1, 3]] + slack_mm
     size = hi - lo
     oriented = ((size[:, 0] >= size[:, 1]) == long_along_x) | (np.abs(size[:, 0] - size[:, 1]) <= 1e-9)

@@ -75,10 +75,8 @@ def part_area(printer, max_plate_mm: tuple[float, float] | None = None) -> PartA
     """The area a part must fit: the printer's bed less its margins, and within ``max_plate_mm``
     (width, depth; mm) when given. Example: ``part_area(resolve_profile("ender3-pla").printer)``
     is PartArea(short=210.0, long=210.0)."""
-    usable = sorted((printer.bed_x_mm - 2 * printer.bed_margin_mm, printer.bed_y_mm - 2 * printer.bed_margin_mm))
-    diameter = None
-    if printer.bed_shape == "circular":
-        diameter = printer.bed_x_mm - 2 * printer.bed_margin_mm
+    usable = sorted(printer.usable_bed_mm)
+    diameter = printer.usable_bed_mm[0] if printer.bed_shape == "circular" else None
     if max_plate_mm is not None:
         limit = sorted(max_plate_mm)
         usable = [min(usable[0], limit[0]), min(usable[1], limit[1])]
@@ -114,7 +112,7 @@ def footprint_points(layout: Layout, thickness_mm: float | None = None) -> np.nd
 def overflow_mm(points: np.ndarray, area: PartArea, slack_mm: float = 0.0, step_deg: float = ANGLE_STEP_DEG) -> tuple[float, float]:
     """How far (mm) the footprint of ``points`` (n, 2) mm grown by ``slack_mm`` overflows ``area``
     at its best rotation (<= 0: it fits), and that rotation in degrees."""
-    extents = _extents(points.reshape(1, -1, 2), _angles(step_deg))
+    extents = rotated_extents(points.reshape(1, -1, 2), half_turn(step_deg))
     over = _overflow(extents[0, :, 0], extents[0, :, 1], extents[0, :, 2], extents[0, :, 3], area, slack_mm)
     best = int(np.argmin(over))
     return float(over[best]), float(best * step_deg)
@@ -149,12 +147,26 @@ def fit_layout(layout: Layout, profile, max_plate_mm: tuple[float, float] | None
     try:
         return split_layout(layout, area, points=points, where=where)
     except PlateError as error:
-        from freeshell_fab.plate.build import _printers_that_fit
-
         flat = points.reshape(-1, 2)
-        a = np.radians(overflow_mm(flat, area, 0.0, 1.0)[1])
-        turned = flat @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
-        raise PlateError(f"{error}{_printers_that_fit(np.ptp(turned, axis=0))}") from None
+        turned = rotated_extents(flat[None], np.radians([overflow_mm(flat, area, 0.0, 1.0)[1]]))[0, 0]
+        raise PlateError(f"{error}{printers_that_fit(turned[[1, 3]] - turned[[0, 2]])}") from None
+
+
+def printers_that_fit(size_mm: np.ndarray) -> str:
+    """``', such as printer 'x''`` for the rectangular printer profiles whose usable bed holds a
+    ``size_mm`` (2,) footprint (turned either way), or ``''``: the end of a too-large message.
+
+    >>> printers_that_fit(np.array([300.0, 300.0]))
+    ", such as printer 'cr10-s5' (--printer NAME --material NAME)"
+    """
+    from freeshell_fab.profiles.loader import list_profiles, load_printer
+
+    fitting = []
+    for name in sorted(list_profiles()["printer"]):
+        other = load_printer(name)
+        if other.bed_shape == "rectangular" and np.all(np.sort(size_mm) <= np.sort(other.usable_bed_mm)):
+            fitting.append(f"'{name}'")
+    return f", such as printer {' or '.join(fitting)} (--printer NAME --material NAME)" if fitting else ""
 
 
 def split_layout(layout: Layout, area: PartArea, slack_mm: float = SLACK_MM, points: np.ndarray | None = None,
@@ -225,7 +237,7 @@ class _Graph:
         for f, g in edges.tolist():
             self.neighbours[f].append(g)
             self.neighbours[g].append(f)
-        self.extents = _extents(points, _angles(ANGLE_STEP_DEG))
+        self.extents = rotated_extents(points, half_turn(ANGLE_STEP_DEG))
         corners = points[:, :3]  # the bottom face of each bevelled tile
         d1, d2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
         self.tile_area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
@@ -482,12 +494,20 @@ def _wrapping(fraction: np.ndarray) -> np.ndarray:
     return (fraction > WRAP_FRACTION) & (fraction < 1.0 - 1e-9)
 
 
-def _angles(step_deg: float) -> np.ndarray:
+def half_turn(step_deg: float) -> np.ndarray:
+    """The rotations a footprint is tried at: 0 to 180 degrees (a box turned by 180 is the same
+    box) every ``step_deg`` degrees, in radians."""
     return np.radians(np.arange(0.0, 180.0, step_deg))
 
 
-def _extents(points: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Min/max of each point set (m, k, 2) along u = (cos a, sin a) and v = (-sin a, cos a): (m, A, 4)."""
+def rotated_extents(points: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Min/max of each point set (m, k, 2) mm along u = (cos a, sin a) and v = (-sin a, cos a) for
+    every angle a (A,) radians: (m, A, 4) mm as (u min, u max, v min, v max). The box of the points
+    turned by -a; pass -angles for the points turned by +a.
+
+    >>> rotated_extents(np.array([[[0.0, 0.0], [2.0, 1.0]]]), np.radians([0.0, 90.0])).round(6).tolist()
+    [[[0.0, 2.0, 0.0, 1.0], [0.0, 1.0, -2.0, 0.0]]]
+    """
     c, s = np.cos(angles), np.sin(angles)
     u = points[..., 0, None] * c + points[..., 1, None] * s  # (m, k, A)
     v = -points[..., 0, None] * s + points[..., 1, None] * c

@@ -177,6 +177,16 @@ class PrinterProfile(_Strict):
             )
         return self
 
+    @property
+    def usable_bed_mm(self) -> tuple[float, float]:
+        """The bed less its margin on every side (width, depth; mm): where paths may go. On a round
+        bed the width is the usable circle's diameter.
+
+        >>> resolve_profile("mk4-pla").printer.usable_bed_mm
+        (244.0, 204.0)
+        """
+        return (self.bed_x_mm - 2 * self.bed_margin_mm, self.bed_y_mm - 2 * self.bed_margin_mm)
+
     def render_gcode(self, template: str, values: dict[str, float]) -> str:
         """Fill a start/end template (``self.start_gcode`` or ``self.end_gcode``) with ``values``
         (temperatures in degrees C, print area in mm). ``print_size_x/y`` are derived from the
