@@ -171,14 +171,14 @@ def prediction() -> None:
     from freeshell_fab.profiles import resolve_profile
 
     pla, weak = resolve_profile("x1-pla"), resolve_profile("x1-polyterra")
-    from freeshell_fab.fidelity.predict import _build_terms
+    from freeshell_fab.fidelity.predict import build_terms
 
     print(f"{'model':<12}{'faces':>6}{'kept':>6}{'shear mm':>9}  {'PLA mean/max mm':>18}{'open':>5}{'it':>5}{'s':>6}  {'PolyTerra mean/max mm':>22}{'open':>5}{'it':>5}{'s':>6}")
     for name, faces in PAPER_FACES.items():
         V, F = make_example(name)
         V, F = remesh(V, F, faces=faces)
         layout = flatten(V, F, shrink_rate=pla.shrink_rate(), cutting_rate=pla.process.cutting_rate)
-        terms = _build_terms(layout, pla.shrink_rate(), pla.process)[0]
+        terms = build_terms(layout, pla.shrink_rate(), pla.process)[0]
         shear = np.linalg.norm(terms.spring_p[:, 0] - terms.spring_p[:, 1], axis=1).max()
         row = f"{name:<12}{len(F):>6}{layout.metrics['retained']:>6}{shear:>9.3f}  "
         for profile in (pla, weak):

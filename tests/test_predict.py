@@ -11,7 +11,7 @@ import trimesh
 
 from freeshell_fab.errors import LayoutError, MeshError
 from freeshell_fab.layout import Layout, Linkage, TargetMesh, save_layout
-from freeshell_fab.fidelity.predict import _build_terms, _Residuals, predict_layout, save_folded
+from freeshell_fab.fidelity.predict import Residuals, build_terms, predict_layout, save_folded
 from freeshell_fab.profiles import resolve_profile
 
 
@@ -93,16 +93,16 @@ def cap_layout():
 def test_needed_shrink_is_the_spread(pla):
     for lam in (1.1, 1.2):
         layout = cylinder_strip(lam)
-        _, needed, _ = _build_terms(layout, 0.14, pla.process)
+        _, needed, _ = build_terms(layout, 0.14, pla.process)
         assert np.allclose(needed, 1 - 1 / lam, atol=2e-3)
 
 
 def test_jacobian_matches_finite_differences(pla):
     layout = cylinder_strip(1.25)
     layout.linkages[3].retained = False  # an interlock tie too
-    terms, _, _ = _build_terms(layout, 0.14, pla.process)
+    terms, _, _ = build_terms(layout, 0.14, pla.process)
     V, F = layout.vertex_array(), layout.face_array()
-    residuals = _Residuals(terms, V[F].mean(axis=1))
+    residuals = Residuals(terms, V[F].mean(axis=1))
     x = np.random.default_rng(0).normal(scale=0.3, size=6 * len(F))
     J = residuals.jacobian(x).toarray()
     h = 1e-6
@@ -142,7 +142,7 @@ def test_a_weak_material_leaves_linkages_open(polyterra, pla):
 
 
 def test_only_the_connectors_too_weak_stay_open(pla, cap_layout):
-    _, needed, _ = _build_terms(cap_layout, 0.14, pla.process)
+    _, needed, _ = build_terms(cap_layout, 0.14, pla.process)
     rate = float(np.nanmedian(needed))
     prediction = predict_layout(cap_layout, pla, shrink_rate=rate, max_iterations=30)
     expected = sorted(int(l) for l in np.flatnonzero(needed > rate + 1e-12))
@@ -305,7 +305,7 @@ def test_closing_probabilities_are_those_of_the_drawn_prints(cap_layout):
 
     profile = resolve_profile("x1-pla", overrides=["material.shrink_spread.75=0.02", "printer.xy_tolerance_mm=0.3",
                                                    "process.bath_tolerance_c=1.5", *AT_75])
-    _, needed, b = _build_terms(cap_layout, 0.14, profile.process)
+    _, needed, b = build_terms(cap_layout, 0.14, profile.process)
     each, every = close_probabilities(needed, b, profile)
     kept = ~np.isnan(needed)
     rng = np.random.default_rng(0)

@@ -167,7 +167,7 @@ def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 @dataclass(frozen=True)
-class _Terms:
+class Terms:
     """Body-fixed geometry of the energy, in target coordinates (mm).
 
     Springs: points ``spring_p`` on tiles ``spring_t`` (S, 2) with rest spans ``rest`` (S,).
@@ -204,9 +204,9 @@ def _flat_frames(layout: Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return _kabsch(V[F], flat)
 
 
-def _build_terms(
+def build_terms(
     layout: Layout, rate: float | np.ndarray, process: ProcessProfile, stretch_mm: np.ndarray | None = None
-) -> tuple[_Terms, np.ndarray, np.ndarray]:
+) -> tuple[Terms, np.ndarray, np.ndarray]:
     """The energy's terms (connector fibres, interlock ties, side-face contacts), the needed
     shrink (L,) and the flat connector length b (L,) mm per linkage (NaN for cut linkages).
 
@@ -301,7 +301,7 @@ def _build_terms(
     )
     k = grid.shape[1] * grid.shape[2]
     samples = grid.reshape(-1, 3)
-    terms = _Terms(
+    terms = Terms(
         spring_t=np.concatenate(fibre_t),
         spring_p=np.concatenate(fibre_p),
         rest=np.concatenate(rest),
@@ -323,11 +323,11 @@ def connector_needs(layout: Layout, process: ProcessProfile) -> tuple[np.ndarray
 
     >>> needed, flat = connector_needs(layout, resolve_profile("x1-pla").process)
     """
-    _, needed, flat = _build_terms(layout, 0.0, process)
+    _, needed, flat = build_terms(layout, 0.0, process)
     return needed, flat
 
 
-class _Residuals:
+class Residuals:
     """The energy as a sum of squares, ``E = |r(x)|^2 / 2``, with its sparse analytic Jacobian.
 
     x = (rotation vectors * LENGTH_MM (m, 3), translations (m, 3) mm), flattened; tile t moves its
@@ -340,7 +340,7 @@ class _Residuals:
     * a contact: sqrt(CONTACT_STIFFNESS) * min(0, signed distance to the neighbour's bevel plane).
     """
 
-    def __init__(self, terms: _Terms, c: np.ndarray):
+    def __init__(self, terms: Terms, c: np.ndarray):
         self.c, self.m = c, len(c)
         self.weak = terms.rest > 0
         self.rest = terms.rest[self.weak]
@@ -407,7 +407,7 @@ class _Residuals:
         return csr_matrix((values.ravel(), columns.ravel(), np.arange(0, 12 * rows + 1, 12)), shape=(self.n_residuals, 6 * m))
 
 
-def _solve(residuals: _Residuals, x0: np.ndarray, max_iterations: int, report: ProgressCallback) -> tuple[np.ndarray, int, bool, float]:
+def solve_residuals(residuals: Residuals, x0: np.ndarray, max_iterations: int, report: ProgressCallback) -> tuple[np.ndarray, int, bool, float]:
     """Minimise |r|^2 / 2 by Levenberg-Marquardt with sparse direct steps
     ``(J^T J + mu diag(J^T J) + mu 1e-9 I) dx = -J^T r`` (the damping also absorbs the free
     global rigid motion). Returns (x, iterations, converged, energy)."""
@@ -471,14 +471,14 @@ def predict_layout(
     V, F = layout.vertex_array(), layout.face_array()
     link_f, link_v, kept = layout.linkage_arrays()
     m = len(F)
-    terms, needed, flat_b = _build_terms(layout, rate, profile.process)
+    terms, needed, flat_b = build_terms(layout, rate, profile.process)
     c = V[F].mean(axis=1)
     # start at the target pose, each tile perturbed by a reproducible ~1 degree / 0.2 mm, so the
     # minimiser has to pull every tile into place
     rng = np.random.default_rng(seed)
     start = np.concatenate([rng.normal(scale=np.radians(1.0), size=3 * m) * LENGTH_MM, rng.normal(scale=0.2, size=3 * m)])
     report(0.05, "heating")
-    x, iterations, converged, energy = _solve(_Residuals(terms, c), start, max_iterations, report)
+    x, iterations, converged, energy = solve_residuals(Residuals(terms, c), start, max_iterations, report)
     aligned, errors = aligned_corners(V, F, x)
     w, tau = x[: 3 * m].reshape(-1, 3) / LENGTH_MM, x[3 * m :].reshape(-1, 3)
     R = rotations(w)[0]

@@ -48,11 +48,11 @@ from pydantic import BaseModel, Field
 from freeshell_fab.fidelity.predict import (
     LENGTH_MM,
     Prediction,
-    _build_terms,
-    _Residuals,
-    _solve,
+    Residuals,
     aligned_corners,
+    build_terms,
     predict_layout,
+    solve_residuals,
 )
 from freeshell_fab.layout import Layout
 from freeshell_fab.profiles import Profile
@@ -193,7 +193,7 @@ def _bath_nodes(profile: Profile) -> tuple[np.ndarray, np.ndarray]:
 def close_probabilities(needed: np.ndarray, flat_b: np.ndarray, profile: Profile) -> tuple[np.ndarray, float]:
     """The probability that each retained connector closes (L,) (NaN for cut linkages) and that
     every one does, for the needed shrinks ``needed`` (L,) and flat lengths ``flat_b`` (L,) mm of
-    :func:`~.predict._build_terms` and the profile's spreads (see the module docstring).
+    :func:`~.predict.build_terms` and the profile's spreads (see the module docstring).
 
     A connector printed ``delta`` longer needs ``1 - path / (b + delta)``; with its rate normal
     (sd s) that closes with probability Phi((rate - need) / s), averaged over delta by
@@ -324,7 +324,7 @@ def predict_tolerances(
         rates = np.clip(material.shrink_rate_near(temperature)
                         + rng.normal(size=L) * material.shrink_spread_at(temperature), 0.0, 0.999)
         stretch = rng.normal(size=L) * _length_sd(profile)
-        terms, sample_needed, _ = _build_terms(layout, rates, process, stretch)
+        terms, sample_needed, _ = build_terms(layout, rates, process, stretch)
         opened = kept & (sample_needed > rates + 1e-12)
         all_closed += not opened.any()
         same = np.all(rates == rate) and not stretch.any()  # no spread at all: the nominal print
@@ -335,7 +335,7 @@ def predict_tolerances(
             start = nominal.state.copy().reshape(2, m, 3)
             start[0, tiles] += rng.normal(scale=np.radians(1.0), size=(len(tiles), 3)) * LENGTH_MM
             start[1, tiles] += rng.normal(scale=0.2, size=(len(tiles), 3))
-            x, iterations, _, _ = _solve(_Residuals(terms, c), start.ravel(), sample_iterations, no_progress)
+            x, iterations, _, _ = solve_residuals(Residuals(terms, c), start.ravel(), sample_iterations, no_progress)
             iterations_max = max(iterations_max, iterations)
             corners, errors = aligned_corners(V, F, x)
         figures.append((errors.mean(), np.percentile(errors, 95), errors.max()))

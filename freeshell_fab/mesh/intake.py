@@ -28,8 +28,9 @@ from freeshell_fab.fileio import atomic_path
 
 DEFAULT_EDGE_MM = 12.0
 FORMATS = (".obj", ".stl", ".ply", ".off", ".3mf")
-_MAX_FACES = 200_000
-_MIN_FACES = 8
+#: the remeshing target's bounds (faces): more is too slow to flatten, fewer is no shell
+MAX_FACES = 200_000
+MIN_FACES = 8
 
 
 @dataclass(frozen=True)
@@ -62,8 +63,8 @@ class MeshOptions:
                                      ("edge_mm", "--edge", self.edge_mm)):
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise MeshError(f"{option} ({field}) must be a positive number, got {value}")
-        if self.faces is not None and self.faces < _MIN_FACES:
-            raise MeshError(f"--faces (faces) must be at least {_MIN_FACES}, got {self.faces}")
+        if self.faces is not None and self.faces < MIN_FACES:
+            raise MeshError(f"--faces (faces) must be at least {MIN_FACES}, got {self.faces}")
 
 
 class MeshStats(BaseModel):
@@ -179,14 +180,20 @@ def _unique_rows(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return order[starts], inverse, counts
 
 
-def _edges(F: np.ndarray) -> np.ndarray:
+def half_edges(F: np.ndarray) -> np.ndarray:
     """Directed half-edges (3m, 2): row 3f+k is the edge from corner k to corner k+1 of face f."""
     return np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
 
 
-def _edge_faces(F: np.ndarray):
-    """Unique undirected edges (e, 2), the inverse map of each half-edge, and face counts per edge."""
-    half = _edges(F)
+def undirected_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The half-edges (3m, 2) of :func:`half_edges`, the unique undirected edges (e, 2) (lower
+    vertex first), each half-edge's edge (3m,) and the faces per edge (e,): 1 on a boundary.
+
+    >>> half, edges, inverse, counts = undirected_edges(np.array([[0, 1, 2], [0, 2, 3]]))
+    >>> edges.tolist(), counts.tolist()
+    ([[0, 1], [0, 2], [0, 3], [1, 2], [2, 3]], [1, 2, 1, 1, 1])
+    """
+    half = half_edges(F)
     lo, hi = half.min(axis=1), half.max(axis=1)
     keys, inverse, counts = np.unique(lo * (int(F.max()) + 1) + hi, return_inverse=True, return_counts=True)
     edges = np.stack(np.divmod(keys, int(F.max()) + 1), axis=1)
@@ -199,7 +206,7 @@ def boundary_edges(F: np.ndarray) -> np.ndarray:
     >>> boundary_edges(np.array([[0, 1, 2]])).tolist()
     [[0, 1], [1, 2], [2, 0]]
     """
-    half, _, inverse, counts = _edge_faces(F)
+    half, _, inverse, counts = undirected_edges(F)
     return half[counts[inverse] == 1]
 
 
@@ -230,7 +237,7 @@ def _component_count(n: int, F: np.ndarray) -> tuple[int, np.ndarray]:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    half = _edges(F)
+    half = half_edges(F)
     graph = coo_matrix((np.ones(len(half)), (half[:, 0], half[:, 1])), shape=(n, n))
     return connected_components(graph, directed=False)
 
@@ -240,7 +247,7 @@ def _nonmanifold_vertices(n: int, F: np.ndarray) -> np.ndarray:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    half, _, inverse, counts = _edge_faces(F)
+    half, _, inverse, counts = undirected_edges(F)
     m = len(F)
     # Corner (f, k) has id 3f+k; half-edge 3f+k starts at corner k and ends at corner k+1.
     start = np.arange(3 * m)
@@ -278,7 +285,7 @@ def check_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:
     degenerate = np.flatnonzero(repeated | (double_area <= 1e-12 * diag * diag))
     if len(degenerate):
         raise MeshError(f"{name}: {len(degenerate)} degenerate faces with zero area (first: face {degenerate[0]})")
-    half, edges, inverse, counts = _edge_faces(F)
+    half, edges, inverse, counts = undirected_edges(F)
     over = np.flatnonzero(counts > 2)
     if len(over):
         i, j = edges[over[0]]
@@ -314,7 +321,7 @@ def edge_lengths(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     >>> edge_lengths(np.eye(3), np.array([[0, 1, 2]])).round(3).tolist()
     [1.414, 1.414, 1.414]
     """
-    _, edges, _, _ = _edge_faces(np.asarray(F, dtype=np.int64))
+    _, edges, _, _ = undirected_edges(np.asarray(F, dtype=np.int64))
     return np.linalg.norm(V[edges[:, 1]] - V[edges[:, 0]], axis=1)
 
 

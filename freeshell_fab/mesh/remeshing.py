@@ -22,8 +22,8 @@ import math
 import numpy as np
 
 from freeshell_fab.errors import MeshError
-from freeshell_fab.mesh.intake import (DEFAULT_EDGE_MM, _MAX_FACES, _MIN_FACES, _edge_faces, _edges, boundary_edges,
-                                       boundary_loops, check_mesh, distance_to_polylines, merge_vertices, surface_area)
+from freeshell_fab.mesh.intake import (DEFAULT_EDGE_MM, MAX_FACES, MIN_FACES, boundary_edges, boundary_loops, check_mesh,
+                                       distance_to_polylines, half_edges, merge_vertices, surface_area, undirected_edges)
 from freeshell_fab.progress import ProgressCallback, no_progress
 
 # Remeshing sees at most this many input faces per output face: enough detail for the projection,
@@ -57,7 +57,7 @@ def _vertex_faces(n: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _split_long_boundary_edges(V: np.ndarray, F: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Split boundary edges longer than 4/3 h into equal pieces, fanning their face to the opposite corner."""
-    half, _, inverse, counts = _edge_faces(F)
+    half, _, inverse, counts = undirected_edges(F)
     boundary = np.flatnonzero(counts[inverse] == 1)
     a, b = half[boundary, 0], half[boundary, 1]
     length = np.linalg.norm(V[b] - V[a], axis=1)
@@ -206,7 +206,7 @@ def _delaunay_flips(U: np.ndarray, G: np.ndarray, rounds: int = 8) -> np.ndarray
     keep the orientation and the new edge does not exist yet. Returns the new faces."""
     G = G.copy()
     for _ in range(rounds):
-        half, edges, inverse, counts = _edge_faces(G)
+        half, edges, inverse, counts = undirected_edges(G)
         interior = np.flatnonzero(counts[inverse] == 2)
         order = interior[np.argsort(inverse[interior], kind="stable")]
         first, second = order[0::2], order[1::2]  # the two half-edges of each interior edge
@@ -257,7 +257,7 @@ def _smooth_onto_input(U: np.ndarray, G: np.ndarray, V: np.ndarray, F: np.ndarra
 
     interior = np.ones(len(U), dtype=bool)
     interior[np.unique(boundary_edges(G))] = False
-    half = _edges(G)
+    half = half_edges(G)
     adjacency = coo_matrix((np.ones(len(half)), (half[:, 0], half[:, 1])), shape=(len(U), len(U))).tocsr()
     adjacency = ((adjacency + adjacency.T) > 0).astype(np.float64)
     degree = np.asarray(adjacency.sum(axis=1)).ravel()
@@ -388,12 +388,12 @@ def remesh(
     area = surface_area(V, F)
     h = edge_for_faces(area, faces) if faces is not None else float(edge_mm or DEFAULT_EDGE_MM)
     estimate = area / (math.sqrt(3.0) / 4.0 * h * h)
-    if estimate > _MAX_FACES:
+    if estimate > MAX_FACES:
         raise MeshError(f"{name}: edge {h:.3g} mm is too small for {area / 100:.0f} cm^2 "
-                        f"(about {estimate:.0f} faces, at most {_MAX_FACES}); use a larger --edge")
-    if estimate < _MIN_FACES:
+                        f"(about {estimate:.0f} faces, at most {MAX_FACES}); use a larger --edge")
+    if estimate < MIN_FACES:
         raise MeshError(f"{name}: edge {h:.3g} mm is too long for {area / 100:.0f} cm^2 "
-                        f"(about {estimate:.0f} faces, at least {_MIN_FACES}); use a smaller --edge or --size up")
+                        f"(about {estimate:.0f} faces, at least {MIN_FACES}); use a smaller --edge or --size up")
     loops = len(boundary_loops(F))
     polylines = [V[loop] for loop in boundary_loops(F)]
     V_in, F_in = V, F
