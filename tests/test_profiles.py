@@ -53,15 +53,23 @@ def test_the_required_profiles_are_shipped():
     }
 
 
+def _rendered(printer, nozzle_c, bed_c, bounds) -> tuple[str, str]:
+    """The printer's start and end G-code as the writer fills them, for these temperatures (C) and
+    print area (xmin, ymin, xmax, ymax; mm)."""
+    from freeshell_fab.slicer.gcode import fill_template, template_values
+
+    temps = {"nozzle_temp_c": nozzle_c, "first_layer_nozzle_temp_c": nozzle_c, "bed_temp_c": bed_c,
+             "first_layer_bed_temp_c": bed_c}
+    values = template_values(printer, temps, bounds)
+    return tuple(fill_template(getattr(printer, field), values, printer.name, field) for field in ("start_gcode", "end_gcode"))
+
+
 @pytest.mark.parametrize("name", sorted(SHIPPED["printer"]))
 def test_every_shipped_printer_loads(name):
     printer = load_printer(name)
     assert isinstance(printer, PrinterProfile) and printer.name == name
     # the templates must render with the documented values, and purge/park moves stay on the bed
-    values = {"nozzle_temp_c": 215, "bed_temp_c": 60, "print_min_x": 30.0, "print_min_y": 40.0,
-              "print_max_x": 180.0, "print_max_y": 170.0}
-    start = printer.render_gcode(printer.start_gcode, values)
-    end = printer.render_gcode(printer.end_gcode, values)
+    start, end = _rendered(printer, 215, 60, (30.0, 40.0, 180.0, 170.0))
     assert "{" not in start and "{" not in end
     assert "G28" in start
     assert "M104 S0" in end and "M140 S0" in end
@@ -81,15 +89,13 @@ def test_x1_is_the_bambu_file_printer():
     x1 = load_printer("x1")
     assert x1.flavor == "bambu" and not x1.can_stream and x1.bambu_model_id == "BL-P001"
     # bed levelling limited to the print area, with the sizes derived from the area
-    start = x1.render_gcode(x1.start_gcode, {"nozzle_temp_c": 220, "bed_temp_c": 55, "print_min_x": 20,
-                                             "print_min_y": 30, "print_max_x": 200, "print_max_y": 180})
+    start = _rendered(x1, 220, 55, (20, 30, 200, 180))[0]
     assert "G29 A X20.0 Y30.0 I180.0 J150.0" in start
 
 
 def test_mk4_levels_the_print_area():
     mk4 = load_printer("mk4")
-    start = mk4.render_gcode(mk4.start_gcode, {"nozzle_temp_c": 215, "bed_temp_c": 60, "print_min_x": 10,
-                                               "print_min_y": 20, "print_max_x": 110, "print_max_y": 70})
+    start = _rendered(mk4, 215, 60, (10, 20, 110, 70))[0]
     assert "M555 X10.0 Y20.0 W100.0 H50.0" in start and "G29 P1" in start
     assert mk4.flavor == "marlin" and mk4.can_stream and mk4.relative_e
 

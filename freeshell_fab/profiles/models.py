@@ -105,8 +105,9 @@ class PrinterProfile(_Strict):
     ``bed_temp_c``, ``first_layer_nozzle_temp_c``, ``first_layer_bed_temp_c``, ``print_min_x``,
     ``print_min_y``, ``print_max_x``, ``print_max_y`` (mm, the area printed, for bed levelling),
     ``print_size_x``, ``print_size_y`` (mm, max - min), ``filament_diameter_mm``, ``max_z_mm``.
-    Fill them with :meth:`render_gcode`, which derives the sizes, the first-layer temperatures (when
-    not given) and the printer's own values; an unknown placeholder is refused when the profile loads.
+    The G-code writer fills them (:func:`~freeshell_fab.slicer.gcode.template_values`,
+    :func:`~freeshell_fab.slicer.gcode.fill_template`); an unknown placeholder is refused when the
+    profile loads.
     """
 
     name: str
@@ -186,28 +187,6 @@ class PrinterProfile(_Strict):
         (244.0, 204.0)
         """
         return (self.bed_x_mm - 2 * self.bed_margin_mm, self.bed_y_mm - 2 * self.bed_margin_mm)
-
-    def render_gcode(self, template: str, values: dict[str, float]) -> str:
-        """Fill a start/end template (``self.start_gcode`` or ``self.end_gcode``) with ``values``
-        (temperatures in degrees C, print area in mm). ``print_size_x/y`` are derived from the
-        print area, ``first_layer_*`` default to the plain temperatures, ``filament_diameter_mm``
-        and ``max_z_mm`` come from this printer. Raises ProfileError naming a missing placeholder.
-
-        >>> printer.render_gcode(printer.start_gcode, {"nozzle_temp_c": 220, "bed_temp_c": 60,
-        ...     "print_min_x": 20, "print_min_y": 30, "print_max_x": 200, "print_max_y": 180})
-        """
-        full = {"filament_diameter_mm": self.filament_diameter_mm, "max_z_mm": self.max_z_mm, **values}
-        if "print_min_x" in full and "print_max_x" in full:
-            full.setdefault("print_size_x", full["print_max_x"] - full["print_min_x"])
-        if "print_min_y" in full and "print_max_y" in full:
-            full.setdefault("print_size_y", full["print_max_y"] - full["print_min_y"])
-        for plain in ("nozzle_temp_c", "bed_temp_c"):
-            if plain in full:
-                full.setdefault(f"first_layer_{plain}", full[plain])
-        missing = [name for name in template_placeholders(template) if name not in full]
-        if missing:
-            raise ProfileError(f"printer '{self.name}': no value for G-code placeholder {{{missing[0]}}}")
-        return template.format(**full)
 
 
 class MaterialProfile(_Strict):

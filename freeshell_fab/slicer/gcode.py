@@ -109,6 +109,23 @@ def _check_bed(printer, bounds: tuple[float, float, float, float], top_mm: float
         raise SliceError(f"plate top with z-hop {top_mm:g} mm is above printer '{printer.name}' max_z_mm {printer.max_z_mm:g}")
 
 
+def template_values(printer, temperatures: dict[str, float], bounds: tuple[float, float, float, float]) -> dict[str, float]:
+    """Every start/end G-code placeholder's value (see :class:`~freeshell_fab.profiles.PrinterProfile`):
+    the four ``temperatures`` (degrees C, as :func:`_check_temperatures` gives them), the print
+    area ``bounds`` (xmin, ymin, xmax, ymax; mm) and its size, the filament diameter and max z (mm).
+
+    >>> template_values(printer, temps, (20, 30, 200, 180))["print_size_y"]
+    150
+    """
+    xmin, ymin, xmax, ymax = bounds
+    return {
+        **temperatures,
+        "print_min_x": xmin, "print_min_y": ymin, "print_max_x": xmax, "print_max_y": ymax,
+        "print_size_x": xmax - xmin, "print_size_y": ymax - ymin,
+        "filament_diameter_mm": printer.filament_diameter_mm, "max_z_mm": printer.max_z_mm,
+    }
+
+
 def fill_template(template: str, values: dict[str, float], printer_name: str, field: str) -> str:
     """Fill a start/end G-code template's ``{placeholders}`` (str.format syntax); an unknown one is a
     SliceError naming the printer profile and the field.
@@ -142,12 +159,7 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         raise SliceError("the toolpaths have no layers to print")
     bounds = toolpaths.bounds_mm()
     _check_bed(printer, bounds, toolpaths.layers[-1].z_mm + printer.z_hop_mm)
-    values = {
-        **temps,
-        "print_min_x": bounds[0], "print_min_y": bounds[1], "print_max_x": bounds[2], "print_max_y": bounds[3],
-        "print_size_x": bounds[2] - bounds[0], "print_size_y": bounds[3] - bounds[1],
-        "filament_diameter_mm": printer.filament_diameter_mm, "max_z_mm": printer.max_z_mm,
-    }
+    values = template_values(printer, temps, bounds)
     start = fill_template(printer.start_gcode, values, printer.name, "start_gcode")
     end = fill_template(printer.end_gcode, values, printer.name, "end_gcode")
 
