@@ -56,7 +56,7 @@ def _hemisphere(faces: int):
 
 def _valid(layout, rate: float) -> bool:
     """The acceptance, measured afresh from the layout's arrays."""
-    from freeshell_fab.flatten.cutting import is_connected
+    from freeshell_fab.tilegraph import is_connected
     from freeshell_fab.flatten.metrics import overlapping_pairs, required_shrink
     from freeshell_fab.flatten.rigid import congruence_error
     from freeshell_fab.flatten.tiles import build_tile_graph

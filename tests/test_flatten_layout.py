@@ -24,7 +24,7 @@ def _check_acceptance(layout, rate=RATE):
     shrink = required_shrink(X, graph)[retained]
     assert shrink.min() >= 0.0 and shrink.max() <= rate + 1e-12
     assert len(overlapping_pairs(X)) == 0
-    from freeshell_fab.flatten.cutting import is_connected
+    from freeshell_fab.tilegraph import is_connected
 
     assert is_connected(len(F), graph.link_faces[retained])
     assert congruence_error(X, graph.canonical).max() <= 1e-6

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from freeshell_fab.examples import PAPER_FACES, make_example
-from freeshell_fab.flatten.cutting import is_connected
+from freeshell_fab.tilegraph import is_connected
 from freeshell_fab.flatten.energies import EdgeClearance
 from freeshell_fab.flatten.initial import area_ratios, boundary_loops
 from freeshell_fab.flatten.metrics import edge_clearances, gaps

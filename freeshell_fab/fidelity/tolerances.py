@@ -253,7 +253,7 @@ def closing_options(layout: Layout, needed: np.ndarray, flat_b: np.ndarray, prof
     >>> [o.change for o in closing_options(layout, needed, flat, resolve_profile("x1-pla").heated_at(75))]
     ['more shrink', 'hotter bath', 'more cuts']
     """
-    from freeshell_fab.flatten.cutting import cut_selected
+    from freeshell_fab.tilegraph import cut_selected
 
     options = []
     material, process = profile.material, profile.process

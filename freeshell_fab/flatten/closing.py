@@ -68,7 +68,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import BaseModel, Field
 
-from freeshell_fab.flatten.cutting import cut_selected
+from freeshell_fab.tilegraph import cut_selected
 from freeshell_fab.flatten.metrics import bevel_gap_mm, centroid_distances, edge_clearances, layout_metrics
 from freeshell_fab.flatten.targets import bevel_flat_mm, linkage_gaps_mm
 from freeshell_fab.flatten.tiles import build_tile_graph

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from freeshell_fab.flatten.align import align, contract_start, magnification
-from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
+from freeshell_fab.flatten.cutting import auto_cut, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
 from freeshell_fab.flatten.fused import FusedEnergy
 from freeshell_fab.flatten.seams import SeamLevel, SeamLevels, iter_trial_order, preferred_area_ratio
@@ -43,6 +43,7 @@ from freeshell_fab.flatten.targets import bevel_flat_mm, joinable_groups, linkag
 from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph
 from freeshell_fab.layout import Layout
 from freeshell_fab.progress import ProgressCallback, no_progress
+from freeshell_fab.tilegraph import bridge_side, cut_selected
 
 if TYPE_CHECKING:
     from freeshell_fab.mesh import PreparedMesh

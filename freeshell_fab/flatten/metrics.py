@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from freeshell_fab.flatten.cutting import is_connected
+from freeshell_fab.tilegraph import is_connected
 from freeshell_fab.flatten.energies import edge_lines, signed_edge_distances
 from freeshell_fab.flatten.rigid import congruence_error
 from freeshell_fab.flatten.tiles import TileGraph
