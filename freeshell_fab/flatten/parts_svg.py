@@ -24,6 +24,22 @@ import numpy as np
 
 from freeshell_fab.layout import Layout
 
+#: The connector colour scale's stops (RGB 0..1): no shrink, half the rate, the rate.
+_STOPS = np.array([[0.19, 0.33, 0.85], [0.16, 0.70, 0.35], [0.85, 0.18, 0.15]])
+
+
+def shrink_colour(shrink: np.ndarray, rate: float) -> list[str]:
+    """Hex colours for required shrinks (fractions): 0 -> blue, rate/2 -> green, rate -> red,
+    outside [0, rate] -> magenta."""
+    t = np.clip(np.asarray(shrink, dtype=float) / max(rate, 1e-12), 0.0, 1.0) * 2.0
+    lo = np.minimum(t.astype(int), 1)
+    frac = (t - lo)[:, None]
+    rgb = _STOPS[lo] * (1 - frac) + _STOPS[lo + 1] * frac
+    out = ["#%02x%02x%02x" % tuple(int(round(255 * c)) for c in row) for row in rgb]
+    bad = (shrink < 0) | (shrink > rate + 1e-12)
+    return ["#d000d0" if b else c for c, b in zip(out, bad)]
+
+
 #: Part fill colours (light, tell-apart), cycled for more parts.
 PART_COLOURS = ("#f6c38b", "#9fd0f2", "#b5e3a1", "#f2a7c3", "#d4c1f2", "#f2e38b", "#a7e8dc", "#e8b8a0")
 #: Join edges and numbers.
@@ -45,8 +61,6 @@ def snap_steps(layout: Layout) -> list[str]:
 
 def parts_svg(layout: Layout) -> str:
     """SVG text (mm) of a split layout; see the module docstring for the drawing."""
-    from freeshell_fab.flatten.svg import shrink_colour
-
     split = layout.split
     X = layout.tile_array()
     F = layout.face_array()

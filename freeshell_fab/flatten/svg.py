@@ -17,29 +17,13 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from freeshell_fab.fileio import write_text_atomic
+from freeshell_fab.flatten.parts_svg import parts_svg, shrink_colour
 from freeshell_fab.layout import Layout
-
-_STOPS = np.array([[0.19, 0.33, 0.85], [0.16, 0.70, 0.35], [0.85, 0.18, 0.15]])
-
-
-def shrink_colour(shrink: np.ndarray, rate: float) -> list[str]:
-    """Hex colours for required shrinks (fractions): 0 -> blue, rate/2 -> green, rate -> red,
-    outside [0, rate] -> magenta."""
-    t = np.clip(np.asarray(shrink, dtype=float) / max(rate, 1e-12), 0.0, 1.0) * 2.0
-    lo = np.minimum(t.astype(int), 1)
-    frac = (t - lo)[:, None]
-    rgb = _STOPS[lo] * (1 - frac) + _STOPS[lo + 1] * frac
-    out = ["#%02x%02x%02x" % tuple(int(round(255 * c)) for c in row) for row in rgb]
-    bad = (shrink < 0) | (shrink > rate + 1e-12)
-    return ["#d000d0" if b else c for c, b in zip(out, bad)]
-
 
 def layout_svg(layout: Layout) -> str:
     """SVG text (mm units) of a layout; see the module docstring for the drawing. A layout split
     into parts is drawn by :func:`~freeshell_fab.flatten.parts_svg.parts_svg` instead."""
     if layout.split is not None:
-        from freeshell_fab.flatten.parts_svg import parts_svg
-
         return parts_svg(layout)
     X = layout.tile_array()
     F = layout.face_array()
