@@ -86,7 +86,7 @@ def main() -> int:
 
     from freeshell_fab.plate import save_plate
     from freeshell_fab.profiles import resolve_profile
-    from freeshell_fab.slicer.gcode import format_duration
+    from freeshell_fab.progress import duration_text
 
     profile = resolve_profile("x1-pla")
     executable = None if args.no_prusa else shutil.which("prusa-slicer")
@@ -101,7 +101,7 @@ def main() -> int:
             volume_ratio = stats.extruded_mm3 / toolpaths.solid_volume_mm3
             print(f"{name}: {plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors, {stats.layers} layers; "
                   f"ours {seconds:.2f} s (slice {toolpaths.seconds:.2f} s); estimated print "
-                  f"{format_duration(stats.estimated_seconds)} vs paper {PAPER_MINUTES[name]} min; "
+                  f"{duration_text(stats.estimated_seconds)} vs paper {PAPER_MINUTES[name]} min; "
                   f"extruded / solid volume {volume_ratio:.3f}", flush=True)
             theirs = None
             if executable:

@@ -1,4 +1,4 @@
-"""Progress reporting without a UI dependency in the stages.
+"""Progress reporting without a UI dependency in the stages, and durations as people read them.
 
 A stage takes ``progress: ProgressCallback | None`` and calls it with the fraction done (0..1)
 and a short status; the CLI turns the calls into a rich progress bar
@@ -26,3 +26,17 @@ ProgressFactory = Callable[[str], AbstractContextManager[ProgressCallback]]
 
 def no_progress(fraction: float, message: str = "") -> None:
     """The default callback: report nothing."""
+
+
+def duration_text(seconds: float) -> str:
+    """A duration in seconds as people read it: ``42.0 s``, ``17 min``, ``2 h 05 min``.
+
+    >>> duration_text(7500)
+    '2 h 05 min'
+    """
+    seconds = float(seconds)
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    minutes = int(round(seconds / 60))
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours} h {minutes:02d} min" if hours else f"{minutes} min"

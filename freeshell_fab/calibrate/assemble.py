@@ -77,11 +77,12 @@ def usable_box(printer) -> tuple[np.ndarray, np.ndarray]:
     >>> usable_box(resolve_profile("mk4-pla").printer)[1].tolist()
     [247.0, 207.0]
     """
-    m = printer.bed_margin_mm
+    usable = np.array(printer.usable_bed_mm)
     if printer.bed_shape == "circular":
-        half = (printer.bed_x_mm / 2.0 - m) / np.sqrt(2.0)
+        half = usable[0] / 2.0 / np.sqrt(2.0)
         return np.array([-half, -half]), np.array([half, half])
-    return np.array([m, m]), np.array([printer.bed_x_mm - m, printer.bed_y_mm - m])
+    lo = np.full(2, printer.bed_margin_mm)
+    return lo, lo + usable
 
 
 def grid_origins(sizes, rows, printer, what: str = "calibration units", spacing_mm: float = SPACING_MM) -> np.ndarray:

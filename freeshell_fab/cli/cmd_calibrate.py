@@ -106,10 +106,10 @@ def _finish(calibration, output: Path, json_: bool) -> None:
         table.add_row(" ".join(unit.label), unit.group, f"{unit.value:g}", *(f"{unit.settings[k]:g}" for k in keys))
     stderr_console.print(table)
     if program is not None:
-        from freeshell_fab.slicer.gcode import format_duration
+        from freeshell_fab.progress import duration_text
 
         stderr_console.print(f"{output}: {program.stats.layers} layers, estimated "
-                             f"{format_duration(program.stats.estimated_seconds)}, {program.stats.filament_g:.1f} g",
+                             f"{duration_text(program.stats.estimated_seconds)}, {program.stats.filament_g:.1f} g",
                              highlight=False)
     for line in calibration.instructions:
         typer.echo(line)

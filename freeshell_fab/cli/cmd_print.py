@@ -161,7 +161,7 @@ def _ask_next_plate(plate: "PlateFile", printer: str | None = None) -> bool:
 
 def _summary(report: "JobReport", console: "Console") -> None:
     """A few lines: what happened, where the folder and the report are, what to do next."""
-    from freeshell_fab.job.report import duration_text
+    from freeshell_fab.progress import duration_text
 
     out = Path(report.out_dir)
     slicing = report.stage("slice")

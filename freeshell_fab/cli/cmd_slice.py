@@ -140,10 +140,10 @@ def slice_command(
     if json_:
         typer.echo(json.dumps(summary, indent=1))
     else:
-        from freeshell_fab.slicer.gcode import format_duration
+        from freeshell_fab.progress import duration_text
 
         stderr_console.print(
-            f"{output}: {stats.layers} layers, estimated {format_duration(stats.estimated_seconds)}, "
+            f"{output}: {stats.layers} layers, estimated {duration_text(stats.estimated_seconds)}, "
             f"{stats.filament_mm / 1000:.2f} m / {stats.filament_g:.1f} g of {resolved.material.name}",
             highlight=False,
         )
@@ -152,7 +152,7 @@ def slice_command(
 def _multi_summary(programs, written: list[str], layout, json_: bool, keep: bool, base: Path, is_layout: bool) -> None:
     """What a multi-plate slice wrote: per plate its file, time and filament, and the totals."""
     from freeshell_fab.cli.progress import stderr_console
-    from freeshell_fab.slicer.gcode import format_duration
+    from freeshell_fab.progress import duration_text
 
     plates = [{"plate": k, "file": written[0] if len(written) == 1 else written[k - 1],
                "member": f"Metadata/plate_{k}.gcode" if len(written) == 1 else None,
@@ -170,6 +170,6 @@ def _multi_summary(programs, written: list[str], layout, json_: bool, keep: bool
     for plate in plates:
         where = f"{plate['file']} ({plate['member']})" if plate["member"] else plate["file"]
         stderr_console.print(f"plate {plate['plate']}: {where}, {plate['layers']} layers, estimated "
-                             f"{format_duration(plate['estimated_seconds'])}, {plate['filament_g']:.1f} g", highlight=False)
+                             f"{duration_text(plate['estimated_seconds'])}, {plate['filament_g']:.1f} g", highlight=False)
     stderr_console.print(f"{summary['parts']} parts, {summary['joins']} joins to snap after heating; total "
-                         f"{format_duration(summary['estimated_seconds'])}, {summary['filament_g']:.1f} g", highlight=False)
+                         f"{duration_text(summary['estimated_seconds'])}, {summary['filament_g']:.1f} g", highlight=False)

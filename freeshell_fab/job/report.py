@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from freeshell_fab.job.viewer import VIEWER_CSS, ViewLayer, viewer_html
+from freeshell_fab.progress import duration_text
 
 if TYPE_CHECKING:
     from freeshell_fab.fidelity.evaluate import ScanEvaluation
@@ -620,20 +621,6 @@ def _num(value: float) -> str:
     if abs(value) >= 1e-3:
         return f"{value:.3f}"
     return f"{value:.1e}"
-
-
-def duration_text(seconds: float) -> str:
-    """A duration in seconds as people read it: ``42.0 s``, ``17 min``, ``2 h 05 min``.
-
-    >>> duration_text(7500)
-    '2 h 05 min'
-    """
-    seconds = float(seconds)
-    if seconds < 60:
-        return f"{seconds:.1f} s"
-    minutes = int(round(seconds / 60))
-    hours, minutes = divmod(minutes, 60)
-    return f"{hours} h {minutes:02d} min" if hours else f"{minutes} min"
 
 
 def _basename(path: str) -> str:

@@ -63,7 +63,12 @@ class GcodeProgram:
 
 
 def format_duration(seconds: float) -> str:
-    """``3723`` -> ``'1h 2m 3s'``."""
+    """A print time as the G-code header writes it for the printer's screen and slicers that read
+    it (PrusaSlicer's ``1h 2m 3s``); for people use :func:`freeshell_fab.progress.duration_text`.
+
+    >>> format_duration(3723)
+    '1h 2m 3s'
+    """
     s = int(round(seconds))
     return f"{s // 3600}h {s % 3600 // 60}m {s % 60}s" if s >= 3600 else f"{s // 60}m {s % 60}s"
 
