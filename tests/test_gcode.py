@@ -325,8 +325,11 @@ def test_slice_cli_from_a_layout_and_from_a_mesh_with_keep(tmp_path, cli):
     result = cli("slice", tmp_path / "layout.json", "-o", out, "--keep", "--json")
     assert result.exit_code == 0, result.stderr
     summary = json.loads(result.stdout)
-    assert summary["flavor"] == "bambu" and summary["connector_layers"] == 8 and summary["tile_layers"] == 10
-    assert summary["extruded_mm3"] == pytest.approx(summary["solid_volume_mm3"], rel=0.05)
+    assert summary["flavor"] == "bambu" and summary["outputs"] == [str(out)] and (summary["parts"], summary["joins"]) == (1, 0)
+    (plate,) = summary["plates"]  # one plate: N = 1 of the schema a split slice prints
+    assert plate["member"] == "Metadata/plate_1.gcode" and plate["connector_layers"] == 8 and plate["tile_layers"] == 10
+    assert plate["extruded_mm3"] == pytest.approx(plate["solid_volume_mm3"], rel=0.05)
+    assert summary["estimated_seconds"] == plate["estimated_seconds"] > 0
     assert (tmp_path / "dome.plate.3mf").is_file() and (tmp_path / "dome.layout.json").is_file()
     with zipfile.ZipFile(out) as archive:
         gcode = archive.read("Metadata/plate_1.gcode")
@@ -339,3 +342,25 @@ def test_slice_cli_from_a_layout_and_from_a_mesh_with_keep(tmp_path, cli):
     assert set(np.array(moves.type_names())[moves.extrusions()]) >= {"Connector", "Tile perimeter", "Tile infill"}
     assert (tmp_path / "dome.target.obj").is_file()
     assert "M73 P100" in (tmp_path / "dome.gcode").read_text()
+
+
+def test_a_split_slice_prints_the_one_plate_schema_per_plate(tmp_path, cli):
+    import json
+
+    from freeshell_fab.layout import save_layout
+    from test_plate import cylinder_layout, sphere_cap_layout
+
+    save_layout(sphere_cap_layout(), tmp_path / "cap.json")
+    one = json.loads(cli("slice", tmp_path / "cap.json", "--profile", "mk4-pla", "-o", tmp_path / "one.gcode", "--json").stdout)
+    # about 330 x 330 mm: parts on several of the MK4's 250 x 210 mm beds
+    save_layout(cylinder_layout(radius=100, angle_deg=180, nu=12, nv=6, length=300, spread=1.1), tmp_path / "big.json")
+    result = cli("slice", tmp_path / "big.json", "--profile", "mk4-pla", "-o", tmp_path / "big.gcode", "--json")
+    assert result.exit_code == 0, result.stderr
+    split = json.loads(result.stdout)
+    assert split.keys() == one.keys() and split["parts"] > 1 and len(split["plates"]) > 1
+    assert all(plate.keys() == one["plates"][0].keys() and plate["member"] is None for plate in split["plates"])
+    # a file per plate, each written, and the totals are the plates' sums
+    assert split["outputs"] == [str(tmp_path / f"big{k}.gcode") for k in range(1, len(split["plates"]) + 1)]
+    assert all((tmp_path / f"big{k}.gcode").stat().st_size > 0 for k in range(1, len(split["plates"]) + 1))
+    assert split["estimated_seconds"] == pytest.approx(sum(p["estimated_seconds"] for p in split["plates"]), abs=0.1)
+    assert split["filament_g"] == pytest.approx(sum(p["filament_g"] for p in split["plates"]), abs=0.01)

@@ -1,8 +1,10 @@
 """``freeshell-fab flatten``: target mesh -> ``layout.json`` (and an SVG picture of it).
 
-Prepares the mesh (scale, remesh), flattens it with the profile's material rate at the bath
-temperature and designs it to close at the heat temperature (:mod:`~freeshell_fab.flatten.closing`;
-not with ``--shrink-rate``), writes the layout, prints the metrics as a table (or JSON with ``--json``). A
+Prepares the mesh (scale; remesh at the profile's edge, or the nearest whose tiles can join, as
+``print`` does: :func:`~freeshell_fab.pipeline.prepare_target`), flattens it with the profile's
+material rate at the bath temperature and designs it to close at the heat temperature
+(:mod:`~freeshell_fab.flatten.closing`; not with ``--shrink-rate``), writes the layout, prints the
+metrics as a table (or JSON with ``--json``). A
 ``layout.json`` given instead of a mesh is not flattened again: its metrics are printed and
 ``--svg`` draws it.
 

@@ -1,6 +1,7 @@
 """``freeshell-fab plate``: layout (or mesh) -> the flat plate's printable solids.
 
-A ``layout.json`` is used as is; a mesh is prepared and flattened first. Writes the plate as 3MF
+A ``layout.json`` is used as is; a mesh is prepared and flattened first, as ``print`` does
+(:mod:`freeshell_fab.pipeline`). Writes the plate as 3MF
 (objects ``tiles`` and ``connectors``, for per-object layer heights in PrusaSlicer/OrcaSlicer) or
 STL, optionally the folded preview, and prints the plate's metrics and checks (a table, or JSON).
 
@@ -12,7 +13,8 @@ $ freeshell-fab plate layout.json -o plate.3mf --prusa plate.prusa.3mf   # for P
 $ freeshell-fab plate layout.json --profile mk4-pla --max-plate 120x120 -o plate.3mf   # parts for a small pot
 
 A layout larger than the bed (or ``--max-plate``) is split into parts (``--layout-out`` saves the
-split layout); the 3MF then holds one build item per plate.
+split layout); the 3MF then holds one build item per plate. ``--json`` prints one schema for one
+plate or several: ``parts``, ``joins`` and ``plates``, each with its number, parts and metrics.
 """
 
 from __future__ import annotations

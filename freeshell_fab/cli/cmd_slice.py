@@ -1,10 +1,12 @@
 """``freeshell-fab slice``: mesh or layout -> plate -> toolpaths -> G-code (or a Bambu .gcode.3mf).
 
-Runs every stage the input needs (a mesh is prepared and flattened, a ``layout.json`` is used as
-is), each with its own progress bar on stderr. ``--keep`` writes the intermediate files next to the
+Runs every stage the input needs through :mod:`freeshell_fab.pipeline`, as ``print`` does (a mesh
+is prepared at the profile's edge, or the nearest whose tiles can join, and flattened; a
+``layout.json`` is used as is), each with its own progress bar on stderr. ``--keep`` writes the intermediate files next to the
 output: ``<name>.target.obj``, ``<name>.layout.json``, ``<name>.plate.3mf``. A layout larger than the
 bed (or ``--max-plate``) is split into parts on several plates: ``-o mask.gcode`` then writes
 ``mask1.gcode``, ``mask2.gcode``, ... and ``-o mask.gcode.3mf`` one archive with every plate.
+``--json`` prints one schema for one plate or several (``plates``, one entry each).
 
 Example
 -------
@@ -84,7 +86,7 @@ def slice_command(
     concentric loops along their pull direction at 100 mm/s.
 
     Writes .gcode (Marlin or Bambu flavour) or .gcode.3mf (Bambu SD-card archive)."""
-    from freeshell_fab.cli.progress import stage_progress, stderr_console
+    from freeshell_fab.cli.progress import stage_progress
     from freeshell_fab.pipeline import is_layout_file, plate_layout, slice_plates, source_layout
     from freeshell_fab.plate import save_plates
     from freeshell_fab.slicer import check_gcode_output, save_gcode_plates
@@ -113,63 +115,51 @@ def slice_command(
         programs = [s.program for s in sliced]
         written = save_gcode_plates(programs, output, resolved)
         report(1.0, f"{sum(p.stats.lines for p in programs)} lines")
-    is_layout = is_layout_file(source)
-    if len(plates) > 1:
-        _multi_summary(programs, written, built.layout, json_, keep, base, is_layout)
-        return
-    program, toolpaths = sliced[0].program, sliced[0].toolpaths
-    stats = program.stats
-    summary = {
-        "output": str(output),
-        "profile": resolved.name,
-        "flavor": stats.flavor,
-        "layers": stats.layers,
-        "tile_layers": sum(layer.kind == "tile" for layer in toolpaths.layers),
-        "connector_layers": sum(layer.kind == "connector" for layer in toolpaths.layers),
-        "estimated_seconds": round(stats.estimated_seconds, 1),
-        "filament_mm": round(stats.filament_mm, 1),
-        "filament_g": round(stats.filament_g, 2),
-        "extruded_mm3": round(stats.extruded_mm3, 1),
-        "solid_volume_mm3": round(toolpaths.solid_volume_mm3, 1),
-        "slicing_seconds": round(toolpaths.seconds, 3),
-        "lines": stats.lines,
-        "bbox_mm": [round(v, 2) for v in stats.bbox_mm],
-    }
-    if keep:
-        summary["kept"] = [f"{base}.layout.json", f"{base}.plate.3mf"] + ([] if is_layout else [f"{base}.target.obj"])
+    kept = [f"{base}.layout.json", f"{base}.plate.3mf"] + ([] if is_layout_file(source) else [f"{base}.target.obj"])
+    summary = _summary(sliced, written, built, resolved, kept if keep else None)
     if json_:
         typer.echo(json.dumps(summary, indent=1))
     else:
-        from freeshell_fab.progress import duration_text
-
-        stderr_console.print(
-            f"{output}: {stats.layers} layers, estimated {duration_text(stats.estimated_seconds)}, "
-            f"{stats.filament_mm / 1000:.2f} m / {stats.filament_g:.1f} g of {resolved.material.name}",
-            highlight=False,
-        )
+        _print_summary(summary, resolved)
 
 
-def _multi_summary(programs, written: list[str], layout, json_: bool, keep: bool, base: Path, is_layout: bool) -> None:
-    """What a multi-plate slice wrote: per plate its file, time and filament, and the totals."""
+def _summary(sliced, written: list[str], built, profile, kept: list[str] | None) -> dict:
+    """What the slice wrote, one schema for any number of plates: the files, the parts and joins,
+    per plate its file (and member of a .gcode.3mf), layers, estimated time (s), filament (mm, g),
+    volumes (mm^3), slicing time (s), G-code lines and bounding box (mm); the totals."""
+    plates = []
+    for k, plate in enumerate(sliced, 1):
+        file = written[0] if len(written) == 1 else written[k - 1]
+        metrics = plate.metrics()
+        plates.append({
+            "plate": k, "file": file,
+            "member": f"Metadata/plate_{k}.gcode" if file.lower().endswith(".gcode.3mf") else None,
+            "layers": metrics["layers"], "tile_layers": metrics["tile_layers"], "connector_layers": metrics["connector_layers"],
+            "estimated_seconds": round(metrics["estimated_seconds"], 1), "filament_mm": round(metrics["filament_mm"], 1),
+            "filament_g": round(metrics["filament_g"], 2), "extruded_mm3": round(metrics["extruded_mm3"], 1),
+            "solid_volume_mm3": round(metrics["solid_volume_mm3"], 1), "slicing_seconds": round(metrics["slicing_seconds"], 3),
+            "lines": metrics["lines"], "bbox_mm": [round(v, 2) for v in metrics["bbox_mm"]],
+        })
+    summary = {"outputs": written, "profile": profile.name, "flavor": profile.printer.flavor,
+               "parts": built.parts, "joins": built.joins, "plates": plates,
+               "estimated_seconds": round(sum(p.program.stats.estimated_seconds for p in sliced), 1),
+               "filament_g": round(sum(p.program.stats.filament_g for p in sliced), 2)}
+    if kept is not None:
+        summary["kept"] = kept
+    return summary
+
+
+def _print_summary(summary: dict, profile) -> None:
+    """One line per plate on stderr (file, layers, time, filament), and the totals for several."""
     from freeshell_fab.cli.progress import stderr_console
     from freeshell_fab.progress import duration_text
 
-    plates = [{"plate": k, "file": written[0] if len(written) == 1 else written[k - 1],
-               "member": f"Metadata/plate_{k}.gcode" if len(written) == 1 else None,
-               "layers": p.stats.layers, "estimated_seconds": round(p.stats.estimated_seconds, 1),
-               "filament_g": round(p.stats.filament_g, 2), "lines": p.stats.lines,
-               "bbox_mm": [round(v, 2) for v in p.stats.bbox_mm]} for k, p in enumerate(programs, 1)]
-    summary = {"outputs": written, "parts": len(layout.split.parts), "joins": len(layout.split.joins), "plates": plates,
-               "estimated_seconds": round(sum(p.stats.estimated_seconds for p in programs), 1),
-               "filament_g": round(sum(p.stats.filament_g for p in programs), 2)}
-    if keep:
-        summary["kept"] = [f"{base}.layout.json", f"{base}.plate.3mf"] + ([] if is_layout else [f"{base}.target.obj"])
-    if json_:
-        typer.echo(json.dumps(summary, indent=1))
-        return
-    for plate in plates:
-        where = f"{plate['file']} ({plate['member']})" if plate["member"] else plate["file"]
-        stderr_console.print(f"plate {plate['plate']}: {where}, {plate['layers']} layers, estimated "
-                             f"{duration_text(plate['estimated_seconds'])}, {plate['filament_g']:.1f} g", highlight=False)
-    stderr_console.print(f"{summary['parts']} parts, {summary['joins']} joins to snap after heating; total "
-                         f"{duration_text(summary['estimated_seconds'])}, {summary['filament_g']:.1f} g", highlight=False)
+    several = len(summary["plates"]) > 1
+    for plate in summary["plates"]:
+        where = f"{plate['file']} ({plate['member']})" if several and plate["member"] else plate["file"]
+        stderr_console.print(f"{'plate ' + str(plate['plate']) + ': ' if several else ''}{where}: {plate['layers']} layers, "
+                             f"estimated {duration_text(plate['estimated_seconds'])}, {plate['filament_mm'] / 1000:.2f} m / "
+                             f"{plate['filament_g']:.1f} g of {profile.material.name}", highlight=False)
+    if several:
+        stderr_console.print(f"{summary['parts']} parts, {summary['joins']} joins to snap after heating; total "
+                             f"{duration_text(summary['estimated_seconds'])}, {summary['filament_g']:.1f} g", highlight=False)
