@@ -52,9 +52,9 @@ def test_the_stages_stand_in_the_order_the_data_flows(tool, graph):
             assert not {"job", "pipeline"} & imports, part
 
 
-def test_files_import_each_other_only_in_the_loops_not_yet_undone(tool):
-    # the plate/ loop (build -> split -> build) and flatten's two drawings are undone; these two are
-    # left: the closing design and the flattening call each other, the send command and its network bar
-    allowed = [{"flatten/closing.py", "flatten/core.py"}, {"cli/cmd_send.py", "cli/network.py"}]
+def test_files_import_each_other_only_in_the_loop_not_yet_undone(tool):
+    # the plate/ loop (build -> split -> build) and flatten's two (svg <-> parts_svg, core <-> closing)
+    # are undone; the send command and its network bar share a clock (the send side's to undo)
+    allowed = [{"cli/cmd_send.py", "cli/network.py"}]
     for loop in tool.file_loops(ROOT / "freeshell_fab"):
         assert set(loop) in allowed, loop

@@ -14,8 +14,12 @@ __all__ = ["flatten", "flatten_mesh"]
 
 
 def __getattr__(name: str):
-    if name in __all__:
-        from freeshell_fab.flatten import core
+    if name == "flatten":
+        from freeshell_fab.flatten.core import flatten
 
-        return getattr(core, name)
+        return flatten
+    if name == "flatten_mesh":  # the flattening with a profile, then its closing design
+        from freeshell_fab.flatten.closing import flatten_mesh
+
+        return flatten_mesh
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,5 +1,8 @@
 """Designed to close: a margin per linkage, where the closing probability asks for one.
 
+:func:`flatten_mesh` is the flattening with a profile (:func:`~freeshell_fab.flatten.core.flatten`)
+followed by this design (:func:`close_layout`).
+
 The flattening (:mod:`.core`) fills every retained linkage up to the material's rate at the design
 bath (``process.bath_temperature_c``, the paper's 75 C lower limit). The prediction
 (:mod:`~freeshell_fab.fidelity.tolerances`) draws each connector's rate with the material's spread,
@@ -68,15 +71,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import BaseModel, Field
 
-from freeshell_fab.tilegraph import cut_selected
 from freeshell_fab.flatten.metrics import bevel_gap_mm, centroid_distances, edge_clearances, layout_metrics
 from freeshell_fab.flatten.targets import bevel_flat_mm, linkage_gaps_mm
 from freeshell_fab.flatten.tiles import build_tile_graph
 from freeshell_fab.progress import ProgressCallback, no_progress
+from freeshell_fab.tilegraph import cut_selected
 
 if TYPE_CHECKING:
     from freeshell_fab.flatten.budget import Budget
     from freeshell_fab.layout import Layout
+    from freeshell_fab.mesh import PreparedMesh
     from freeshell_fab.profiles import Profile
 
 #: The closing pass aims at this chance that every connector closes, moving tiles only.
@@ -308,3 +312,47 @@ class _Closer:
             if valid and rank > best_rank:
                 best, best_rank = (X, retained, every, cap), rank
         return best, rounds
+
+
+def flatten_mesh(
+    prepared: "PreparedMesh",
+    profile: "Profile",
+    shrink_rate: float | None = None,
+    cutting_rate: float | None = None,
+    progress: ProgressCallback | None = None,
+    **options,
+) -> Layout:
+    """Flatten a prepared mesh with a profile's material and process values, designed to close.
+
+    ``shrink_rate`` defaults to ``profile.shrink_rate()`` (rate at the bath temperature less the
+    margin), ``cutting_rate`` to ``profile.process.cutting_rate``, the tile thickness to
+    ``profile.process.tile_thickness_mm``; other keyword options go to :func:`~freeshell_fab.flatten.core.flatten`. With the
+    profile's own rate the layout then gets the closing design of :func:`close_layout`
+    (``metrics["closing"]``: the heat bath, the
+    chance that every connector closes, the cuts it cost), within what is left of the time limit;
+    a ``shrink_rate`` given is a design by hand and is flattened as the paper does, no more.
+
+    >>> layout = flatten_mesh(prepare_mesh("mask.obj", MeshOptions(faces=241)), resolve_profile("mk4-pla"))
+    >>> layout.metrics["cut"], layout.metrics["closing"]["heat_temperature_c"]
+    (15, 79.0)
+    """
+    from freeshell_fab.flatten.budget import Budget
+    from freeshell_fab.flatten.core import flatten
+
+    options.setdefault("tile_thickness_mm", profile.process.tile_thickness_mm)
+    layout = flatten(
+        prepared.vertices,
+        prepared.faces,
+        shrink_rate=profile.shrink_rate() if shrink_rate is None else shrink_rate,
+        cutting_rate=profile.process.cutting_rate if cutting_rate is None else cutting_rate,
+        progress=progress,
+        **options,
+    )
+    if shrink_rate is not None:
+        return layout
+    budget = Budget(max(layout.metrics["time_limit_s"] - layout.metrics["seconds"], 0.0))
+    budget.stage = "closing"
+    closed = close_layout(layout, profile, budget=budget, progress=progress)
+    if budget.unfinished:
+        closed.metrics["unfinished"] = closed.metrics.get("unfinished", []) + budget.unfinished
+    return closed

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import minimize
@@ -44,10 +43,6 @@ from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph
 from freeshell_fab.layout import Layout
 from freeshell_fab.progress import ProgressCallback, no_progress
 from freeshell_fab.tilegraph import bridge_side, cut_selected
-
-if TYPE_CHECKING:
-    from freeshell_fab.mesh import PreparedMesh
-    from freeshell_fab.profiles import Profile
 
 W_RIGID = 100.0
 #: the polish moves only the tiles this many linkages from a problem while that helps
@@ -488,46 +483,3 @@ def make_layout(V: np.ndarray, F: np.ndarray, X: np.ndarray, graph: TileGraph, r
              for (f, g), (i, j), k in zip(graph.link_faces.tolist(), graph.link_vertices.tolist(), retained.tolist())]
     return Layout.model_validate({"target": {"vertices": V.tolist(), "faces": F.tolist()}, "tiles": X.tolist(), "linkages": links,
                                   "params": params, "metrics": metrics})
-
-
-def flatten_mesh(
-    prepared: "PreparedMesh",
-    profile: "Profile",
-    shrink_rate: float | None = None,
-    cutting_rate: float | None = None,
-    progress: ProgressCallback | None = None,
-    **options,
-) -> Layout:
-    """Flatten a prepared mesh with a profile's material and process values, designed to close.
-
-    ``shrink_rate`` defaults to ``profile.shrink_rate()`` (rate at the bath temperature less the
-    margin), ``cutting_rate`` to ``profile.process.cutting_rate``, the tile thickness to
-    ``profile.process.tile_thickness_mm``; other keyword options go to :func:`flatten`. With the
-    profile's own rate the layout then gets the closing design of
-    :func:`~freeshell_fab.flatten.closing.close_layout` (``metrics["closing"]``: the heat bath, the
-    chance that every connector closes, the cuts it cost), within what is left of the time limit;
-    a ``shrink_rate`` given is a design by hand and is flattened as the paper does, no more.
-
-    >>> layout = flatten_mesh(prepare_mesh("mask.obj", MeshOptions(faces=241)), resolve_profile("mk4-pla"))
-    >>> layout.metrics["cut"], layout.metrics["closing"]["heat_temperature_c"]
-    (15, 79.0)
-    """
-    from freeshell_fab.flatten.closing import close_layout
-
-    options.setdefault("tile_thickness_mm", profile.process.tile_thickness_mm)
-    layout = flatten(
-        prepared.vertices,
-        prepared.faces,
-        shrink_rate=profile.shrink_rate() if shrink_rate is None else shrink_rate,
-        cutting_rate=profile.process.cutting_rate if cutting_rate is None else cutting_rate,
-        progress=progress,
-        **options,
-    )
-    if shrink_rate is not None:
-        return layout
-    budget = Budget(max(layout.metrics["time_limit_s"] - layout.metrics["seconds"], 0.0))
-    budget.stage = "closing"
-    closed = close_layout(layout, profile, budget=budget, progress=progress)
-    if budget.unfinished:
-        closed.metrics["unfinished"] = closed.metrics.get("unfinished", []) + budget.unfinished
-    return closed
