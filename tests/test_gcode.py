@@ -356,5 +356,6 @@ def test_a_split_slice_prints_the_one_plate_schema_per_plate(tmp_path, cli):
     # a file per plate, each written, and the totals are the plates' sums
     assert split["outputs"] == [str(tmp_path / f"big{k}.gcode") for k in range(1, len(split["plates"]) + 1)]
     assert all((tmp_path / f"big{k}.gcode").stat().st_size > 0 for k in range(1, len(split["plates"]) + 1))
-    assert split["estimated_seconds"] == pytest.approx(sum(p["estimated_seconds"] for p in split["plates"]), abs=0.1)
-    assert split["filament_g"] == pytest.approx(sum(p["filament_g"] for p in split["plates"]), abs=0.01)
+    n = len(split["plates"]) + 1  # each figure rounded on its own: off by half a last digit each at most
+    assert split["estimated_seconds"] == pytest.approx(sum(p["estimated_seconds"] for p in split["plates"]), abs=0.05 * n)
+    assert split["filament_g"] == pytest.approx(sum(p["filament_g"] for p in split["plates"]), abs=0.005 * n)
