@@ -224,15 +224,15 @@ CLOSING_PRESETS = ("x1-pla", "mk4-pla", "mk3s-pla", "ender3-pla", "cr10-s5-pla",
 def _closing_meshes(folder: Path, profile):
     """The models of part 4 as the job prepares them for ``profile``: {name: PreparedMesh}."""
     from freeshell_fab.examples import make_example
-    from freeshell_fab.job.run import _joinable_mesh  # the job's own mesh stage: an edge whose tiles can join
     from freeshell_fab.mesh import MeshOptions, prepare_mesh, save_mesh
+    from freeshell_fab.pipeline import prepare_target  # every command's mesh stage: an edge whose tiles can join
 
     meshes = {}
     for name in ("hemisphere", "hyperboloid", "car", "mask"):
         path = folder / f"{name}.obj"
         if not path.exists():
             save_mesh(path, *make_example(name))
-        meshes[name] = _joinable_mesh(path, MeshOptions(edge_mm=profile.process.edge_length_mm), profile, lambda *_: None)[0]
+        meshes[name] = prepare_target(path, MeshOptions(), profile).prepared
     meshes["mask 241 (demo)"] = prepare_mesh(folder / "mask.obj", MeshOptions(faces=241))
     meshes["face 200 mm"] = prepare_mesh(MESHES / "face.obj", MeshOptions(size_mm=200, faces=250))
     return meshes

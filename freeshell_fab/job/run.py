@@ -129,12 +129,11 @@ def run_job(
     ('offline', 'plate.gcode.3mf')
     """
     from freeshell_fab.mesh import MeshOptions
+    from freeshell_fab.pipeline import target_options
 
     started = time.perf_counter()
     mesh_path = Path(mesh_path)
     out = Path(out_dir)
-    from freeshell_fab.pipeline import target_options
-
     options = mesh_options or MeshOptions()
     factory = progress_factory or (lambda title: nullcontext(no_progress))
     _refuse_overwriting_input(mesh_path, out)
