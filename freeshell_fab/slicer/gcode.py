@@ -6,7 +6,9 @@ layer: viewer comments (``;LAYER_CHANGE``, ``;Z:``, ``;HEIGHT:``, ``;TYPE:Connec
 ``; FEATURE:`` and ``M73 L`` as well), ``M73 P.. R..`` progress, fan and temperature changes after
 the first layer, and the moves: absolute XYZ, absolute or relative E as ``printer.relative_e`` says,
 E from the rounded-rectangle flow model, retract and z-hop on travels longer than
-``retract_min_travel_mm`` and at layer changes, never extrusion during travel. The header gives the
+``retract_min_travel_mm`` that leave the printed material (one over it is combed:
+:func:`combed_travels`; the hop rides on the travel) and at layer changes, never extrusion during
+travel. The header gives the
 estimated print time (the written program planned as a firmware with the printer's limits plans
 it, :mod:`.planner`), the filament length (mm) and weight (g).
 
@@ -28,7 +30,9 @@ from pydantic import BaseModel
 from freeshell_fab import __version__
 from freeshell_fab.errors import SliceError
 from freeshell_fab.slicer.flow import e_per_mm, filament_area_mm2
+from freeshell_fab.slicer.paths import to_loops
 from freeshell_fab.slicer.planner import MotionLimits, line_seconds
+from freeshell_fab.slicer.travel import comb_routes, reflex_vertices, segments_clear
 
 #: viewer type names (PrusaSlicer-style ``;TYPE:``) of the path kinds
 TYPE_NAMES = {"connector": "Connector", "perimeter": "Tile perimeter", "infill": "Tile infill"}
@@ -147,11 +151,47 @@ def fill_template(template: str, values: dict[str, float], printer_name: str, fi
         raise SliceError(f"printer '{printer_name}': {field} is not a valid template ({bad})") from None
 
 
-def write_gcode(toolpaths, profile) -> GcodeProgram:
+def combed_travels(layer, material=None, min_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """For each path of ``layer`` in print order, whether the travel to its start from the end of
+    the path before runs over material (combing: it needs no retraction and no z-hop); only
+    travels longer than ``min_mm`` are tested (a shorter one never retracts). Within an island:
+    inside the island's outline, straight or bent once at a reflex vertex of its loops (only there
+    can a bend help; :func:`.travel.comb_routes`). From one island to another: straight and inside
+    ``material`` (a CrossSection, mm: what is printed up to the nozzle's height by the end of the
+    layer, e.g. the layer's region and the connectors just printed to the same height; None:
+    never). The first path of a layer is never combed. Returns the mask and the bend points (n, 2) mm (NaN where the
+    route is straight or there is none).
+    """
+    paths, owner, outlines, vias = [], [], [], []
+    for index, island in enumerate(layer.islands):
+        paths += island.paths
+        owner += [index] * len(island.paths)
+        outlines.append(island.outline)
+        vias.append(reflex_vertices([p.points for p in island.paths if p.closed]))
+    owner = np.array(owner, dtype=np.int64)
+    combed, via = np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan)
+    if len(paths) < 2:
+        return combed, via
+    starts = np.array([p.points[0] for p in paths])
+    ends = np.array([p.points[0] if p.closed else p.points[-1] for p in paths])
+    far = np.hypot(*(starts[1:] - ends[:-1]).T) > min_mm
+    same = np.flatnonzero((owner[1:] == owner[:-1]) & far) + 1
+    combed[same], via[same] = comb_routes(ends[same - 1], starts[same], owner[same], outlines, vias)
+    other = np.flatnonzero((owner[1:] != owner[:-1]) & far) + 1
+    if material is not None and len(other):
+        combed[other] = segments_clear(ends[other - 1], starts[other], to_loops(material))
+    return combed, via
+
+
+def write_gcode(toolpaths, profile, optimise: bool = True) -> GcodeProgram:
     """G-code for ``toolpaths`` (from :func:`freeshell_fab.slicer.slice_plate`) on ``profile``'s
     printer with its material: coordinates mm, feeds mm/min in the file (profile speeds mm/s),
     temperatures degrees C. Raises SliceError when a path leaves the bed, a temperature is outside
-    the material's range, or a template uses an unknown placeholder.
+    the material's range, or a template uses an unknown placeholder. With ``optimise`` (the
+    default) a travel over printed material (:func:`combed_travels`) neither retracts nor hops,
+    however long, and the z-hop of any other rides on the travel (lifting to mid-way, lowering to
+    the end); without, every travel over ``retract_min_travel_mm`` retracts and hops
+    with Z-only moves (the baseline of ``bench/travel.py``).
 
     >>> program = write_gcode(toolpaths, resolve_profile("mk4-pla"))
     >>> program.text.splitlines()[0]
@@ -187,6 +227,7 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         e_total += delta
         return f"E{delta:.5f}" if relative else f"E{e_total:.5f}"
 
+    connectors_at: dict[float, object] = {}  # connector regions by top height (mm)
     for layer in toolpaths.layers:
         out: list[str] = [";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}"]
         if bambu:
@@ -205,21 +246,40 @@ def write_gcode(toolpaths, profile) -> GcodeProgram:
         # above the layer: lifted here, or wherever the start template left the nozzle
         hopped = True
         kind = None
-        for path in layer.paths():
+        paths = layer.paths()
+        # a tile layer in the connector band tops out with the connectors printed just before it
+        top = round(layer.z_mm, 6)
+        if layer.kind == "connector":
+            connectors_at[top] = layer.region
+        printed = layer.region + connectors_at[top] if layer.kind == "tile" and top in connectors_at else layer.region
+        if optimise:
+            combed, bends = combed_travels(layer, printed, printer.retract_min_travel_mm)
+        else:
+            combed, bends = np.zeros(len(paths), dtype=bool), np.full((len(paths), 2), np.nan)
+        for path, on_island, bend in zip(paths, combed.tolist(), bends.tolist()):
             # plain floats: paths are short, and numpy's per-call cost would dominate here
             pts = path.points.tolist()
             if path.closed:
                 pts.append(pts[0])
             sx, sy = pts[0]
             distance = None if position is None else math.hypot(sx - position[0], sy - position[1])
-            long_travel = distance is not None and distance > printer.retract_min_travel_mm
+            far = distance is not None and distance > printer.retract_min_travel_mm
+            long_travel = far and not on_island
             if long_travel and not retracted and r_len > 0:
                 out.append(f"G1 {e_word(-r_len)} {retract_f}")
                 retracted, retracts = True, retracts + 1
-            if long_travel and not hopped and hop > 0:
-                out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
-                hopped = True
-            out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")
+            if long_travel and not hopped and hop > 0 and optimise:
+                # the lift rides on the travel (up to mid-way, down to the end): no Z-only moves
+                mx, my = (position[0] + sx) / 2.0, (position[1] + sy) / 2.0
+                out += [f"G0 X{mx:.3f} Y{my:.3f} Z{layer.z_mm + hop:.3f} {travel_f}",
+                        f"G0 X{sx:.3f} Y{sy:.3f} Z{layer.z_mm:.3f} {travel_f}"]
+            else:
+                if long_travel and not hopped and hop > 0:
+                    out.append(f"G1 Z{layer.z_mm + hop:.3f} {travel_f}")
+                    hopped = True
+                if far and on_island and bend[0] == bend[0]:  # bent round a notch (NaN: straight)
+                    out.append(f"G0 X{bend[0]:.3f} Y{bend[1]:.3f} {travel_f}")
+                out.append(f"G0 X{sx:.3f} Y{sy:.3f} {travel_f}")
             if hopped:
                 out.append(f"G1 Z{layer.z_mm:.3f} {travel_f}")
                 hopped = False
