@@ -1,9 +1,10 @@
-"""Network printers: OctoPrint, Moonraker (Klipper) and Bambu Lab LAN mode, one or a fleet.
+"""Network printers: OctoPrint, Moonraker (Klipper), Bambu Lab LAN mode and PrusaLink, one or a fleet.
 
 The data flow ends here for printers reached over the network: a plate file (``.gcode``, or a
 Bambu ``.gcode.3mf``) is uploaded, started and followed to its end. ``--port`` URLs are parsed by
 :mod:`~freeshell_fab.network.destination`; each kind has its client module; :mod:`~freeshell_fab.network.fleet`
-sends plates to the next idle printer. The MQTT client (Bambu) is the ``network`` extra.
+sends plates to the next idle printer and is their :class:`~freeshell_fab.printers.Printer`.
+The MQTT client (Bambu) is the ``network`` extra.
 
 Example
 -------
@@ -14,7 +15,7 @@ Example
 
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
 from freeshell_fab.network.fleet import Fleet, load_fleet
-from freeshell_fab.network.remote import BedSize, Plate, PlateResult, RemoteStatus, SessionLog
+from freeshell_fab.printers import BedSize, Plate, PlateResult, SendStatus, SessionLog
 
-__all__ = ["BedSize", "Destination", "Fleet", "Plate", "PlateResult", "RemoteStatus", "SessionLog",
+__all__ = ["BedSize", "Destination", "Fleet", "Plate", "PlateResult", "SendStatus", "SessionLog",
            "is_network_port", "load_fleet", "parse_destination"]

@@ -11,9 +11,13 @@ A fleet comes from ``--port`` given more than once, or from ``--fleet fleet.toml
     port = "bambu://192.168.1.40?serial=00M09A350100123"
     access_code_env = "X1_ACCESS_CODE"
 
-A printer's credential is ``api_key_env`` / ``access_code_env`` (an environment variable), else
-``--api-key`` / ``--access-code``, else the kind's ``FREESHELL_*`` variable. The file holds no
-secret itself.
+    [[printer]]
+    port = "prusalink://192.168.1.50"
+    password_env = "MK4_PASSWORD"       # or api_key_env
+
+A printer's credential is ``api_key_env`` / ``access_code_env`` / ``password_env`` (an
+environment variable), else ``--api-key`` / ``--access-code`` / ``--password``, else the kind's
+``FREESHELL_*`` variable. The file holds no secret itself.
 
 :meth:`Fleet.print_plates` checks every printer (reachable, authenticated, idle, bed), gives
 each idle one a plate, and when one finishes it takes the next plate; printers that are busy,
@@ -40,12 +44,14 @@ from typing import Callable, Sequence
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from freeshell_fab.errors import DestinationError, PrinterError
+from freeshell_fab.errors import DestinationError, PrinterError, PrintStopped
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
-from freeshell_fab.network.remote import BedSize, Plate, PlateResult, RemotePrinter, RemoteStatus, SessionLog, print_plate
+from freeshell_fab.network.remote import RemotePrinter, print_plate
+from freeshell_fab.printers import BedSize, NextPlate, Plate, PlateResult, Printer, SendStatus, SessionLog
 
 #: what each kind of destination prints, and the printer profiles that make it
-FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf"}
+FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf", "prusalink": ".gcode"}
+_NETWORK = "octoprint://, moonraker://, bambu://, prusalink://"
 
 
 class FleetPrinter(BaseModel):
@@ -56,6 +62,7 @@ class FleetPrinter(BaseModel):
     port: str
     api_key_env: str | None = None
     access_code_env: str | None = None
+    password_env: str | None = None
 
 
 class FleetFile(BaseModel):
@@ -73,12 +80,16 @@ def open_printer(destination: Destination) -> RemotePrinter:
     if destination.kind == "moonraker":
         from freeshell_fab.network.moonraker import Moonraker
         return Moonraker(destination)
+    if destination.kind == "prusalink":
+        from freeshell_fab.network.prusalink import PrusaLinkPrinter
+        return PrusaLinkPrinter(destination)
     from freeshell_fab.network.bambu import Bambu
     return Bambu(destination)
 
 
-class Fleet:
-    """The destinations of one job, in the order given (the first idle one gets the first plate)."""
+class Fleet(Printer):
+    """The destinations of one job, in the order given (the first idle one gets the first plate):
+    the :class:`~freeshell_fab.printers.Printer` of every network printer, one or several."""
 
     def __init__(self, destinations: Sequence[Destination], names: Sequence[str] | None = None,
                  ask_cancel: Callable[[], bool] = lambda: False, warn: Callable[[str], None] = lambda message: None):
@@ -90,7 +101,8 @@ class Fleet:
 
     @classmethod
     def from_options(cls, ports: Sequence[str], fleet_file: Path | None = None, api_key: str | None = None,
-                     access_code: str | None = None, env: dict[str, str] | None = None, **callbacks) -> "Fleet":
+                     access_code: str | None = None, env: dict[str, str] | None = None,
+                     password: str | None = None, **callbacks) -> "Fleet":
         """The fleet named by ``--port`` (repeated) and ``--fleet FILE``; every port must be a
         network printer (DestinationError otherwise, exit 2)."""
         env = dict(os.environ) if env is None else env
@@ -98,16 +110,17 @@ class Fleet:
         for port in ports:
             if not is_network_port(port):
                 raise DestinationError(f"--port {port}: several printers must all be network printers "
-                                       "(octoprint://, moonraker://, bambu://); send to a serial port on its own")
-            destinations.append(parse_destination(port, api_key, access_code, env))
+                                       f"({_NETWORK}); send to a serial port on its own")
+            destinations.append(parse_destination(port, api_key, access_code, env, password))
             names.append(destinations[-1].label)
         for entry in load_fleet(fleet_file).printer if fleet_file is not None else []:
             if not is_network_port(entry.port):
                 raise DestinationError(f"{fleet_file}: printer {entry.name or entry.port}: port {entry.port!r} "
-                                       "is not a network printer (octoprint://, moonraker://, bambu://)")
+                                       f"is not a network printer ({_NETWORK})")
             key = _from_env(fleet_file, entry, "api_key_env", env) or api_key
             code = _from_env(fleet_file, entry, "access_code_env", env) or access_code
-            destinations.append(parse_destination(entry.port, key, code, env))
+            secret = _from_env(fleet_file, entry, "password_env", env) or password
+            destinations.append(parse_destination(entry.port, key, code, env, secret))
             names.append(entry.name or destinations[-1].label)
         return cls(destinations, names, **callbacks)
 
@@ -118,7 +131,7 @@ class Fleet:
 
     def check_file_kind(self, file_name: str, printer_name: str | None = None) -> None:
         """DestinationError (exit 2) unless every destination prints ``file_name``'s kind:
-        ``.gcode.3mf`` for bambu://, plain ``.gcode`` for OctoPrint and Moonraker.
+        ``.gcode.3mf`` for bambu://, plain ``.gcode`` for OctoPrint, Moonraker and PrusaLink.
         ``printer_name`` (the profile's printer) makes the message say what to change."""
         is_3mf = file_name.lower().endswith(".3mf")
         for destination in self.destinations:
@@ -129,7 +142,12 @@ class Fleet:
                         else "use a Marlin/Klipper printer profile (e.g. --profile mk4-pla)")
                 raise DestinationError(f"{destination.label} prints {wants} files but {fix}")
 
-    def check(self, bed: BedSize | None = None) -> list[tuple[str, str | None]]:
+    def check(self, bed: BedSize | None = None) -> str:
+        """Check every printer (nothing is uploaded); returns ``name: ready`` or ``name: cause``
+        for each, one line. Raises the first PrinterError when none is ready."""
+        return "; ".join(f"{name}: {cause or 'ready'}" for name, cause in self.check_each(bed))
+
+    def check_each(self, bed: BedSize | None = None) -> list[tuple[str, str | None]]:
         """Check every printer (nothing is uploaded); returns (name, None when ready or the
         one-line cause). Raises the first PrinterError when none is ready."""
         found = []
@@ -147,19 +165,23 @@ class Fleet:
                                "no printer is ready: " + "; ".join(cause for _, cause in found))
         return found
 
-    def print_plates(self, plates: Sequence[Plate], progress: Callable[[RemoteStatus], None], log: SessionLog,
-                     bed: BedSize | None = None,
-                     bed_cleared: Callable[[str, int], bool] | None = None) -> list[PlateResult]:
+    def print_plates(self, plates: Sequence[Plate], progress: Callable[[SendStatus], None], log: SessionLog,
+                     bed: BedSize | None = None, next_plate: NextPlate | None = None) -> list[PlateResult]:
         """Print every plate, each on the next idle printer; returns one PlateResult per plate, in
         order. ``progress`` gets the fleet's status (percent over all plates). A printer that
-        finished a plate takes the next only once ``bed_cleared(printer label, plate index)`` says
+        finished a plate takes the next only once ``next_plate(plate index, printer label)`` says
         its bed is clear (asked one printer at a time; None: never asked, e.g. ``--yes``); False
-        leaves that printer out. Raises PrinterError (``.results`` holds them all) when a plate
+        leaves that printer out. Raises PrintStopped (``.results`` holds them all) when a plate
         fails, is cancelled, or no printer is left for it."""
         for plate in plates:
             self.check_file_kind(plate.path.name)
+        results = [PlateResult(plate=p.name, destination="") for p in plates]
+        try:
+            found = self.check_each(bed)
+        except PrinterError as error:
+            raise PrintStopped(str(error), results=results) from None
         ready = []
-        for (name, cause), destination in zip(self.check(bed), self.destinations):
+        for (name, cause), destination in zip(found, self.destinations):
             if cause is None:
                 ready.append(destination)
             else:
@@ -168,8 +190,7 @@ class Fleet:
         todo: queue.Queue[int] = queue.Queue()
         for index in range(len(plates)):
             todo.put(index)
-        results = [PlateResult(plate=p.name, destination="") for p in plates]
-        statuses = [RemoteStatus(state="waiting") for _ in plates]
+        statuses = [SendStatus(state="waiting") for _ in plates]
         stop, detach = threading.Event(), threading.Event()  # cancel the remote jobs / stop following them
         lock = threading.Lock()
 
@@ -178,7 +199,7 @@ class Fleet:
                 running = [s for s in statuses if s.state != "waiting"]
                 etas = [s.eta_s for s in running if s.eta_s is not None]
                 first = running[0] if running else statuses[0]
-                progress(RemoteStatus(
+                progress(SendStatus(
                     state=", ".join(sorted({s.state for s in running})) or "waiting",
                     percent=sum(s.percent for s in statuses) / len(statuses),
                     eta_s=max(etas) if etas else None, layer=first.layer if len(plates) == 1 else None,
@@ -193,16 +214,16 @@ class Fleet:
                     index = todo.get_nowait()
                 except queue.Empty:
                     return
-                if printed and bed_cleared is not None:  # the last plate is still on this bed
+                if printed and next_plate is not None:  # the last plate is still on this bed
                     with asking:
-                        cleared = bed_cleared(destination.label, index)
+                        cleared = next_plate(index, destination.label)
                     if not cleared:
                         results[index].error = f"{destination.label}'s bed was not cleared for it"
                         todo.put(index)  # another printer may still take it
                         return
                 results[index].destination = destination.label
 
-                def on_status(status: RemoteStatus, index=index) -> None:
+                def on_status(status: SendStatus, index=index) -> None:
                     statuses[index] = status
                     report()
 
@@ -211,8 +232,8 @@ class Fleet:
                                                  stop=stop, detach=detach)
                     statuses[index].percent = 100.0
                     printed += 1
-                except PrinterError as error:
-                    results[index] = error.result
+                except PrintStopped as ended:
+                    results[index] = ended.results[0]
                     return  # this printer stops taking plates; the others go on
                 except Exception as error:  # a client bug must not hang the fleet: report it as the cause
                     results[index].status, results[index].error = "failed", f"{destination.label}: {error!r}"
@@ -248,19 +269,26 @@ class Fleet:
             (stop if cancel else detach).set()
             wait_all()
             if not cancel:
-                raise PrinterError("stopped following (Ctrl-C); the printers go on with their jobs: "
-                                   + ", ".join(f"{r.plate} on {r.destination}" for r in results if r.destination)) from None
+                raise PrintStopped("stopped following (Ctrl-C); the printers go on with their jobs: "
+                                   + ", ".join(f"{r.plate} on {r.destination}" for r in results if r.destination),
+                                   results=results) from None
         failed = [r for r in results if r.status != "completed"]
         if failed:
             for result in failed:
                 if result.status == "not sent" and result.error is None:
                     result.error = "no idle printer was left for it"
-            error = PrinterError(failed[0].error if len(results) == 1 else
-                                 f"{len(failed)} of {len(results)} plates not printed: "
-                                 + "; ".join(f"{r.plate}: {r.error}" for r in failed))
-            error.results = results
-            raise error
+            raise PrintStopped(failed[0].error if len(results) == 1 else
+                               f"{len(failed)} of {len(results)} plates not printed: "
+                               + "; ".join(f"{r.plate}: {r.error}" for r in failed), results=results)
         return results
+
+    def send_args(self) -> list[str]:
+        return [arg for destination in self.destinations for arg in ("--port", destination.label)]
+
+    def summary(self, results: Sequence[PlateResult]) -> dict:
+        """How many plates printed, and every plate's result."""
+        return {"plates_printed": sum(r.status == "completed" for r in results),
+                "plates": [r.model_dump() for r in results]}
 
 
 def load_fleet(path: Path) -> FleetFile:
