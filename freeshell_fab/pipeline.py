@@ -90,9 +90,10 @@ def prepare_target(mesh_path: str | os.PathLike, options: "MeshOptions", profile
     When the edge is the profile's (:func:`edge_is_profiles`), the nearest of :data:`EDGE_FACTORS`
     x ``process.edge_length_mm`` whose folds connectors within the material's rate can join (one
     joinable group, see :func:`~freeshell_fab.flatten.targets.joinable_groups`); the profile's
-    edge when none is joinable (the shrink check then says why). On the example mask 12 mm
-    edges leave 4 groups (a one-tile strip between an eye hole and the edge folds too sharply)
-    and 11 mm leave 1. Raises MeshError for a mesh that cannot be used.
+    edge when none is joinable (the flatten's shrink check or the plate's overlap check then says
+    why). On the example mask at PLA's 0.14 and 2.4 mm tiles 12 mm edges (349 faces) leave 4
+    groups (a one-tile strip between an eye hole and the edge folds too sharply) and 11 mm (416
+    faces) leave 1. Raises MeshError for a mesh that cannot be used.
     """
     from freeshell_fab.mesh import prepare_mesh
 
