@@ -171,14 +171,14 @@ def prediction() -> None:
     from freeshell_fab.profiles import resolve_profile
 
     pla, weak = resolve_profile("x1-pla"), resolve_profile("x1-polyterra")
-    from freeshell_fab.fidelity.predict import _build_terms
+    from freeshell_fab.fidelity.predict import build_terms
 
     print(f"{'model':<12}{'faces':>6}{'kept':>6}{'shear mm':>9}  {'PLA mean/max mm':>18}{'open':>5}{'it':>5}{'s':>6}  {'PolyTerra mean/max mm':>22}{'open':>5}{'it':>5}{'s':>6}")
     for name, faces in PAPER_FACES.items():
         V, F = make_example(name)
         V, F = remesh(V, F, faces=faces)
         layout = flatten(V, F, shrink_rate=pla.shrink_rate(), cutting_rate=pla.process.cutting_rate)
-        terms = _build_terms(layout, pla.shrink_rate(), pla.process)[0]
+        terms = build_terms(layout, pla.shrink_rate(), pla.process)[0]
         shear = np.linalg.norm(terms.spring_p[:, 0] - terms.spring_p[:, 1], axis=1).max()
         row = f"{name:<12}{len(F):>6}{layout.metrics['retained']:>6}{shear:>9.3f}  "
         for profile in (pla, weak):
@@ -224,15 +224,15 @@ CLOSING_PRESETS = ("x1-pla", "mk4-pla", "mk3s-pla", "ender3-pla", "cr10-s5-pla",
 def _closing_meshes(folder: Path, profile):
     """The models of part 4 as the job prepares them for ``profile``: {name: PreparedMesh}."""
     from freeshell_fab.examples import make_example
-    from freeshell_fab.job.run import _joinable_mesh  # the job's own mesh stage: an edge whose tiles can join
     from freeshell_fab.mesh import MeshOptions, prepare_mesh, save_mesh
+    from freeshell_fab.pipeline import prepare_target  # every command's mesh stage: an edge whose tiles can join
 
     meshes = {}
     for name in ("hemisphere", "hyperboloid", "car", "mask"):
         path = folder / f"{name}.obj"
         if not path.exists():
             save_mesh(path, *make_example(name))
-        meshes[name] = _joinable_mesh(path, MeshOptions(edge_mm=profile.process.edge_length_mm), profile, lambda *_: None)[0]
+        meshes[name] = prepare_target(path, MeshOptions(), profile).prepared
     meshes["mask 241 (demo)"] = prepare_mesh(folder / "mask.obj", MeshOptions(faces=241))
     meshes["face 200 mm"] = prepare_mesh(MESHES / "face.obj", MeshOptions(size_mm=200, faces=250))
     return meshes

@@ -153,7 +153,7 @@ def main() -> int:
     from freeshell_fab.errors import SliceError
     from freeshell_fab.plate import save_plate
     from freeshell_fab.profiles import resolve_profile
-    from freeshell_fab.slicer.gcode import format_duration
+    from freeshell_fab.progress import duration_text
     from hardware_mocks.klipper import STOCK_CONFIGS, Klippy, KlipperUnavailable
 
     profile = resolve_profile(args.profile)
@@ -184,13 +184,13 @@ def main() -> int:
             volume_ratio = stats.extruded_mm3 / toolpaths.solid_volume_mm3
             print(f"{name}: {plate.metrics.tiles} tiles, {plate.metrics.connectors} connectors, {stats.layers} layers; "
                   f"ours {seconds:.2f} s (slice {toolpaths.seconds:.2f} s); estimated print "
-                  f"{format_duration(stats.estimated_seconds)} vs paper {PAPER_MINUTES[name]} min (X1); "
+                  f"{duration_text(stats.estimated_seconds)} vs paper {PAPER_MINUTES[name]} min (X1); "
                   f"extruded / solid volume {volume_ratio:.3f}", flush=True)
             our_gcode = Path(tmp) / f"{name}-ours.gcode"
             our_gcode.write_text(program.text, encoding="utf-8")
             our_klippy = klippy_seconds(klippy, printer, our_gcode) if klippy else None
             if our_klippy:
-                print(f"  klippy: ours prints in {format_duration(our_klippy)}; our estimate {_error(stats.estimated_seconds, our_klippy)}",
+                print(f"  klippy: ours prints in {duration_text(our_klippy)}; our estimate {_error(stats.estimated_seconds, our_klippy)}",
                       flush=True)
             theirs = their_klippy = their_estimate = None
             if executable:
@@ -203,7 +203,7 @@ def main() -> int:
                     their_klippy = klippy_seconds(klippy, printer, their_gcode) if klippy else None
                     if their_klippy:
                         faster = f"; ours prints {their_klippy / our_klippy:.2f}x faster" if our_klippy else ""
-                        print(f"  klippy: PrusaSlicer's prints in {format_duration(their_klippy)}; its estimate "
+                        print(f"  klippy: PrusaSlicer's prints in {duration_text(their_klippy)}; its estimate "
                               f"{_error(their_estimate, their_klippy)}{faster}", flush=True)
             rows.append((name, seconds, theirs, stats.estimated_seconds, our_klippy, their_estimate, their_klippy,
                          PAPER_MINUTES[name]))

@@ -1,8 +1,10 @@
 """``freeshell-fab flatten``: target mesh -> ``layout.json`` (and an SVG picture of it).
 
-Prepares the mesh (scale, remesh), flattens it with the profile's material rate at the bath
-temperature and designs it to close at the heat temperature (:mod:`~freeshell_fab.flatten.closing`;
-not with ``--shrink-rate``), writes the layout, prints the metrics as a table (or JSON with ``--json``). A
+Prepares the mesh (scale; remesh at the profile's edge, or the nearest whose tiles can join, as
+``print`` does: :func:`~freeshell_fab.pipeline.prepare_target`), flattens it with the profile's
+material rate at the bath temperature and designs it to close at the heat temperature
+(:mod:`~freeshell_fab.flatten.closing`; not with ``--shrink-rate``), writes the layout, prints the
+metrics as a table (or JSON with ``--json``). A
 ``layout.json`` given instead of a mesh is not flattened again: its metrics are printed and
 ``--svg`` draws it.
 
@@ -160,12 +162,12 @@ def flatten_command(
         from freeshell_fab.cli.progress import stage_progress
         from freeshell_fab.flatten import flatten_mesh
         from freeshell_fab.layout import save_layout
-        from freeshell_fab.mesh import prepare_mesh
+        from freeshell_fab.pipeline import prepare_target
 
         timing["startup_seconds"] = startup_seconds()
         start = time.perf_counter()
         with stage_progress("Mesh") as report:
-            prepared = prepare_mesh(source, mesh_options(size, scale, edge, faces, no_remesh))
+            prepared = prepare_target(source, mesh_options(size, scale, edge, faces, no_remesh), resolved, report).prepared
             report(1.0, f"{prepared.stats.faces} faces")
         timing["mesh_seconds"] = time.perf_counter() - start
         with stage_progress("Flattening") as report:
