@@ -1,6 +1,6 @@
 """Streaming throughput over a real pseudo-terminal, and a 100,000-line faulted run.
 
-The mock Marlin runs in its own process on a pty (``python -m hardware_mocks.marlin --pty``) in
+The mock Marlin runs in its own process on a pty (``python -m freeshell_fab.hardware_mocks.marlin --pty``) in
 real time (``--speed 1``), simulating the serial wire: every byte takes 10 bits of the baud rate
 in each direction, and replies come ``latency`` after the command (a USB adapter's delay). The
 job is many short segments (0.05 mm at 100 mm/s), so the link, not the motion, is the bottleneck:
@@ -27,7 +27,7 @@ from pathlib import Path
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.printer import frame, load_job, stream_gcode
-from hardware_mocks.faults import RECOVERABLE
+from freeshell_fab.hardware_mocks.faults import RECOVERABLE
 from machine import cpu_model
 
 
@@ -59,7 +59,8 @@ class Mock:
     """The mock printer in its own process, on a pty."""
 
     def __init__(self, speed: float, options: str, journal: Path | None = None) -> None:
-        args = [sys.executable, "-m", "hardware_mocks.marlin", "--pty", "--speed", str(speed), "--options", options]
+        args = [sys.executable, "-m", "freeshell_fab.hardware_mocks.marlin", "--pty",
+                "--speed", str(speed), "--options", options]
         if journal is not None:
             args += ["--journal", str(journal)]
         self.process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -18,7 +18,7 @@ camera, HMS messages, P1-style partial reports, and the real printers' TLS sessi
 
 Example
 -------
-$ python -m hardware_mocks.bambu --serial 00M09A350100123 --access-code 12345678
+$ python -m freeshell_fab.hardware_mocks.bambu --serial 00M09A350100123 --access-code 12345678
 bambu://127.0.0.1?serial=00M09A350100123&mqtt_port=41883&ftp_port=40990 (access code from --access-code); Ctrl-C stops it
 """
 
@@ -182,7 +182,7 @@ class MockBambu:
         config = {
             "listeners": {"default": {"type": "tcp", "bind": f"127.0.0.1:{self.mqtt_port}", "ssl": True,
                                       "certfile": str(self.cert), "keyfile": str(self.key)}},
-            "plugins": {"hardware_mocks.bambu.AccessCodeAuth": {"access_code": self.access_code}},
+            "plugins": {"freeshell_fab.hardware_mocks.bambu.AccessCodeAuth": {"access_code": self.access_code}},
         }
         for name in ("amqtt", "transitions"):
             logging.getLogger(name).setLevel(logging.CRITICAL)

@@ -132,7 +132,7 @@ class FaultPlan:
 def _passes_undetected(lost: bytes, line: bytes) -> bool:
     """Would ``lost`` (``line`` with bytes removed) get past Marlin's checksum check, alone or
     merged with the next line (whose checksum then covers the rest of this one)?"""
-    from hardware_mocks.marlin import checksum  # the firmware's own check (marlin imports this module)
+    from .marlin import checksum  # the firmware's own check (marlin imports this module)
 
     if not lost.endswith(b"\n"):
         return checksum(lost) == 0
@@ -157,7 +157,7 @@ class FaultInjector:
     """The receive path of the mock firmware: each received line passes :meth:`receive`.
 
     It keeps the state faults leave behind: ``silent_until`` (simulated s), ``stuck`` and
-    ``babbling`` (cleared by :meth:`power_on`). ``device`` is the :class:`~hardware_mocks.marlin.
+    ``babbling`` (cleared by :meth:`power_on`). ``device`` is the :class:`~.marlin.
     MarlinDevice` it acts on (``now``, ``last_n``, ``emit``, ``put_back``, ``reset``,
     ``disconnect``, ``hang``)."""
 

@@ -17,11 +17,11 @@ limits, and Klipper's own extrusion checks for the profile's nozzle.
 Klipper's sources are read from ``../shared/klipper`` beside the checkout (``$FREESHELL_KLIPPER``
 names another folder) and copied into a work folder, because klippy compiles its C helper beside
 itself (a C compiler is needed). Its four dependencies live in an environment of their own under
-``$FREESHELL_CACHE`` (see :mod:`hardware_mocks.venvs`), made on first use.
+``$FREESHELL_CACHE`` (see :mod:`.venvs`), made on first use.
 
 Example
 -------
-$ python -m hardware_mocks.klipper mk4 mask-job/plate.gcode
+$ python -m freeshell_fab.hardware_mocks.klipper mk4 mask-job/plate.gcode
 mk4 (generic-prusa-buddy.cfg + the profile's limits): complete, print time 16915.2 s
 unknown commands: M862.1, M862.3, M862.5, M555, G29, M221, M572, M593
 """
@@ -40,7 +40,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from hardware_mocks.venvs import environment_bin
+from .venvs import environment_bin
 
 #: klippy's own dependencies, pinned: the versions it was run with here
 KLIPPY_REQUIREMENTS = ("cffi==2.1.1", "greenlet==3.5.6", "jinja2==3.1.6", "pyserial==3.5")

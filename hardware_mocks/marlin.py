@@ -7,9 +7,9 @@ keep-alive and auto-report messages, and a journal of every command it executed.
 only when the host waits for a reply, so a three-hour print streams in seconds; with ``baud`` set,
 bytes also take time on the wire (10 bits per byte) for throughput benchmarks.
 
-Faults on the receive path come from :mod:`hardware_mocks.faults`. Reach the device as the pyserial
-URL ``mock://?option=value&...`` (:mod:`hardware_mocks.protocol_mock`) or as a real pseudo-terminal
-(:mod:`hardware_mocks.pty_server`): ``python -m hardware_mocks.marlin --pty`` prints the device path.
+Faults on the receive path come from :mod:`.faults`. Reach the device as the pyserial URL
+``mock://?option=value&...`` (:mod:`.protocol_mock`) or as a real pseudo-terminal (:mod:`.pty_server`):
+``python -m freeshell_fab.hardware_mocks.marlin --pty`` prints the device path.
 
 Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ---------------------------------------------------------
@@ -24,18 +24,18 @@ Options (URL query keys, :meth:`MarlinConfig.from_query`)
 ``baud=250000``, ``latency=0.001``   simulated wire speed and reply latency in s
 ``bed=256x256x256``     soft-endstop volume in mm
 ``caps=AUTOREPORT_TEMP:0,EMERGENCY_PARSER:1``   M115 capability overrides
-``faults=0.02&kinds=corrupt,drop_ok&seed=3``   rate faults (see :mod:`hardware_mocks.faults`)
+``faults=0.02&kinds=corrupt,drop_ok&seed=3``   rate faults (see :mod:`.faults`)
 ``fault_at=5000:reset,7000:corrupt+drop_line`` faults by line number (``+``: on its next receptions)
 ``silent=8``            how long a ``silent`` fault lasts, s
 ``hold=8``              how long a ``busy`` fault keeps its command, s
 ``drift=2``             how many lines a ``drift`` fault moves the line counter ahead
 ``name=printer1``       register the device so :func:`device_for` finds it after the port closed
 ``prusa=1``             Prusa's firmware (an MK3S on 3.14): its queries, EEPROM, reports and pause
-                        (:mod:`hardware_mocks.prusa`), what Prusa's PrusaLink needs of a printer
+                        (:mod:`.prusa`), what Prusa's PrusaLink needs of a printer
 
 Example
 -------
->>> import serial, hardware_mocks
+>>> import serial, freeshell_fab.hardware_mocks
 >>> port = serial.serial_for_url("mock://?name=demo&advanced_ok=1", timeout=1)
 >>> port.readline()
 b'start\\n'
@@ -51,8 +51,8 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from urllib.parse import parse_qsl, urlsplit
 
-from hardware_mocks.faults import RECOVERABLE, FaultInjector, FaultPlan
-from hardware_mocks.prusa import FIRMWARE as PRUSA_FIRMWARE, PrusaFirmware
+from .faults import RECOVERABLE, FaultInjector, FaultPlan
+from .prusa import FIRMWARE as PRUSA_FIRMWARE, PrusaFirmware
 
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "
@@ -812,7 +812,7 @@ def forget(name: str) -> None:
     DEVICES.pop(name, None)
 
 
-if __name__ == "__main__":  # python -m hardware_mocks.marlin --pty: see hardware_mocks.pty_server
-    from hardware_mocks.pty_server import main
+if __name__ == "__main__":  # python -m freeshell_fab.hardware_mocks.marlin --pty: see .pty_server
+    from .pty_server import main
 
     raise SystemExit(main())

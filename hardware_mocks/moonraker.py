@@ -1,8 +1,8 @@
 """A real Moonraker server on 127.0.0.1, with a simulated Klipper behind it, for tests and manual use.
 
 Moonraker is the ``moonraker`` package from PyPI (version :data:`MOONRAKER_VERSION`) in its own
-virtual environment (:mod:`hardware_mocks.venvs`). It runs without Klipper and takes uploads, but
-starting and following a print needs Klippy, so :class:`~hardware_mocks.klippy.FakeKlippy` stands
+virtual environment (:mod:`.venvs`). It runs without Klipper and takes uploads, but
+starting and following a print needs Klippy, so :class:`~.klippy.FakeKlippy` stands
 in for it on Moonraker's ``klippy_uds_address``. Everything the client sees (HTTP endpoints,
 authorization with Moonraker's own API key, the upload with its checksum check, starting the
 print, the status proxied from Klippy, cancel) is Moonraker's own code; only Klipper is simulated.
@@ -13,7 +13,7 @@ Moonraker's Unix socket (JSON-RPC ``access.get_api_key``; local socket clients a
 
 Example
 -------
-$ python -m hardware_mocks.moonraker --print-seconds 10
+$ python -m freeshell_fab.hardware_mocks.moonraker --print-seconds 10
 moonraker://127.0.0.1:40125 (api key 3f...); data folder /tmp/moonraker-xyz; Ctrl-C stops it
 """
 
@@ -30,8 +30,8 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from hardware_mocks.klippy import FakeKlippy
-from hardware_mocks.venvs import await_ready, end_process, free_port, serve_until_interrupted, spawn_logged, tool_bin
+from .klippy import FakeKlippy
+from .venvs import await_ready, end_process, free_port, serve_until_interrupted, spawn_logged, tool_bin
 
 MOONRAKER_VERSION = "0.11.0"
 START_TIMEOUT_S = 90.0

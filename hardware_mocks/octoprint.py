@@ -4,7 +4,7 @@ Not a mock: it runs the ``octoprint`` package from PyPI (version :data:`OCTOPRIN
 its own virtual environment, because OctoPrint pins its own versions of libraries the project
 also uses (pydantic, among others) and must not change the project's tested set. The environment
 is made once, under ``$FREESHELL_CACHE`` (default ``~/.cache/freeshell-fab``, see
-:mod:`hardware_mocks.venvs`); later starts reuse it.
+:mod:`.venvs`); later starts reuse it.
 
 :func:`start_octoprint` writes a fresh base folder (first-run wizard off, online checks off, the
 virtual printer enabled and auto-connected, a user whose API key is ``api_key``, a printer profile
@@ -13,7 +13,7 @@ ends it. Start-up takes 20-30 s on a loaded 2-core machine.
 
 Example
 -------
-$ python -m hardware_mocks.octoprint --api-key SECRET --bed 250x210x220
+$ python -m freeshell_fab.hardware_mocks.octoprint --api-key SECRET --bed 250x210x220
 octoprint://127.0.0.1:43127 (api key from --api-key), base folder /tmp/octoprint-xyz; Ctrl-C stops it
 """
 
@@ -30,7 +30,7 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from hardware_mocks.venvs import await_ready, end_process, free_port, serve_until_interrupted, spawn_logged, tool_bin
+from .venvs import await_ready, end_process, free_port, serve_until_interrupted, spawn_logged, tool_bin
 
 OCTOPRINT_VERSION = "1.11.8"
 START_TIMEOUT_S = 180.0
@@ -39,7 +39,7 @@ OFFLINE_PLUGINS = ("achievements", "announcements", "tracking", "backup", "disco
 
 
 def octoprint_executable() -> Path:
-    """The ``octoprint`` command of its own environment (made on first use, see :mod:`hardware_mocks.venvs`)."""
+    """The ``octoprint`` command of its own environment (made on first use, see :mod:`.venvs`)."""
     return tool_bin("octoprint", OCTOPRINT_VERSION) / "octoprint"
 
 

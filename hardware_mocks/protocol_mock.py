@@ -1,14 +1,14 @@
 """pyserial URL handler for ``mock://``: a :class:`serial.SerialBase` over a simulated Marlin.
 
-pyserial finds this module through ``serial.protocol_handler_packages`` (``import hardware_mocks``
-registers it). Reads and writes go straight to the in-process :class:`~hardware_mocks.marlin.MarlinDevice`;
-``timeout`` is in SIMULATED seconds, and :meth:`Serial.clock` exposes the simulated clock so a
-host can measure its own timeouts on it. ``write`` may accept fewer bytes than offered when the
+pyserial finds this module through ``serial.protocol_handler_packages`` (importing
+``freeshell_fab.hardware_mocks`` registers it). Reads and writes go straight to the in-process
+:class:`~.marlin.MarlinDevice`; ``timeout`` is in SIMULATED seconds, and :meth:`Serial.clock`
+exposes the simulated clock so a host can measure its own timeouts on it. ``write`` may accept fewer bytes than offered when the
 device's RX buffer is full (it returns the count), like a non-blocking port.
 
 Example
 -------
->>> import serial, hardware_mocks
+>>> import serial, freeshell_fab.hardware_mocks
 >>> port = serial.serial_for_url("mock://?style=2.0", timeout=2)
 >>> port.readline()
 b'start\\n'
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-from hardware_mocks.marlin import DeviceDisconnected, MarlinDevice, open_device
+from .marlin import DeviceDisconnected, MarlinDevice, open_device
 
 
 class Serial(SerialBase):

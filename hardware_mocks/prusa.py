@@ -30,7 +30,7 @@ While ``M109`` / ``M190`` wait, the heating lines are Prusa's (``T:25.0 E:0 W:?`
 
 Example
 -------
->>> import serial, hardware_mocks
+>>> import serial, freeshell_fab.hardware_mocks
 >>> port = serial.serial_for_url("mock://?prusa=1&start=0", timeout=1)
 >>> _ = port.write(b"M862.2 Q\\n"); port.readline(), port.readline()
 (b'302\\n', b'ok\\n')
@@ -78,7 +78,7 @@ def _number(text: str) -> int:
 class PrusaFirmware:
     """The Prusa-only state of the printer (EEPROM, progress report, pause, mesh) and its replies.
 
-    :meth:`reply` answers one command's text for :class:`~hardware_mocks.marlin.MarlinDevice`:
+    :meth:`reply` answers one command's text for :class:`~.marlin.MarlinDevice`:
     the reply lines (an ``ok`` among them replaces the default one), or None when the command is
     plain Marlin's and the device runs it as usual."""
 

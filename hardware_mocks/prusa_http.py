@@ -1,7 +1,7 @@
 """A small stand-in for the PrusaLink HTTP API of Prusa's printer firmware (MK4, MK3.9, MINI, XL).
 
 The firmware serves PrusaLink itself (no Raspberry Pi); this server answers as it does where it
-differs from Prusa's Python server (:mod:`hardware_mocks.prusalink`): the storage is ``usb``, the
+differs from Prusa's Python server (:mod:`.prusalink`): the storage is ``usb``, the
 HTTP digest is the old form without ``qop`` (realm ``Printer API``, a nonce that goes stale after
 a few uses), and the upload's errors are the firmware's: 409 (the file exists, the printer is busy),
 415 (not a G-code file name), 422 (a bad file name), 507 (the USB drive is full), 400 (fewer bytes

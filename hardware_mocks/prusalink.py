@@ -2,8 +2,8 @@
 
 Not a mock: it runs the ``prusalink`` package from PyPI (version :data:`PRUSALINK_VERSION`, the
 server Prusa ships for an MK3S on a Raspberry Pi) in its own virtual environment
-(:mod:`hardware_mocks.venvs`; it pins pydantic 1.x). Its printer is the mock Marlin with
-``prusa=1`` (:mod:`hardware_mocks.prusa`) served on a pseudo-terminal (:mod:`hardware_mocks.pty_server`)
+(:mod:`.venvs`; it pins pydantic 1.x). Its printer is the mock Marlin with
+``prusa=1`` (:mod:`.prusa`) served on a pseudo-terminal (:mod:`.pty_server`)
 by a thread of the process that starts it, so the mock's journal is at hand.
 
 PrusaLink announces itself over mDNS (zeroconf) on every interface it finds. It therefore only
@@ -11,8 +11,8 @@ ever runs inside a network namespace made for it, whose only interface is loopba
 :func:`netns_argv` wraps a command in ``unshare --net`` and brings ``lo`` up, and
 :func:`start_prusalink` refuses to start where any other interface is there (:func:`loopback_only`). The
 client that talks to the server runs in the same namespace: a test runs a driver script there
-(``tests/prusalink_driver.py``); ``python -m hardware_mocks.prusalink -- COMMAND`` runs a command
-of yours there, beside the server.
+(``tests/prusalink_driver.py``); ``python -m freeshell_fab.hardware_mocks.prusalink -- COMMAND`` runs
+a command of yours there, beside the server.
 
 The server's configuration (:func:`write_config`): ``prusalink.ini`` with its data folder under
 the project's cache (PrusaLink refuses storage under ``/tmp``), HTTP on 127.0.0.1, the pty as its
@@ -23,7 +23,7 @@ printer, so a start takes 10-20 s.
 
 Example
 -------
-$ python -m hardware_mocks.prusalink --api-key KEY --password PASSWORD -- curl -s -H "X-Api-Key: KEY" \\
+$ python -m freeshell_fab.hardware_mocks.prusalink --api-key KEY --password PASSWORD -- curl -s -H "X-Api-Key: KEY" \\
       http://127.0.0.1:8080/api/v1/status
 {"storage": [...], "printer": {"state": "IDLE", ...}}
 """
@@ -45,9 +45,9 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from hardware_mocks.marlin import MarlinConfig, MarlinDevice
-from hardware_mocks.pty_server import PtyPrinter
-from hardware_mocks.venvs import await_ready, cache_dir, end_process, free_port, spawn_logged, tool_bin
+from .marlin import MarlinConfig, MarlinDevice
+from .pty_server import PtyPrinter
+from .venvs import await_ready, cache_dir, end_process, free_port, spawn_logged, tool_bin
 
 PRUSALINK_VERSION = "0.8.1"
 START_TIMEOUT_S = 120.0
@@ -187,7 +187,7 @@ def start_prusalink(api_key: str, password: str, speed: float = 100.0, options: 
     interface (RuntimeError elsewhere)."""
     if not loopback_only():
         raise RuntimeError("PrusaLink announces itself over mDNS: start it inside its own network namespace "
-                           "(hardware_mocks.prusalink.netns_argv, or python -m hardware_mocks.prusalink)")
+                           "(netns_argv of freeshell_fab.hardware_mocks.prusalink, or python -m that module)")
     exe = prusalink_executable()
     query = "&".join(filter(None, ["prusa=1", options]))
     printer = PtyPrinter(MarlinDevice(MarlinConfig.from_query(query)), speed=speed)
@@ -209,7 +209,7 @@ def start_prusalink(api_key: str, password: str, speed: float = 100.0, options: 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m hardware_mocks.prusalink",
+        prog="python -m freeshell_fab.hardware_mocks.prusalink",
         description="Serve Prusa's PrusaLink with the mock printer inside a network namespace of its own; "
                     "run COMMAND there beside it, or serve until Ctrl-C.")
     parser.add_argument("--api-key", required=True)
@@ -226,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {refused}", file=sys.stderr)
             return 2
         raw = sys.argv[1:] if argv is None else argv
-        return subprocess.run(netns_argv([sys.executable, "-m", "hardware_mocks.prusalink", *raw])).returncode
+        command = [sys.executable, "-m", "freeshell_fab.hardware_mocks.prusalink", *raw]
+        return subprocess.run(netns_argv(command)).returncode
     server = start_prusalink(args.api_key, args.password, args.speed, args.options, args.port)
     try:
         print(f"{server.url} (user {USERNAME}); data folder {server.folder}; printer {server.printer.path}; "

@@ -1,6 +1,6 @@
 """Serve the mock Marlin on a pseudo-terminal: a real serial device for any host program.
 
-``python -m hardware_mocks.marlin --pty [--speed K] [--options QUERY] [--journal FILE]`` prints the
+``python -m freeshell_fab.hardware_mocks.marlin --pty [--speed K] [--options QUERY] [--journal FILE]`` prints the
 device path (``/dev/pts/N``) and serves until SIGINT or SIGTERM. The simulated clock follows the
 real one times ``speed``; periodic messages (``wait``, ``busy:``, temperature reports) come at
 most every :data:`CHATTER_REAL_S` real seconds whatever the speed, so a fast clock cannot flood
@@ -28,7 +28,7 @@ import select
 import threading
 import time
 
-from hardware_mocks.marlin import DeviceDisconnected, MarlinConfig, MarlinDevice
+from .marlin import DeviceDisconnected, MarlinConfig, MarlinDevice
 
 CHATTER_REAL_S = 0.05  # least real time between two periodic messages of one kind
 
@@ -156,13 +156,13 @@ class PtyPrinter:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m hardware_mocks.marlin --pty [--speed K] [--options QUERY] [--journal FILE]``."""
+    """``python -m freeshell_fab.hardware_mocks.marlin --pty [--speed K] [--options QUERY] [--journal FILE]``."""
     import argparse
     import json
     import signal
     import sys
 
-    parser = argparse.ArgumentParser(prog="python -m hardware_mocks.marlin",
+    parser = argparse.ArgumentParser(prog="python -m freeshell_fab.hardware_mocks.marlin",
                                      description="Serve the mock Marlin printer on a pseudo-terminal.")
     parser.add_argument("--pty", action="store_true", required=True, help="serve the mock on a pseudo-terminal")
     parser.add_argument("--speed", type=float, default=1.0, help="simulated seconds per real second")

@@ -95,7 +95,7 @@ def end_process(process: subprocess.Popen, grace_s: float = 20.0) -> None:
 
 def serve_until_interrupted(server) -> None:
     """Wait on a started server's ``process`` until it ends; Ctrl-C calls ``server.stop()``
-    (the ``python -m hardware_mocks.*`` entry points for manual use)."""
+    (the ``python -m freeshell_fab.hardware_mocks.*`` entry points for manual use)."""
     try:
         server.process.wait()
     except KeyboardInterrupt:

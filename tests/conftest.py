@@ -21,9 +21,9 @@ def shared_meshes() -> Path:
 
 @pytest.fixture(scope="session")
 def klippy(tmp_path_factory):
-    """Klipper's real host in batch mode (:mod:`hardware_mocks.klipper`): a copy of
+    """Klipper's real host in batch mode (:mod:`freeshell_fab.hardware_mocks.klipper`): a copy of
     ``../shared/klipper`` in a temporary folder, its dependencies in a cached environment."""
-    from hardware_mocks.klipper import Klippy, KlipperUnavailable, klipper_source
+    from freeshell_fab.hardware_mocks.klipper import Klippy, KlipperUnavailable, klipper_source
 
     klipper_source()  # missing sources fail, as missing meshes do
     try:

@@ -23,8 +23,8 @@ from pathlib import Path
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.prusalink import PrusaLink
-from hardware_mocks.prusalink import start_prusalink
-from hardware_mocks.venvs import free_port
+from freeshell_fab.hardware_mocks.prusalink import start_prusalink
+from freeshell_fab.hardware_mocks.venvs import free_port
 
 SPEED = 100.0  # simulated seconds per real second
 DEADLINE_S = 240.0  # for one job to end: a hang fails the scenario, not the run

@@ -8,7 +8,7 @@ import configparser
 import pytest
 
 from freeshell_fab.profiles.loader import load_printer
-from hardware_mocks.klipper import STOCK_CONFIGS, klipper_source, printer_config, square_corner_velocity
+from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, klipper_source, printer_config, square_corner_velocity
 
 
 def _config(text: str) -> configparser.RawConfigParser:

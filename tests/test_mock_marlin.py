@@ -6,8 +6,16 @@ from __future__ import annotations
 import pytest
 import serial
 
-import hardware_mocks  # noqa: F401 - registers mock://
-from hardware_mocks.marlin import DEVICES, MSG_BUSY, MarlinConfig, MarlinDevice, checksum, device_for, forget
+import freeshell_fab.hardware_mocks  # noqa: F401 - registers mock://
+from freeshell_fab.hardware_mocks.marlin import (
+    DEVICES,
+    MSG_BUSY,
+    MarlinConfig,
+    MarlinDevice,
+    checksum,
+    device_for,
+    forget,
+)
 
 
 def framed(n: int, command: str, bad: bool = False) -> bytes:
@@ -296,7 +304,7 @@ def test_stuck_fault_discards_every_line_but_keeps_saying_wait():
 
 
 def test_drop_bytes_loses_bytes_the_checks_catch_and_a_lost_newline_merges_two_lines():
-    from hardware_mocks.faults import FaultPlan, _passes_undetected
+    from freeshell_fab.hardware_mocks.faults import FaultPlan, _passes_undetected
 
     plan = FaultPlan(seed=5)
     for n in range(1, 3000):
@@ -348,7 +356,7 @@ def test_chatter_floor_spaces_periodic_messages_on_a_fast_clock():
 
 
 def test_rate_faults_spare_the_lines_before_a_planted_fault():
-    from hardware_mocks.faults import PLANTED_MARGIN, FaultPlan
+    from freeshell_fab.hardware_mocks.faults import PLANTED_MARGIN, FaultPlan
 
     plan = FaultPlan(rate=1.0, seed=1, at={100: "reset"})
     hits = {n: plan.fault_for(n) for n in range(80, 101)}

@@ -9,8 +9,8 @@ import re
 import pytest
 import serial
 
-import hardware_mocks  # noqa: F401 - registers mock://
-from hardware_mocks.marlin import checksum
+import freeshell_fab.hardware_mocks  # noqa: F401 - registers mock://
+from freeshell_fab.hardware_mocks.marlin import checksum
 
 # PrusaLink 0.8.1's patterns for the answers it waits for
 FW = re.compile(r"^(?P<version>\d+\.\d+\.\d+-.*)$")

@@ -16,7 +16,7 @@ SERIAL = "00M09A350100123"
 
 @pytest.fixture()
 def bambu(request):
-    from hardware_mocks.bambu import MockBambu
+    from freeshell_fab.hardware_mocks.bambu import MockBambu
 
     options = getattr(request, "param", {})
     with MockBambu(serial=SERIAL, access_code=CODE, print_seconds=1.5, **options) as printer:
@@ -87,7 +87,7 @@ def test_refused_unsigned_command_points_to_developer_mode(bambu, small_plates):
 
 
 def test_printer_that_is_off_is_refused(small_plates):
-    from hardware_mocks.bambu import free_port
+    from freeshell_fab.hardware_mocks.bambu import free_port
 
     port = free_port()
     url = f"bambu://127.0.0.1?serial={SERIAL}&mqtt_port={port}"
@@ -107,7 +107,7 @@ def test_a_marlin_profile_cannot_go_to_a_bambu_printer(small_plates, tmp_path):
 
 
 def test_repeated_port_sends_to_the_first_idle_printer(small_plates):
-    from hardware_mocks.bambu import MockBambu
+    from freeshell_fab.hardware_mocks.bambu import MockBambu
 
     with MockBambu(serial="01S00A1", access_code=CODE, busy=True) as busy, \
             MockBambu(serial="01S00A2", access_code=CODE, print_seconds=0.5) as idle:

@@ -17,7 +17,7 @@ from network_fixtures import assert_no_secret, error_lines, run_cli, small_plate
 
 @pytest.fixture(scope="module")
 def servers():
-    from hardware_mocks.moonraker import start_moonraker
+    from freeshell_fab.hardware_mocks.moonraker import start_moonraker
 
     started = []
     try:
@@ -62,7 +62,7 @@ def test_moonraker_wrong_key(moonraker, small_plates):
 
 
 def test_klipper_down_is_a_printer_error(small_plates):
-    from hardware_mocks.moonraker import start_moonraker
+    from freeshell_fab.hardware_mocks.moonraker import start_moonraker
 
     server = start_moonraker(klippy_state="shutdown")
     try:

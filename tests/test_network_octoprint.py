@@ -23,7 +23,7 @@ KEY = "FreeshellOctoKey5f2c9a"
 
 @pytest.fixture(scope="module")
 def octoprint():
-    from hardware_mocks.octoprint import start_octoprint
+    from freeshell_fab.hardware_mocks.octoprint import start_octoprint
 
     server = start_octoprint(KEY, bed_mm=(250.0, 210.0, 220.0))
     yield server
@@ -84,7 +84,7 @@ def test_wrong_key_is_one_line_and_exit_1(idle, small_plates, tmp_path):
 
 
 def test_server_down_is_refused(small_plates):
-    from hardware_mocks.octoprint import free_port
+    from freeshell_fab.hardware_mocks.octoprint import free_port
 
     port = free_port()
     result = run_cli("send", small_plates.gcode, "--port", f"octoprint://127.0.0.1:{port}", "--api-key", KEY)

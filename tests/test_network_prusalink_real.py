@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from hardware_mocks.prusalink import netns_argv, netns_refused, prusalink_executable
+from freeshell_fab.hardware_mocks.prusalink import netns_argv, netns_refused, prusalink_executable
 
 KEY = "FreeshellPrusaKey7c1e"
 PASSWORD = "Freeshell-Pass-93b"

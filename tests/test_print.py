@@ -324,7 +324,7 @@ def test_a_stage_failing_mid_write_leaves_no_half_file(small_mesh, tmp_path, cli
 def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(tmp_path, cli):
     import shlex
 
-    from hardware_mocks.marlin import device_for, forget
+    from freeshell_fab.hardware_mocks.marlin import device_for, forget
 
     mesh = tmp_path / "panel.obj"
     assert cli("example", "car", "-o", mesh).exit_code == 0
@@ -359,7 +359,7 @@ def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(
 def run_full_job(name: str, mesh: Path, options: list, preset: str, out: Path, no_profiles: Path) -> dict:
     """One whole job on its own named mock printer, in a worker process; returns the CLI result
     and the numbered commands the printer executed (None if the port was never opened)."""
-    from hardware_mocks.marlin import device_for, forget
+    from freeshell_fab.hardware_mocks.marlin import device_for, forget
 
     port = f"mock://?name=print-{name}"
     result = run_cli("print", mesh, *options, "--profile", preset, "--profiles-dir", no_profiles,

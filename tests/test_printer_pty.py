@@ -1,6 +1,6 @@
-"""End to end over a real pseudo-terminal: ``python -m hardware_mocks.marlin --pty`` serves the
+"""End to end over a real pseudo-terminal: ``python -m freeshell_fab.hardware_mocks.marlin --pty`` serves the
 mock in a subprocess and ``freeshell-fab send`` streams to the device path it prints, as a user
-runs them; and the same server in a thread (:class:`~hardware_mocks.pty_server.PtyPrinter`).
+runs them; and the same server in a thread (:class:`~freeshell_fab.hardware_mocks.pty_server.PtyPrinter`).
 The server's journal is on disk as commands run, whatever ends it; a fast clock does not flood
 the host; reopening the device resets the board."""
 
@@ -17,8 +17,8 @@ import pytest
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.printer import load_job, stream_gcode
-from hardware_mocks.marlin import MarlinConfig, MarlinDevice
-from hardware_mocks.pty_server import PtyPrinter
+from freeshell_fab.hardware_mocks.marlin import MarlinConfig, MarlinDevice
+from freeshell_fab.hardware_mocks.pty_server import PtyPrinter
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -30,7 +30,7 @@ def job_lines(n: int) -> list[str]:
 
 
 def start_mock(*options: str) -> tuple[subprocess.Popen, str]:
-    server = subprocess.Popen([sys.executable, "-m", "hardware_mocks.marlin", "--pty", *options],
+    server = subprocess.Popen([sys.executable, "-m", "freeshell_fab.hardware_mocks.marlin", "--pty", *options],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     path = server.stdout.readline().strip()
     assert path.startswith("/dev/"), server.stderr.read()

@@ -1,6 +1,6 @@
 """Soak: 30,000-line jobs over a real pseudo-terminal with 2 % faults of every kind the mock has.
 
-The mock Marlin runs in its own process, as a user runs it (``python -m hardware_mocks.marlin
+The mock Marlin runs in its own process, as a user runs it (``python -m freeshell_fab.hardware_mocks.marlin
 --pty``, its journal written as it executes); the streamer in this one, so both ends interleave
 for real. Every run gets the rate faults a job survives (corruption, lost bytes and lines, lost
 ``ok``, refused lines without ``ok``, noise, silences, busy commands) at 2 % of the received
@@ -28,7 +28,7 @@ import pytest
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.printer import load_job, stream_gcode
 from freeshell_fab.printer.state import modal_state, resume_prelude
-from hardware_mocks.faults import RECOVERABLE
+from freeshell_fab.hardware_mocks.faults import RECOVERABLE
 
 SOAK_LINES = 30_000
 SPEED = 100           # simulated seconds per real second: heating, silences and busy commands pass fast
@@ -53,12 +53,12 @@ def soak_job(n: int, seed: int) -> list[str]:
 
 
 class MockProcess:
-    """``python -m hardware_mocks.marlin --pty`` in a subprocess; ``path`` is its device."""
+    """``python -m freeshell_fab.hardware_mocks.marlin --pty`` in a subprocess; ``path`` is its device."""
 
     def __init__(self, options: str, journal) -> None:
         self.journal = journal
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "hardware_mocks.marlin", "--pty", "--speed", str(SPEED),
+            [sys.executable, "-m", "freeshell_fab.hardware_mocks.marlin", "--pty", "--speed", str(SPEED),
              "--options", options, "--journal", str(journal)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0)
         self.path = self.process.stdout.readline().decode().strip()

@@ -46,7 +46,7 @@ class Link:
         import serial
 
         if port.startswith("mock://"):
-            import hardware_mocks
+            from freeshell_fab import hardware_mocks
 
             hardware_mocks.register()
         self.port_name = port

@@ -1,8 +1,9 @@
 """Load, compose and save profile TOML files.
 
 Files live in ``profiles/{printers,materials,processes,presets}/<name>.toml`` at the repository top
-level (shipped), and optionally in the same sub-folders of a user directory (``--profiles-dir`` or
-the ``FREESHELL_PROFILES`` environment variable), whose files replace shipped ones of the same name.
+level (shipped; installed as the package ``freeshell_fab.shipped_profiles``), and optionally in the
+same sub-folders of a user directory (``--profiles-dir`` or the ``FREESHELL_PROFILES`` environment
+variable), whose files replace shipped ones of the same name.
 
 A preset names a ``printer``, a ``material`` and optionally a ``process`` (default ``default``).
 Each may instead be a table naming the profile with ``profile = "<name>"`` and overriding single
@@ -34,6 +35,7 @@ Example
 from __future__ import annotations
 
 import difflib
+import importlib.resources
 import os
 import tomllib
 from pathlib import Path
@@ -43,13 +45,13 @@ import annotated_types
 import tomli_w
 from pydantic import BaseModel, ValidationError
 
-import freeshell_fab
 from freeshell_fab.errors import ProfileError
 from freeshell_fab.fileio import write_text_atomic
 from freeshell_fab.profiles.models import MaterialProfile, PrinterProfile, ProcessProfile, Profile
 
-#: The shipped profile files.
-SHIPPED_DIR = Path(freeshell_fab.__file__).resolve().parents[1] / "profiles"
+#: The shipped profile files: the repository's top-level ``profiles/`` folder, which setup.py maps to
+#: this package (an editable install points at the folder itself, a wheel holds a copy).
+SHIPPED_DIR = Path(importlib.resources.files("freeshell_fab.shipped_profiles"))
 
 #: kind -> (sub-folder, model); a preset has no model of its own.
 KINDS: dict[str, tuple[str, type[BaseModel] | None]] = {
