@@ -3,7 +3,8 @@
 # versions in requirements.lock (the set the suite passed with). `make test-latest` runs the
 # suite on today's newest releases instead, in .venv-latest, so drift shows before users see it;
 # `make test-oldest` on the lower bounds pyproject.toml declares, in .venv-oldest, so they stay
-# honest; `make lock` refreshes the lock from pyproject.toml.
+# honest; `make lock` refreshes the lock from pyproject.toml. `make dist` builds the sdist and,
+# from it, the wheel into dist/, as users install them (`pip install .` builds the same wheel).
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -14,7 +15,7 @@ OLDEST := .venv-oldest
 TOOLS := .venv-tools
 DEMO_DIR ?= demo-job
 
-.PHONY: demo test test-latest test-oldest lock clean
+.PHONY: demo test test-latest test-oldest lock dist clean
 
 $(STAMP): pyproject.toml setup.py freeshell_fab/flatten/_fused.c $(LOCK)
 	$(PYTHON) -m venv $(VENV)
@@ -46,13 +47,22 @@ test-oldest: $(TOOLS)/bin/uv
 	$(OLDEST)/bin/python -m pip install --quiet --no-deps -e .
 	$(OLDEST)/bin/python -m pytest -q -p no:cacheprovider
 
-$(TOOLS)/bin/uv:
+$(TOOLS)/bin/python:
 	$(PYTHON) -m venv $(TOOLS)
+
+$(TOOLS)/bin/uv: $(TOOLS)/bin/python
 	$(TOOLS)/bin/python -m pip install --quiet uv
+
+$(TOOLS)/bin/pyproject-build: $(TOOLS)/bin/python
+	$(TOOLS)/bin/python -m pip install --quiet build
+
+dist: $(TOOLS)/bin/pyproject-build
+	rm -rf dist
+	$(TOOLS)/bin/python -m build --outdir dist .
 
 lock: $(TOOLS)/bin/uv
 	$(TOOLS)/bin/uv pip compile pyproject.toml --extra test --universal --python-version 3.11 \
 		--custom-compile-command "make lock" --quiet -o $(LOCK)
 
 clean:
-	rm -rf $(VENV) $(LATEST) $(OLDEST) $(TOOLS) $(DEMO_DIR) .pytest_cache
+	rm -rf $(VENV) $(LATEST) $(OLDEST) $(TOOLS) $(DEMO_DIR) .pytest_cache dist
