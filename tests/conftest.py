@@ -1,35 +1,61 @@
-"""Shared test fixtures: the real meshes in ../shared/meshes and a CLI runner."""
+"""Shared test fixtures: what comes from outside the project (the real meshes in ../shared/meshes,
+Klipper's sources in ../shared/klipper) and a CLI runner.
+
+A user's clone has no ../shared: the tests that need it skip, with one line saying where to put
+it. Under CI (``CI=true``, which ``.ci/run`` sets) they are required and fail instead.
+"""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import NoReturn
 
 import pytest
 from typer.testing import CliRunner
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
-SHARED_MESHES = PROJECT_ROOT.parent / "shared" / "meshes"
+SHARED_MESHES = Path(os.environ.get("FREESHELL_TEST_MESHES") or PROJECT_ROOT.parent / "shared" / "meshes")
+UNDER_CI = os.environ.get("CI", "").lower() not in ("", "0", "false", "no")
+
+
+def missing(message: str) -> NoReturn:
+    """Stop a test whose input from outside the project is absent: a failure under CI, where it
+    must be there, else a skip; ``message`` (one line) says what is missing and where it goes."""
+    if UNDER_CI:
+        pytest.fail(f"{message} (required under CI)", pytrace=False)
+    pytest.skip(message)
 
 
 @pytest.fixture(scope="session")
 def shared_meshes() -> Path:
     """The folder of real meshes made outside the project (read them there, never copy them)."""
     if not SHARED_MESHES.is_dir():
-        pytest.fail(f"real test meshes not found at {SHARED_MESHES}")
+        missing(f"real test meshes not found: put them in {SHARED_MESHES} or set FREESHELL_TEST_MESHES to their folder")
     return SHARED_MESHES
 
 
 @pytest.fixture(scope="session")
-def klippy(tmp_path_factory):
-    """Klipper's real host in batch mode (:mod:`freeshell_fab.hardware_mocks.klipper`): a copy of
-    ``../shared/klipper`` in a temporary folder, its dependencies in a cached environment."""
-    from freeshell_fab.hardware_mocks.klipper import Klippy, KlipperUnavailable, klipper_source
+def klipper_sources() -> Path:
+    """Klipper's source tree (``../shared/klipper``, or ``$FREESHELL_KLIPPER``)."""
+    from freeshell_fab.hardware_mocks.klipper import KlipperUnavailable, klipper_source
 
-    klipper_source()  # missing sources fail, as missing meshes do
     try:
-        return Klippy(tmp_path_factory.mktemp("klipper"))
+        return klipper_source()
     except KlipperUnavailable as reason:
-        pytest.skip(f"Klipper cannot run here: {reason}")
+        missing(str(reason))
+
+
+@pytest.fixture(scope="session")
+def klippy(klipper_sources, tmp_path_factory):
+    """Klipper's real host in batch mode (:mod:`freeshell_fab.hardware_mocks.klipper`): a copy of
+    its sources in a temporary folder, its dependencies in a cached environment."""
+    from freeshell_fab.hardware_mocks.klipper import Klippy, KlipperUnavailable
+
+    try:
+        return Klippy(tmp_path_factory.mktemp("klipper"), klipper_sources)
+    except KlipperUnavailable as reason:
+        missing(f"Klipper cannot run here: {reason}")
 
 
 @pytest.fixture()

@@ -8,7 +8,7 @@ import configparser
 import pytest
 
 from freeshell_fab.profiles.loader import load_printer
-from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, klipper_source, printer_config, square_corner_velocity
+from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, printer_config, square_corner_velocity
 
 
 def _config(text: str) -> configparser.RawConfigParser:
@@ -18,9 +18,9 @@ def _config(text: str) -> configparser.RawConfigParser:
 
 
 @pytest.mark.parametrize("name", sorted(STOCK_CONFIGS))
-def test_config_carries_the_profile_limits(name):
+def test_config_carries_the_profile_limits(name, klipper_sources):
     printer = load_printer(name)
-    stock = (klipper_source() / "config" / STOCK_CONFIGS[name].file).read_text(encoding="utf-8")
+    stock = (klipper_sources / "config" / STOCK_CONFIGS[name].file).read_text(encoding="utf-8")
     config = _config(printer_config(printer, stock))
     assert config.getfloat("printer", "max_accel") == printer.max_accel_mm_s2
     assert config.getfloat("printer", "max_velocity") == max(printer.max_print_speed_mm_s, printer.travel_speed_mm_s)

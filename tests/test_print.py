@@ -53,9 +53,9 @@ def leftovers(folder: Path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[str], str]]:
+def paper_meshes(tmp_path_factory) -> dict[str, tuple[Path, list[str], str]]:
     """Mesh path, mesh options and preset per model: the paper's examples at their face counts on
-    the MK4, and the shared face scan scaled to 200 mm, about 250 faces, on the CR-10 S5."""
+    the MK4 (the shared face scan is added by ``full_jobs`` where it is present)."""
     from freeshell_fab.examples import PAPER_FACES
 
     folder = tmp_path_factory.mktemp("meshes")
@@ -65,7 +65,6 @@ def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[
         result = run_cli("example", name, "-o", path)
         assert result.exit_code == 0, result.output
         meshes[name] = (path, ["--faces", PAPER_FACES[name]], "mk4-pla")
-    meshes["face"] = (shared_meshes / "face.obj", ["--size", 200, "--faces", 250], "cr10-s5-pla")
     return meshes
 
 
@@ -385,11 +384,18 @@ def full_jobs(request, tmp_path_factory) -> dict:
         yield {}
         return
     paper_meshes = request.getfixturevalue("paper_meshes")
+    try:  # the shared face scan scaled to 200 mm, about 250 faces, on the CR-10 S5
+        face = request.getfixturevalue("shared_meshes") / "face.obj"
+        paper_meshes["face"] = (face, ["--size", 200, "--faces", 250], "cr10-s5-pla")
+    except pytest.skip.Exception:  # a clone without the shared meshes: only the face's tests skip (see job)
+        pass
 
     pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=multiprocessing.get_context("spawn"))
     no_profiles = tmp_path_factory.mktemp("no-user-profiles")  # the workers see only shipped profiles
     jobs = {}
     for name in ("face", "mask", "car", "hyperboloid", "hemisphere"):  # largest first: even finish
+        if name not in paper_meshes:
+            continue
         mesh, options, preset = paper_meshes[name]
         out = tmp_path_factory.mktemp(f"job-{name}")
         jobs[name] = (pool.submit(run_full_job, name, mesh, [str(o) for o in options], preset, out, no_profiles), out)
@@ -400,6 +406,8 @@ def full_jobs(request, tmp_path_factory) -> dict:
 @pytest.fixture(params=FULL_JOBS)
 def job(request, full_jobs):
     """One finished whole job: (name, result dict, job folder)."""
+    if request.param == FACE_SCAN:
+        request.getfixturevalue("shared_meshes")  # skips (fails under CI) as it did in full_jobs
     future, out = full_jobs[request.param]
     return request.param, future.result(), out
 

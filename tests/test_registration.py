@@ -45,13 +45,23 @@ HALF_TURNS = {
 
 
 @pytest.fixture(scope="module")
-def targets(shared_meshes) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def examples() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    return {name: make_example(name) for name in EXAMPLES}
+
+
+@pytest.fixture(scope="module")
+def face_scan(shared_meshes) -> tuple[np.ndarray, np.ndarray]:
     from freeshell_fab.mesh import MeshOptions, prepare_mesh
 
-    shapes = {name: make_example(name) for name in EXAMPLES}
     face = prepare_mesh(shared_meshes / "face.obj", MeshOptions(size_mm=200))
-    shapes["face"] = (face.vertices, face.faces)
-    return shapes
+    return face.vertices, face.faces
+
+
+@pytest.fixture()
+def target(request, name) -> tuple[np.ndarray, np.ndarray]:
+    """(V, F) of the test's ``name``: an example, or the face scan at 200 mm, which alone needs the
+    shared meshes (so only its cases skip without them)."""
+    return request.getfixturevalue("face_scan") if name == "face" else request.getfixturevalue("examples")[name]
 
 
 def synthetic_scan(V, F, noise_mm: float, seed: int, n: int = POINTS, hole: bool = True, outliers: bool = True):
@@ -112,8 +122,8 @@ CASES = [(name, noise) for name in (*EXAMPLES, "face") for noise in NOISES_MM]
 
 
 @pytest.mark.parametrize("name, noise_mm", CASES, ids=[f"{n}-{s}" for n, s in CASES])
-def test_a_partial_noisy_scan_registers_to_the_best_pose(targets, name, noise_mm):
-    V, F = targets[name]
+def test_a_partial_noisy_scan_registers_to_the_best_pose(target, name, noise_mm):
+    V, F = target
     seed = CASES.index((name, noise_mm)) + 1
     Q, scan, R, t = synthetic_scan(V, F, noise_mm, seed)
     reg = register(scan, V, F, seed=seed)
@@ -129,8 +139,8 @@ def test_a_partial_noisy_scan_registers_to_the_best_pose(targets, name, noise_mm
 
 
 @pytest.mark.parametrize("name", ["car", "mask", "wrist-brace", "face"])
-def test_a_clean_scan_of_an_asymmetric_shell_gives_the_pose_within_0_05_deg_and_0_02_mm(targets, name):
-    V, F = targets[name]
+def test_a_clean_scan_of_an_asymmetric_shell_gives_the_pose_within_0_05_deg_and_0_02_mm(target, name):
+    V, F = target
     Q, scan, R, t = synthetic_scan(V, F, 0.05, seed=100 + len(name), hole=False, outliers=False)
     reg = register(scan, V, F)
     angle, shift = pose_error(name, reg.rotation @ R, reg.rotation @ t + reg.translation, V)
@@ -138,8 +148,8 @@ def test_a_clean_scan_of_an_asymmetric_shell_gives_the_pose_within_0_05_deg_and_
     assert reg.ambiguity is None
 
 
-def test_a_symmetric_shell_warns_that_two_poses_fit_equally(targets):
-    V, F = targets["saddle"]  # z = (x^2 - y^2) / 2R is the same turned half a turn about z
+def test_a_symmetric_shell_warns_that_two_poses_fit_equally(examples):
+    V, F = examples["saddle"]  # z = (x^2 - y^2) / 2R is the same turned half a turn about z
     _, scan, _, _ = synthetic_scan(V, F, 0.05, seed=7, hole=False, outliers=False)
     reg = register(scan, V, F)
     assert reg.ambiguity is not None and reg.ambiguity.angle_deg == pytest.approx(180.0, abs=1.0)
