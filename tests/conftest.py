@@ -1,13 +1,15 @@
 """Shared test fixtures: what comes from outside the project (the real meshes in ../shared/meshes,
-Klipper's sources in ../shared/klipper) and a CLI runner.
+Klipper's sources in ../shared/klipper, a browser) and a CLI runner.
 
-A user's clone has no ../shared: the tests that need it skip, with one line saying where to put
-it. Under CI (``CI=true``, which ``.ci/run`` sets) they are required and fail instead.
+A user's clone has no ../shared (and maybe no browser): the tests that need it skip, with one
+line saying where to put it. Under CI (``CI=true``, which ``.ci/run`` sets) they are required and
+fail instead.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 from typing import NoReturn
 
@@ -56,6 +58,15 @@ def klippy(klipper_sources, tmp_path_factory):
         return Klippy(tmp_path_factory.mktemp("klipper"), klipper_sources)
     except KlipperUnavailable as reason:
         missing(f"Klipper cannot run here: {reason}")
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """The headless browser that draws the reports' 3D views (Debian package ``chromium``)."""
+    found = shutil.which("chromium") or shutil.which("chromium-browser")
+    if found is None:
+        missing("chromium is not installed (apt-get install chromium)")
+    return found
 
 
 @pytest.fixture()

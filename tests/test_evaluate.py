@@ -234,7 +234,7 @@ def test_cli_evaluate_errors(cli, files):
     one_line_error(cli("evaluate", short, "--target", target), "short.xyz", "at least 3")
     line = tmp / "line.xyz"
     line.write_text("0 0 0\n1 1 1\n2 2 2\n3 3 3\n")
-    one_line_error(cli("evaluate", line, "--target", target), "line.xyz", "line")
+    one_line_error(cli("evaluate", line, "--target", target), "line.xyz", "lie on a line")
     weird = tmp / "scan.vtk"
     weird.write_text("x")
     one_line_error(cli("evaluate", weird, "--target", target), "scan.vtk", "unsupported")

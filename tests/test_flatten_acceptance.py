@@ -8,14 +8,12 @@ developable wrist-brace needs none.
 from __future__ import annotations
 
 import pytest
+from test_flatten_layout import _check_acceptance
 
-pytest.importorskip("freeshell_fab.examples", reason="the examples are the mesh stage's (a colleague's)")
-
-from freeshell_fab.examples import PAPER_FACES, make_example  # noqa: E402
-from freeshell_fab.flatten import flatten, flatten_mesh  # noqa: E402
-from freeshell_fab.mesh import MeshOptions, prepare_mesh, remesh  # noqa: E402
-from freeshell_fab.profiles import resolve_profile  # noqa: E402
-from test_flatten_layout import _check_acceptance  # noqa: E402
+from freeshell_fab.examples import PAPER_FACES, make_example
+from freeshell_fab.flatten import flatten, flatten_mesh
+from freeshell_fab.mesh import MeshOptions, prepare_mesh, remesh
+from freeshell_fab.profiles import resolve_profile
 
 
 @pytest.fixture(scope="module")

@@ -99,7 +99,6 @@ def test_invalid_layout_file_is_reported(cli, tmp_path):
 
 
 def test_mesh_input_writes_layout_and_svg(cli, strip_obj, tmp_path):
-    pytest.importorskip("freeshell_fab.mesh", reason="the mesh stage is a colleague's module")
     out, svg = tmp_path / "strip.layout.json", tmp_path / "strip.svg"
     result = cli("flatten", strip_obj, "--no-remesh", "--profile", "x1-pla", "-o", out, "--svg", svg, "--json")
     assert result.exit_code == 0, result.stderr

@@ -49,7 +49,11 @@ def _relative(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(np.max(np.abs(b)), 1e-300))
 
 
-FORMS = [pytest.param(True, id="compiled"), pytest.param(False, id="numpy")]
+# without a C compiler at install the compiled loops are not built: their cases skip (and
+# test_the_compiled_loops_are_built says whether they should have been)
+NOT_BUILT = "the compiled loops were not built (freeshell_fab/flatten/_fused.c)"
+FORMS = [pytest.param(True, id="compiled", marks=pytest.mark.skipif(not fused_module.COMPILED, reason=NOT_BUILT)),
+         pytest.param(False, id="numpy")]
 
 
 def test_the_compiled_loops_are_built():
@@ -155,9 +159,8 @@ def test_the_energy_of_tile_poses_is_the_corner_energy_and_its_chain_rule(cap, c
     assert local.on_poses(poses, given)(p.ravel())[0] == pytest.approx(value, rel=1e-12)
 
 
+@pytest.mark.skipif(not fused_module.COMPILED, reason=NOT_BUILT)
 def test_the_compiled_loops_refuse_arrays_of_the_wrong_size_or_kind():
-    if not fused_module.COMPILED:
-        pytest.skip("the compiled loops are not built (test_the_compiled_loops_are_built fails)")
     Kernel = fused_module._Kernel
     ids, values, none = np.array([0, 1]), np.ones(2), np.zeros(0)
     with pytest.raises(ValueError, match="b: expected 2 contiguous int64"):

@@ -8,17 +8,16 @@ about the origin, every tile keeping its size, and every seventh linkage is cut.
 
 from __future__ import annotations
 
+import manifold3d
 import numpy as np
 import pytest
 
-manifold3d = pytest.importorskip("manifold3d")
-
-from freeshell_fab.errors import PlateError  # noqa: E402
-from freeshell_fab.layout import Layout, Linkage, TargetMesh  # noqa: E402
-from freeshell_fab.plate import build_plate, fold_tiles, save_plate  # noqa: E402
-from freeshell_fab.plate.connectors import connector_band, extrude_between, polygons_section, rectangles  # noqa: E402
-from freeshell_fab.plate.tiles import tile_geometry  # noqa: E402
-from freeshell_fab.profiles import resolve_profile  # noqa: E402
+from freeshell_fab.errors import PlateError
+from freeshell_fab.layout import Layout, Linkage, TargetMesh
+from freeshell_fab.plate import build_plate, fold_tiles, save_plate
+from freeshell_fab.plate.connectors import connector_band, extrude_between, polygons_section, rectangles
+from freeshell_fab.plate.tiles import tile_geometry
+from freeshell_fab.profiles import resolve_profile
 
 S = 0.36  # slot clearance of the x1-pla profile, mm
 

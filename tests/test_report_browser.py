@@ -4,7 +4,8 @@ test checks that the canvas drew the shell (non-background pixels, in the colour
 and that the page logged no console message, threw nothing and caused no error in the browser's log.
 
 Screenshots are kept: under pytest's tmp path and copied to ``tests/artifacts/`` (gitignored).
-Skips only when no ``chromium`` is installed (``.ci/run`` installs it).
+Skips only when no ``chromium`` is installed, and never under CI (the ``chromium`` fixture;
+``.ci/run`` installs it).
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ from freeshell_fab.fidelity.evaluate import Scan, evaluate_scan
 from freeshell_fab.job.report import render_report, render_scan_report
 
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 # without the networking switches the browser tries to reach update and sync servers, which this
 # closed network refuses; swiftshader gives WebGL without a GPU
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -34,14 +34,12 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--remote-debugging-pipe"]
 BACKGROUND = np.array([240, 243, 247])  # the canvas' clear colour (0.94, 0.95, 0.97) and CSS background
 
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)")
-
 
 class Browser:
     """Chromium with the DevTools protocol on file descriptors 3 (commands) and 4 (replies):
     NUL-terminated JSON messages."""
 
-    def __init__(self, profile: Path):
+    def __init__(self, executable: str, profile: Path):
         to_child, self._commands = os.pipe()
         self._replies, from_child = os.pipe()
 
@@ -49,7 +47,7 @@ class Browser:
             os.dup2(to_child, 3)
             os.dup2(from_child, 4)
 
-        self.process = subprocess.Popen([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "about:blank"],
+        self.process = subprocess.Popen([executable, *FLAGS, f"--user-data-dir={profile}", "about:blank"],
                                         preexec_fn=wire, close_fds=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         os.close(to_child)
         os.close(from_child)
@@ -107,12 +105,13 @@ class Browser:
         os.close(self._replies)
 
 
-def open_page(path: Path, tmp_path: Path, canvas_id: str) -> tuple[np.ndarray, list[dict], str]:
-    """Load ``path`` in a fresh headless Chromium; return the screenshot (h, w, 3), the console
-    messages, exceptions and error log entries, and whether the canvas reported a drawing."""
+def open_page(chromium: str, path: Path, tmp_path: Path, canvas_id: str) -> tuple[np.ndarray, list[dict], str]:
+    """Load ``path`` in a fresh headless Chromium (the executable ``chromium``); return the
+    screenshot (h, w, 3), the console messages, exceptions and error log entries, and whether the
+    canvas reported a drawing."""
     from PIL import Image
 
-    browser = Browser(tmp_path / "chromium-profile")
+    browser = Browser(chromium, tmp_path / "chromium-profile")
     try:
         target = browser.send("Target.createTarget", {"url": "about:blank"})["targetId"]
         session = browser.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
@@ -152,7 +151,7 @@ def canvas_pixels(image: np.ndarray) -> np.ndarray:
     return flat[~background & ~page & ~white]
 
 
-def test_the_job_report_draws_the_predicted_shell(tmp_path):
+def test_the_job_report_draws_the_predicted_shell(chromium, tmp_path):
     from freeshell_fab.examples import make_example
     from freeshell_fab.fidelity.tolerances import predict_tolerances
     from freeshell_fab.flatten import flatten
@@ -172,7 +171,7 @@ def test_the_job_report_draws_the_predicted_shell(tmp_path):
     )
     page = tmp_path / "report.html"
     page.write_text(render_report(report, "", layout, prediction), encoding="utf-8")
-    image, problems, drawn = open_page(page, tmp_path, "shell-view")
+    image, problems, drawn = open_page(chromium, page, tmp_path, "shell-view")
     assert problems == [], problems
     assert drawn == "1"
     shell = canvas_pixels(image)
@@ -182,7 +181,7 @@ def test_the_job_report_draws_the_predicted_shell(tmp_path):
     assert saturated.sum() > 5_000
 
 
-def test_the_scan_report_draws_the_error_map(tmp_path):
+def test_the_scan_report_draws_the_error_map(chromium, tmp_path):
     mesh = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
     V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     points = np.asarray(trimesh.sample.sample_surface(mesh, 6000, seed=2)[0])
@@ -190,7 +189,7 @@ def test_the_scan_report_draws_the_error_map(tmp_path):
     evaluation = evaluate_scan(Scan(points=points), V, F, align=False)
     page = tmp_path / "scan-report.html"
     page.write_text(render_scan_report(evaluation, V, F, "points against a sphere", 5.0), encoding="utf-8")
-    image, problems, drawn = open_page(page, tmp_path, "scan-view")
+    image, problems, drawn = open_page(chromium, page, tmp_path, "scan-view")
     assert problems == [], problems
     assert drawn == "1"
     drawn_pixels = canvas_pixels(image)

@@ -21,39 +21,10 @@ GAP_MM = 1.2
 
 
 def make_profile(preset: str = "x1-pla", **printer_changes):
-    """The shipped preset when the profile loader is there, else an equivalent built in place."""
-    from freeshell_fab.profiles import MaterialProfile, PrinterProfile, ProcessProfile, Profile
+    """The shipped preset, with ``printer_changes`` applied to its printer."""
+    from freeshell_fab.profiles import resolve_profile
 
-    try:
-        from freeshell_fab.profiles import resolve_profile
-
-        profile = resolve_profile(preset)
-    except Exception:  # the shipped profile files are being written by a colleague
-        bambu = preset.startswith("x1")
-        printer = PrinterProfile(
-            name="x1" if bambu else "mk4",
-            flavor="bambu" if bambu else "marlin",
-            bed_x_mm=256 if bambu else 250,
-            bed_y_mm=256 if bambu else 210,
-            max_z_mm=250 if bambu else 220,
-            relative_e=bambu,
-            max_accel_mm_s2=10000 if bambu else 4000,
-            max_print_speed_mm_s=500 if bambu else 200,
-            travel_speed_mm_s=500 if bambu else 200,
-            start_gcode=(
-                "M140 S{first_layer_bed_temp_c:.0f}\nM104 S{first_layer_nozzle_temp_c:.0f}\nG28\n"
-                "G29 L{print_min_x:.1f} R{print_max_x:.1f} F{print_min_y:.1f} B{print_max_y:.1f}\n"
-                "M190 S{first_layer_bed_temp_c:.0f}\nM109 S{first_layer_nozzle_temp_c:.0f}\n"
-            ),
-            end_gcode="M104 S0\nM140 S0\nG91\nG1 Z5\nG90\nM84\n",
-            can_stream=not bambu,
-            bambu_model_id="BL-P001" if bambu else None,
-        )
-        material = MaterialProfile(
-            name="pla", vendor="generic", nozzle_temp_c=220, nozzle_temp_range_c=(190, 230),
-            bed_temp_c=60, bed_temp_range_c=(0, 80), shrink_rate={70: 0.10, 75: 0.14, 80: 0.18},
-        )
-        profile = Profile(name=preset, printer=printer, material=material, process=ProcessProfile())
+    profile = resolve_profile(preset)
     if printer_changes:
         printer = profile.printer.model_copy(update=printer_changes)
         profile = profile.model_copy(update={"printer": printer})

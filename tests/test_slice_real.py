@@ -1,5 +1,5 @@
 """Slicing real plates of the paper's four models (remesh -> flatten -> build_plate -> slice ->
-G-code) through the colleagues' real stages."""
+G-code) through the real stages."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from freeshell_fab import examples
 from freeshell_fab.slicer import parse_gcode, slice_plate, write_gcode
 from freeshell_fab.slicer.flow import filament_area_mm2
 from freeshell_fab.slicer.paths import to_loops
@@ -101,7 +102,6 @@ def check_plate(profile, plate, toolpaths, program, moves):
 
 @pytest.mark.parametrize("name", PAPER_MODELS)
 def test_paper_model_plates_meet_every_check(name):
-    examples = pytest.importorskip("freeshell_fab.examples", reason="the example shapes have not landed yet")
     # the hemisphere on a Marlin printer in absolute E, the others on the Bambu X1 in relative E
     profile = make_profile("mk4-pla", relative_e=False) if name == "hemisphere" else make_profile("x1-pla")
     V, F = examples.make_example(name)
