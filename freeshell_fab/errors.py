@@ -6,7 +6,9 @@ The message names the file, the field or the line it is about.
 
 Example
 -------
->>> raise MeshError("mask.obj: 3 non-manifold edges (first at vertices 4-9)")
+>>> error = MeshError("mask.obj: 3 non-manifold edges (first at vertices 4-9)")
+>>> f"error: {error}", error.exit_code
+('error: mask.obj: 3 non-manifold edges (first at vertices 4-9)', 2)
 """
 
 

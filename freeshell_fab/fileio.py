@@ -11,10 +11,11 @@ Example
 -------
 >>> with atomic_output("plate.gcode") as f:
 ...     f.write("G28\\n")
->>> write_text_atomic("layout.json", layout.model_dump_json())
+4
+>>> write_text_atomic("notes.txt", "G28\\n")
 >>> write_text_atomic("/proc/x/plate.gcode", "G28\\n")
 Traceback (most recent call last):
-OutputError: /proc/x/plate.gcode: cannot create folder /proc/x: no such file or directory
+freeshell_fab.errors.OutputError: /proc/x/plate.gcode: cannot create folder /proc/x: no such file or directory
 """
 
 from __future__ import annotations

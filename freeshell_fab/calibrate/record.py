@@ -18,7 +18,7 @@ else ``~/.config/freeshell-fab/profiles``.
 
 Example
 -------
->>> result = record_shrink("pla", [parse_measurement("75:20.0:17.1", 3, "shrink")], profiles_dir="me")
+>>> result = record_shrink("pla", [("75:20.0:17.1", parse_measurement("75:20.0:17.1", 3, "shrink"))], profiles_dir="me")
 >>> result.values["shrink_rate"]
 {75.0: 0.145}
 >>> resolve_profile("x1-pla", profiles_dir="me").shrink_rate()

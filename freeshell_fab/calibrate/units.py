@@ -15,6 +15,7 @@ Every piece carries a raised label tab (:mod:`.labels`). Units are mm, mm/s and 
 
 Example
 -------
+>>> from freeshell_fab.calibrate.assemble import save_calibration
 >>> profile = resolve_profile("x1-pla")
 >>> cal = gap_rate_print(profile, parse_rates("0.08:0.20:0.02"), parse_gap_groups("G1,G2,G3"))
 >>> len(cal.units), save_calibration(cal, "cal.gcode.3mf") is not None
@@ -205,7 +206,7 @@ def gap_for_rate(edge_mm: float, rate: float) -> float:
     to centroid, b = edge / sqrt(3) + a) has gap rate ``rate`` = a / b: a = E r / (sqrt(3) (1 - r)).
 
     >>> round(gap_for_rate(12.0, 0.14), 4)
-    1.1279
+    1.1278
     """
     return edge_mm * rate / (math.sqrt(3.0) * (1.0 - rate))
 
@@ -214,7 +215,7 @@ def with_process(profile, what: str, **updates):
     """``profile`` with process fields replaced (validated: layers must stack, ranges hold);
     a ProfileError names ``what`` (the group) on a bad combination.
 
-    >>> with_process(profile, "group G3", connector_layer_height_mm=0.08).process.connector_layer_height_mm
+    >>> with_process(resolve_profile("x1-pla"), "group G3", connector_layer_height_mm=0.08).process.connector_layer_height_mm
     0.08
     """
     from freeshell_fab.profiles import ProcessProfile
@@ -510,7 +511,7 @@ def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float |
     ``first_layer_speed_mm_s``, for adhesion), with the product's perimeters and infill. The label
     tab hangs from the apex, so the edge opposite it is free to measure. ``progress`` hears of each tile.
 
-    >>> cal = tile_speed_print(profile, [80, 120], parse_tile_groups("G8"))
+    >>> cal = tile_speed_print(resolve_profile("x1-pla"), [80, 120], parse_tile_groups("G8"))
     >>> [u.label for u in cal.units]
     [['H.30', 'F80'], ['H.30', 'F120']]
     """

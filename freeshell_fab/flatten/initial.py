@@ -7,7 +7,10 @@ from the unit circle flips triangles on meshes measured in mm.
 
 Example
 -------
->>> UV = initial_map(V, F)        # (n, 2) mm, counter-clockwise faces
+>>> V, F = make_example("hemisphere")
+>>> UV = initial_map(V, F)        # mm, counter-clockwise faces
+>>> V.shape, UV.shape
+((990, 3), (990, 2))
 """
 
 from __future__ import annotations
@@ -44,8 +47,9 @@ def harmonic_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     spaced); other loops (holes) stay free (natural boundary). Output: UV (n, 2) mm, with the
     faces counter-clockwise. Raises LayoutError for a closed mesh.
 
-    >>> UV = harmonic_map(V, F); UV.shape
-    (n, 2)
+    >>> V, F = make_example("hemisphere")
+    >>> harmonic_map(V, F).shape
+    (990, 2)
     """
     import igl
 
@@ -70,7 +74,9 @@ def initial_map(V: np.ndarray, F: np.ndarray, arap_iterations: int = 50) -> np.n
     placed as proper rigid copies afterwards, so that does no harm, while the harmonic map's
     area distortion would make true-size tiles overlap by far more.
 
-    >>> UV = initial_map(V, F)
+    >>> V, F = make_example("hemisphere")
+    >>> initial_map(V, F).shape
+    (990, 2)
     """
     V = np.ascontiguousarray(V, dtype=float)
     F = np.ascontiguousarray(F, dtype=np.int64)
@@ -82,7 +88,9 @@ def arap_from(V: np.ndarray, F: np.ndarray, start: np.ndarray, arap_iterations: 
     pinned where ``start`` puts it (libigl's precomputation fails with none pinned). Output: UV
     (n, 2) mm with the faces counter-clockwise.
 
-    >>> UV = arap_from(V, F, harmonic_map(V, F))
+    >>> V, F = make_example("hemisphere")
+    >>> arap_from(V, F, harmonic_map(V, F)).shape
+    (990, 2)
     """
     import igl
 
@@ -104,7 +112,9 @@ def lscm_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     int64 with a boundary. Output: UV (n, 2) mm. Unlike :func:`harmonic_map` it needs no circle,
     so it suits a mesh whose boundary runs along cut seams.
 
-    >>> UV = lscm_map(V, F)
+    >>> V, F = make_example("hemisphere")
+    >>> lscm_map(V, F).shape
+    (990, 2)
     """
     import igl
 

@@ -5,9 +5,13 @@ triangle laid flat onto the tile's current corners.
 
 Example
 -------
->>> X = snap_tiles(X, graph.canonical)          # (m, 3, 2) mm
->>> congruence_error(X, graph.canonical).max()  # mm
-1.7e-14
+>>> from freeshell_fab.flatten.initial import initial_map
+>>> from freeshell_fab.flatten.tiles import build_tile_graph, split_tiles
+>>> V, F = make_example("hemisphere")
+>>> graph = build_tile_graph(V, F)
+>>> X = snap_tiles(split_tiles(initial_map(V, F), F), graph.canonical)  # (m, 3, 2) mm
+>>> bool(congruence_error(X, graph.canonical).max() < 1e-9)            # mm
+True
 """
 
 from __future__ import annotations
@@ -40,8 +44,11 @@ def apply_rigid(canonical: np.ndarray, c: np.ndarray, s: np.ndarray, t: np.ndarr
 def snap_tiles(X: np.ndarray, canonical: np.ndarray) -> np.ndarray:
     """Replace each tile by its target triangle, placed by :func:`fit_rigid`: (m, 3, 2) mm.
 
-    >>> snap_tiles(X, graph.canonical).shape
-    (m, 3, 2)
+    >>> tile = np.array([[[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]]])
+    >>> snap_tiles(tile + [5.0, 2.0], tile).round(6)   # the target moved onto the tile
+    array([[[ 5.,  2.],
+            [15.,  2.],
+            [ 5., 12.]]])
     """
     return apply_rigid(canonical, *fit_rigid(X, canonical))
 
@@ -60,7 +67,12 @@ class RigidPoses:
     ``shape`` (m, 3, 2) and can never be mirrored. :meth:`pull_back` turns a corner gradient into
     a pose gradient (chain rule: d/dangle = sum_k g_k . perp(X_k - t)).
 
-    >>> poses = RigidPoses(graph.canonical); p = poses.fit(X); X2 = poses.corners(p)
+    >>> tile = np.array([[[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]]])
+    >>> poses = RigidPoses(tile)
+    >>> poses.corners(poses.fit(tile + [5.0, 2.0])).round(6)
+    array([[[ 5.,  2.],
+            [15.,  2.],
+            [ 5., 12.]]])
     """
 
     def __init__(self, shape: np.ndarray):

@@ -15,9 +15,9 @@ uncut; after 5 seams (52 mm.. edges) min 0.63, median 0.97. The paper's models n
 
 Example
 -------
->>> levels = seam_levels(V, F)
->>> levels[trial_order(levels)[0]].seam_edges.shape
-(K, 2)
+>>> levels = seam_levels(*make_example("hemisphere"))
+>>> trial_order(levels), levels[trial_order(levels)[0]].seam_edges.shape   # no seam needed
+([0, 1], (0, 2))
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ def disc_cuts(G, loops: list[np.ndarray]) -> np.ndarray:
     each other or keeps clearly more area. ``G`` the mesh's sparse edge-length graph, ``loops`` its boundary
     loops (vertex arrays), the first the outer one.
 
+    >>> V, F = make_example("hemisphere")
     >>> disc_cuts(_edge_graph(V, F), boundary_loops(F)).shape   # no cut for one loop
     (0, 2)
     """
@@ -107,8 +108,8 @@ def seam_levels(V: np.ndarray, F: np.ndarray, stop_ratio: float = 0.8, max_seams
     no interior vertex is left. ``corners[f, k]`` is the 2D position of ``F[f, k]``, faces
     counter-clockwise. :class:`SeamLevels` computes the same levels one at a time, as needed.
 
-    >>> [level.min_area_ratio for level in seam_levels(V, F)]
-    [-0.06, 0.2, ..., 0.81]
+    >>> [round(level.min_area_ratio, 2) for level in seam_levels(*make_example("hemisphere"))]
+    [0.72, 0.88]
     """
     return list(_iter_seam_levels(V, F, stop_ratio, max_seams))
 
@@ -118,7 +119,7 @@ class SeamLevels:
     level: 0.33 s at 16k faces), so a flattening whose first trial succeeds maps no more levels
     than it uses. ``levels[k]`` raises IndexError beyond the last level, like a list.
 
-    >>> levels = SeamLevels(V, F); levels[0].min_area_ratio
+    >>> round(SeamLevels(*make_example("hemisphere"))[0].min_area_ratio, 2)
     0.72
     """
 
@@ -186,8 +187,8 @@ def trial_order(levels, preferred_ratio: float = 0.7, trials: int = 4) -> list[i
     every triangle's area (else the last level), then its neighbours, one more seam before one
     fewer, ``trials`` at most. ``levels``: a list of :class:`SeamLevel` or :class:`SeamLevels`.
 
-    >>> trial_order(levels)   # e.g. 7 levels, level 5 first reaching 0.7
-    [5, 6, 4, 3]
+    >>> trial_order(seam_levels(*make_example("hemisphere")))   # level 0 already keeps 0.72
+    [0, 1]
     """
     return list(iter_trial_order(levels, preferred_ratio, trials))
 

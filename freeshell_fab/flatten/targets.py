@@ -9,12 +9,12 @@ and never less than the bevel clearance t tan(phi / 2) + clearance.
 
 Example
 -------
->>> paper_gap_mm(12.0, 0.14)
-1.1278...
->>> linkage_gaps_mm(graph, design_rate=0.112, tile_thickness_mm=2.4).shape
-(L,)
->>> bevel_flat_mm(graph, 2.4).shape
-(L,)
+>>> from freeshell_fab.flatten.tiles import build_tile_graph
+>>> round(float(paper_gap_mm(12.0, 0.14)), 4)
+1.1278
+>>> graph = build_tile_graph(*make_example("hemisphere"))
+>>> linkage_gaps_mm(graph, design_rate=0.112, tile_thickness_mm=2.4).shape, bevel_flat_mm(graph, 2.4).shape
+((2657,), (2657,))
 >>> joinable_groups(graph, 0.14, 2.4)[0]      # 1: the plate can be one piece within the rate
 1
 """
@@ -62,7 +62,8 @@ def joinable_groups(graph: TileGraph, shrink_rate: float, tile_thickness_mm: flo
     this thick at this size (make the shell larger, the tiles thinner, or use a material that
     shrinks more).
 
-    >>> joinable_groups(graph, 0.14, 2.4)[0]
+    >>> from freeshell_fab.flatten.tiles import build_tile_graph
+    >>> joinable_groups(build_tile_graph(*make_example("hemisphere")), 0.14, 2.4)[0]
     1
     """
     from scipy.sparse import coo_matrix

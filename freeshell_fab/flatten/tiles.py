@@ -6,10 +6,13 @@ tile graph (tiles = nodes, linkages = edges) is what auto-cutting keeps connecte
 
 Example
 -------
+>>> from freeshell_fab.flatten.initial import initial_map
+>>> V, F = make_example("hemisphere")
 >>> graph = build_tile_graph(V, F)
->>> graph.link_faces.shape, graph.dihedral_deg.max()
-((L, 2), 23.5)
->>> X = split_tiles(UV, F)          # (m, 3, 2) mm
+>>> graph.link_faces.shape, round(float(graph.dihedral_deg.max()), 1)
+((2657, 2), 6.2)
+>>> split_tiles(initial_map(V, F), F).shape     # (m, 3, 2) mm
+(1823, 3, 2)
 """
 
 from __future__ import annotations
@@ -91,7 +94,8 @@ def build_tile_graph(V: np.ndarray, F: np.ndarray) -> TileGraph:
     Input: V (n, 3) mm, F (m, 3) int. Output: :class:`TileGraph`. Raises LayoutError on an edge
     shared by more than two faces.
 
-    >>> build_tile_graph(V, F).n_links     # = interior edges
+    >>> build_tile_graph(*make_example("hemisphere")).n_links     # = interior edges
+    2657
     """
     V = np.asarray(V, dtype=float)
     F = np.asarray(F, dtype=np.int64)
@@ -197,7 +201,9 @@ def _fan_pairs(corner_vertex: np.ndarray, copies: np.ndarray) -> np.ndarray:
 def split_tiles(UV: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Give every face its own corners: (m, 3, 2) = UV[F] (mm).
 
-    >>> split_tiles(UV, F).shape
-    (m, 3, 2)
+    >>> split_tiles(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]), np.array([[0, 1, 2], [1, 3, 2]]))[1]
+    array([[1., 0.],
+           [1., 1.],
+           [0., 1.]])
     """
     return np.asarray(UV, dtype=float)[np.asarray(F)].copy()

@@ -11,10 +11,10 @@ open, manifold, connected triangle mesh in mm whose edges are about the printabl
 
 Example
 -------
->>> prepared = prepare_mesh("face.obj", MeshOptions(size_mm=200, faces=250))
->>> prepared.stats.faces, prepared.stats.boundary_loops
-(248, 1)
->>> save_mesh("face-250.obj", prepared.vertices, prepared.faces)
+>>> prepared = prepare_mesh("mask.obj", MeshOptions(size_mm=200, faces=250))
+>>> prepared.stats.faces, prepared.stats.boundary_loops    # the mask's rim and two eyes
+(248, 3)
+>>> save_mesh("mask-250.obj", prepared.vertices, prepared.faces)
 """
 
 from __future__ import annotations
@@ -42,9 +42,9 @@ def prepare_mesh(path: str | os.PathLike, options: MeshOptions | None = None,
     Returns a :class:`PreparedMesh` in mm with its :class:`MeshStats`. Raises MeshError with a
     one-line message naming ``path`` for every unusable input.
 
-    >>> prepared = prepare_mesh("face.obj", MeshOptions(size_mm=200, faces=250))
+    >>> prepared = prepare_mesh("mask.obj", MeshOptions(size_mm=200, faces=250))
     >>> prepared.stats.boundary_loops
-    1
+    3
     """
     options = options or MeshOptions()
     report = progress or no_progress

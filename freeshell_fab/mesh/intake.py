@@ -7,10 +7,10 @@ closed surface. :class:`MeshOptions` holds the mesh stage's settings.
 
 Example
 -------
->>> V, F = load_mesh("lilium.obj")
->>> check_mesh(V, F, "lilium.obj")
+>>> V, F = load_mesh("mask.obj")
+>>> check_mesh(V, F, "mask.obj")
 >>> mesh_stats(scale_mesh(V, size_mm=150), F).boundary_loops
-1
+3
 """
 
 from __future__ import annotations
@@ -102,9 +102,9 @@ def load_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     for a missing, empty, unsupported or unreadable file, or one without triangles. The mesh is
     not validated further: see :func:`check_mesh`.
 
-    >>> V, F = load_mesh("lilium.obj")
+    >>> V, F = load_mesh("mask.obj")
     >>> V.shape, F.shape
-    ((3389, 3), (6590, 3))
+    ((1353, 3), (2521, 3))
     """
     import trimesh
 
@@ -400,7 +400,7 @@ def boundary_segments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 def save_mesh(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
     """Write ``(V, F)`` (mm) to ``path`` as OBJ, STL, PLY, OFF or 3MF (by extension), atomically.
 
-    >>> save_mesh("target.obj", *examples.make_example("hemisphere"))
+    >>> save_mesh("target.obj", *make_example("hemisphere"))
     """
     import trimesh
 

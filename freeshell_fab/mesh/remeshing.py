@@ -10,7 +10,7 @@ the input surface (libigl closest points) remove the slivers the fixed boundary 
 
 Example
 -------
->>> V, F = remesh(*examples.make_example("mask"), faces=241)
+>>> V, F = remesh(*make_example("mask"), faces=241)
 >>> abs(len(F) - 241) < 25
 True
 """
@@ -376,7 +376,7 @@ def remesh(
     A face-count target is met within ~10% (one correction pass). Raises MeshError naming
     ``name`` when the target is unreasonable for the mesh's area or remeshing breaks the mesh.
 
-    >>> V, F = remesh(*examples.make_example("mask"), faces=241)
+    >>> V, F = remesh(*make_example("mask"), faces=241)
     >>> abs(len(F) - 241) < 25
     True
     """

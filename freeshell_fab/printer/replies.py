@@ -10,7 +10,7 @@ cold extrusion) — and ``busy``, ``wait``, ``start``, ``temperature``, ``firmwa
 Example
 -------
 >>> parse_reply("ok N12 P15 B3")
-Reply(kind='ok', line=12, planner_free=15, buffer_free=3, ...)
+Reply(kind='ok', text='ok N12 P15 B3', line=12, planner_free=15, buffer_free=3, resend=None, ...)
 >>> parse_reply("Error:checksum mismatch, Last Line: 11").error_class
 'resend'
 """

@@ -9,7 +9,7 @@ Example
 >>> profile = resolve_profile("x1-polyterra")
 >>> check_material_shrink(profile, required_shrink=0.12)
 Traceback (most recent call last):
-ProfileError: material 'polyterra' (Polymaker) shrinks 0.04 at 75 C, but the layout needs 0.12: ...
+freeshell_fab.errors.ProfileError: material 'polyterra' (Polymaker) shrinks 0.04 at 75 C, but the layout needs 0.12; ...
 """
 
 from __future__ import annotations
@@ -71,7 +71,9 @@ def check_material_shrink(
     filaments that are enough at this temperature, or smaller gaps / a finer remesh.
 
     >>> check_material_shrink(resolve_profile("x1-pla"), 0.12)            # 0.14 >= 0.12: fine
-    >>> check_material_shrink(resolve_profile("x1-polyterra"), 0.12)      # 0.04: ProfileError
+    >>> check_material_shrink(resolve_profile("x1-polyterra"), 0.12)      # 0.04: not enough
+    Traceback (most recent call last):
+    freeshell_fab.errors.ProfileError: material 'polyterra' (Polymaker) shrinks 0.04 at 75 C, ...
     """
     from freeshell_fab.profiles.loader import list_profiles, load_material
 

@@ -134,7 +134,7 @@ def list_profiles(profiles_dir: str | os.PathLike | None = None) -> dict[str, di
     "preset": ...}``, user files (``profiles_dir`` or $FREESHELL_PROFILES) replacing shipped ones.
 
     >>> sorted(list_profiles()["printer"])
-    ['ender3', 'generic-marlin', 'mk3s', 'mk4', 'x1']
+    ['cr10-s5', 'ender3', 'generic-marlin', 'mk3s', 'mk4', 'x1']
     """
     return {kind: _names(kind, profiles_dir) for kind in KINDS}
 
@@ -476,6 +476,7 @@ def save_material(material: MaterialProfile, path: str | os.PathLike) -> Path:
     which then overrides a shipped material of that name). Returns the path.
 
     >>> save_material(load_material("pla").model_copy(update={"shrink_rate": {75.0: 0.15}}), "me/materials/pla.toml")
+    PosixPath('me/materials/pla.toml')
     """
     target = Path(path)
     if target.suffix != ".toml":

@@ -183,8 +183,11 @@ class PrinterProfile(_Strict):
         print area, ``first_layer_*`` default to the plain temperatures, ``filament_diameter_mm``
         and ``max_z_mm`` come from this printer. Raises ProfileError naming a missing placeholder.
 
+        >>> from freeshell_fab.profiles import load_printer
+        >>> printer = load_printer("mk4")
         >>> printer.render_gcode(printer.start_gcode, {"nozzle_temp_c": 220, "bed_temp_c": 60,
-        ...     "print_min_x": 20, "print_min_y": 30, "print_max_x": 200, "print_max_y": 180})
+        ...     "print_min_x": 20, "print_min_y": 30, "print_max_x": 200, "print_max_y": 180}).splitlines()[0]
+        'M17 ; enable steppers'
         """
         full = {"filament_diameter_mm": self.filament_diameter_mm, "max_z_mm": self.max_z_mm, **values}
         if "print_min_x" in full and "print_max_x" in full:
