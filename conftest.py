@@ -23,8 +23,7 @@ collect_ignore = [
     f"freeshell_fab/{name}.py" for name in (
         "calibrate/__init__", "calibrate/assemble", "cli/options", "cli/progress",
         "fidelity/evaluate", "fidelity/predict", "fidelity/tolerances",
-        "flatten/__init__", "flatten/align", "flatten/closing", "flatten/core", "flatten/cutting", "flatten/energies",
-        "flatten/fused", "flatten/metrics", "flatten/parts_svg", "flatten/refine", "flatten/svg",
+        "flatten/fused", "flatten/parts_svg",
         "job/instructions", "job/model", "job/report", "job/run", "job/viewer",
         "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
         "network/octoprint", "network/remote",

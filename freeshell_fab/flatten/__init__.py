@@ -7,7 +7,11 @@ does not import scipy.optimize with it (0.5 s of start-up).
 Example
 -------
 >>> from freeshell_fab.flatten import flatten
+>>> from freeshell_fab.mesh import remesh
+>>> V, F = remesh(*make_example("hemisphere"), faces=152)   # 165 faces
 >>> layout = flatten(V, F, shrink_rate=0.14, cutting_rate=0.1)
+>>> layout.metrics["connected"], layout.metrics["overlapping_pairs"]
+(True, 0)
 """
 
 __all__ = ["flatten", "flatten_mesh"]

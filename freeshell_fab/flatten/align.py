@@ -8,7 +8,17 @@ near d and no tile crosses another.
 
 Example
 -------
->>> X, retained = align(X0, graph, d, retained, cutting_rate=0.1, solve=solver)
+>>> from freeshell_fab.flatten.core import lbfgs_solver
+>>> from freeshell_fab.flatten.initial import initial_map
+>>> from freeshell_fab.flatten.rigid import snap_tiles
+>>> from freeshell_fab.flatten.tiles import build_tile_graph, split_tiles
+>>> from freeshell_fab.mesh import remesh
+>>> V, F = remesh(*make_example("hemisphere"), faces=152)
+>>> graph = build_tile_graph(V, F)
+>>> X0 = snap_tiles(split_tiles(initial_map(V, F), F), graph.canonical)
+>>> X, retained = align(X0, graph, 0.87, np.ones(graph.n_links, bool), cutting_rate=0.1, solve=lbfgs_solver())
+>>> X.shape, int(retained.sum()) == graph.n_links     # no cut: alignment alone cuts nothing
+((165, 3, 2), True)
 """
 
 from __future__ import annotations

@@ -15,6 +15,8 @@ of eq. 6 is per linkage: the gap at which the linkage would need the full rate.
 
 Example
 -------
+>>> from freeshell_fab.mesh import remesh
+>>> V, F = remesh(*make_example("hemisphere"), faces=152)   # 165 faces
 >>> layout = flatten(V, F, shrink_rate=0.14, cutting_rate=0.1)
 >>> layout.metrics["required_shrink_max"] <= 0.14
 True
@@ -266,7 +268,8 @@ def flatten(
     [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
     counts those that could not be.
 
-    >>> layout = flatten(V, F, shrink_rate=0.14)
+    >>> from freeshell_fab.mesh import remesh
+    >>> layout = flatten(*remesh(*make_example("hemisphere"), faces=152), shrink_rate=0.14)
     >>> layout.metrics["connected"], layout.metrics["overlapping_pairs"]
     (True, 0)
     """
@@ -371,7 +374,13 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
     one per linkage (L,). A ``budget`` that runs out stops the pulls. Input and output tiles
     (m, 3, 2) mm.
 
-    >>> X = pull_bridges(X, graph, retained, 0.14)
+    >>> from freeshell_fab.flatten.metrics import required_shrink
+    >>> from freeshell_fab.flatten.tiles import build_tile_graph
+    >>> layout = load_layout("layout.json")
+    >>> graph, retained = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.linkage_arrays()[2]
+    >>> X = pull_bridges(layout.tile_array(), graph, retained, 0.14)
+    >>> bool(required_shrink(X, graph)[retained].max() <= 0.14)
+    True
     """
     shrink = required_shrink(X, graph)
     rate = np.broadcast_to(np.asarray(shrink_rate, dtype=float), (graph.n_links,))

@@ -7,9 +7,14 @@ so it equals a minimum spanning tree in which unselected linkages weigh ~0 and s
 
 Example
 -------
->>> retained = auto_cut(graph.n_tiles, graph.link_faces, retained, gaps, threshold=1.2)
->>> is_connected(graph.n_tiles, graph.link_faces[retained])
-True
+>>> from freeshell_fab.flatten.metrics import gaps
+>>> from freeshell_fab.flatten.tiles import build_tile_graph
+>>> layout = load_layout("layout.json")                 # the example mask, 241 tiles
+>>> graph, X = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.tile_array()
+>>> retained = layout.linkage_arrays()[2]
+>>> kept = auto_cut(graph.n_tiles, graph.link_faces, retained, gaps(X, graph), threshold=1.2)
+>>> bool(kept.sum() < retained.sum()), is_connected(graph.n_tiles, graph.link_faces[kept])
+(True, True)
 """
 
 from __future__ import annotations
@@ -79,7 +84,8 @@ def auto_cut(n_tiles: int, link_faces: np.ndarray, retained: np.ndarray, gaps: n
     """One auto-cutting pass: cut retained linkages whose gap (mm) exceeds ``threshold`` (mm),
     largest first, keeping the graph connected. Output: the new retained mask (L,) bool.
 
-    >>> retained = auto_cut(m, link_faces, retained, gaps, cut_threshold(d, gaps, retained, 0.1))
+    >>> auto_cut(3, np.array([[0, 1], [1, 2], [0, 2]]), np.ones(3, bool), np.array([0.9, 1.0, 2.0]), threshold=1.2)
+    array([ True,  True, False])
     """
     severity = np.where(gaps > threshold, gaps, 0.0)
     return cut_selected(n_tiles, link_faces, retained, severity)

@@ -33,8 +33,14 @@ is vertex k of tile f. Every function returns (energy, gradient (6 m,)).
 
 Example
 -------
->>> terms = PairTerms.rigid(graph) + PairTerms.gap(graph, gap_mm, retained)
->>> energy, grad = terms(x)
+>>> from freeshell_fab.flatten.tiles import build_tile_graph
+>>> layout = load_layout("layout.json")                 # the example mask, 241 tiles
+>>> graph, X = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.tile_array()
+>>> retained = layout.linkage_arrays()[2]
+>>> terms = PairTerms.rigid(graph) + PairTerms.gap(graph, np.full(graph.n_links, 1.0), retained)
+>>> energy, grad = terms(X.ravel())
+>>> grad.shape                                  # d energy / d corner coordinate
+(1446,)
 """
 
 from __future__ import annotations
@@ -173,7 +179,11 @@ class PairTerms:
 def rigid_energy(x: np.ndarray, graph: TileGraph, magnification: float = 1.0) -> tuple[float, np.ndarray]:
     """E_rigid (eq. 2) and its gradient at corners x (6 m,) mm; dimensionless.
 
-    >>> e, g = rigid_energy(split_tiles(UV, F).ravel(), graph)
+    >>> from freeshell_fab.flatten.tiles import build_tile_graph
+    >>> layout = load_layout("layout.json")
+    >>> e, g = rigid_energy(layout.tile_array().ravel(), build_tile_graph(layout.vertex_array(), layout.face_array()))
+    >>> bool(e < 1e-20), g.shape                   # the tiles are exact copies of their triangles
+    (True, (1446,))
     """
     return PairTerms.rigid(graph, magnification)(x)
 

@@ -7,8 +7,14 @@ needs, so it is the conservative figure. Every retained linkage must need a shri
 
 Example
 -------
->>> shrink = required_shrink(X, graph)         # (L,)
->>> overlapping_pairs(X)                       # (K, 2) tile pairs whose interiors overlap
+>>> from freeshell_fab.flatten.tiles import build_tile_graph
+>>> layout = load_layout("layout.json")                 # the example mask, 241 tiles
+>>> graph, X = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.tile_array()
+>>> retained = layout.linkage_arrays()[2]
+>>> required_shrink(X, graph).shape             # one per linkage
+(330,)
+>>> overlapping_pairs(X).shape                  # (K, 2) tile pairs whose interiors overlap: none
+(0, 2)
 """
 
 from __future__ import annotations
@@ -111,8 +117,10 @@ class OverlapIndex:
     tiles rigidly change": a cKDTree over the tile centroids, built once per layout, so a query
     of k tiles costs O(k log m) instead of a new :func:`overlapping_pairs` over all m.
 
-    >>> index = OverlapIndex(X)
-    >>> index.between(side, X[side] + shift) <= index.between(side, X[side])
+    >>> X = load_layout("layout.json").tile_array()
+    >>> index, side = OverlapIndex(X), np.arange(5)
+    >>> index.between(side, X[side]), index.between(side, X[side] + [1000.0, 0.0])   # in place, far away
+    (0, 0)
     """
 
     def __init__(self, X: np.ndarray):

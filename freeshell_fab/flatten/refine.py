@@ -8,8 +8,12 @@ when it flips, so the loop converges in a few dozen cheap vectorised steps.
 
 Example
 -------
+>>> from freeshell_fab.flatten.tiles import build_tile_graph
+>>> layout = load_layout("layout.json")                 # the example mask, 241 tiles
+>>> graph, X = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.tile_array()
+>>> retained = layout.linkage_arrays()[2]
 >>> X = refine_gaps(X, graph, retained, target_gap_mm=0.87)
->>> abs(gaps(X, graph)[retained].mean() - 0.87) < 1e-4
+>>> bool(abs(gaps(X, graph)[retained].mean() - 0.87) < 1e-4)
 True
 """
 

@@ -6,7 +6,9 @@ rate); anything outside [0, rate] is magenta. Cut linkages are grey dashes along
 
 Example
 -------
->>> save_layout_svg(layout, "layout.svg")
+>>> save_layout_svg(load_layout("layout.json"), "layout.svg")
+>>> Path("layout.svg").read_text().count("<polygon")      # one per tile
+241
 """
 
 from __future__ import annotations
