@@ -23,12 +23,10 @@ collect_ignore = [
     f"freeshell_fab/{name}.py" for name in (
         "calibrate/__init__", "calibrate/assemble", "cli/options", "cli/progress",
         "fidelity/evaluate", "fidelity/predict", "fidelity/tolerances",
-        "flatten/fused", "flatten/parts_svg",
+        "flatten/fused",
         "job/instructions", "job/model", "job/report", "job/run", "job/viewer",
         "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
         "network/octoprint", "network/remote",
-        "plate/__init__", "plate/build", "plate/connectors", "plate/interlocks", "plate/model", "plate/packing",
-        "plate/prusa", "plate/split", "plate/tiles",
         "printer/__init__", "printer/protocol", "printer/stream",
         "slicer/__init__", "slicer/bambu", "slicer/gcode", "slicer/preview", "slicer/slicing",
     )

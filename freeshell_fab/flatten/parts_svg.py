@@ -11,9 +11,11 @@ y up as on the bed.
 
 Example
 -------
->>> svg = parts_svg(split_layout(layout, part_area(printer)))
->>> svg.count('class="join"')      # each join drawn on both of its tiles
-32
+>>> from freeshell_fab.plate.split import part_area, split_layout
+>>> parts = split_layout(load_layout("layout.json"), part_area(resolve_profile("ender3-pla").printer))
+>>> svg = parts_svg(parts)
+>>> svg.count('class="join"')      # each of the 10 joins drawn on both of its tiles
+20
 """
 
 from __future__ import annotations

@@ -10,8 +10,10 @@ the parts on bed-sized plates (:mod:`.packing`), ``save_plates`` writes them int
 Example
 -------
 >>> from freeshell_fab.plate import build_plate, save_plate
->>> plate = build_plate(layout, resolve_profile("x1-pla"))
+>>> plate = build_plate(load_layout("layout.json"), resolve_profile("x1-pla"))
 >>> save_plate(plate, "plate.3mf")
+>>> plate.metrics.tile_volume_mm3 > 0
+True
 """
 
 from freeshell_fab.plate.build import build_plate, build_plates, fold_tiles, folded_checks, save_plate, save_plates

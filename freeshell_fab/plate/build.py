@@ -11,7 +11,9 @@ Example
 -------
 >>> plate = build_plate(load_layout("layout.json"), resolve_profile("x1-pla"))
 >>> save_plate(plate, "plate.3mf")
->>> fold_tiles(plate).export("folded.stl")
+>>> _ = fold_tiles(plate).export("folded.stl")
+>>> Path("plate.3mf").stat().st_size > 0 and Path("folded.stl").stat().st_size > 0
+True
 """
 
 from __future__ import annotations

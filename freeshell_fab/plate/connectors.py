@@ -23,12 +23,15 @@ with the defaults), between solid tile on both sides.
 
 Example
 -------
->>> band = connector_band(profile.process)
+>>> band = connector_band(resolve_profile("x1-pla").process)
 >>> band.connector_mm, band.slot_mm
 ((0.96, 1.44), (0.48, 1.92))
->>> conns = connector_geometry(centroids, link_faces[retained], width_mm=2.2, anchor_length_mm=1.5,
-...                            clearance_mm=0.36)
->>> conns.strips.shape                    # (K, 4, 2) mm, counter-clockwise
+>>> layout = load_layout("layout.json")
+>>> link_faces, _, retained = layout.linkage_arrays()
+>>> conns = connector_geometry(layout.tile_array().mean(axis=1), link_faces[retained], width_mm=2.2,
+...                            anchor_length_mm=1.5, clearance_mm=0.36)
+>>> conns.strips.shape                    # (K, 4, 2) mm, counter-clockwise, one per retained linkage
+(315, 4, 2)
 """
 
 from __future__ import annotations

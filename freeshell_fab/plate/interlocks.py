@@ -18,9 +18,14 @@ says which.
 
 Example
 -------
->>> locks = interlock_geometry(geom, cut_faces, band, process)
->>> locks.status                 # 0 full, 1 shortened, 2 skipped, per cut linkage
->>> plate_tiles = (tiles + locks.tab_solid()) - locks.notch_solid()
+>>> from freeshell_fab.plate.connectors import connector_band
+>>> from freeshell_fab.plate.tiles import tile_geometry
+>>> layout, process = load_layout("layout.json"), resolve_profile("x1-pla").process
+>>> link_faces, link_verts, retained = layout.linkage_arrays()
+>>> geom = tile_geometry(layout.vertex_array(), layout.face_array(), layout.tile_array(), link_faces, link_verts, 2.4)
+>>> locks = interlock_geometry(geom, link_faces[~retained], connector_band(process), process)
+>>> np.bincount(locks.status, minlength=3).tolist()    # full, shortened, skipped, of the 15 cut linkages
+[8, 7, 0]
 """
 
 from __future__ import annotations

@@ -2,10 +2,11 @@
 
 Example
 -------
->>> plate = build_plate(layout, profile)
->>> plate.metrics.tile_volume_mm3, plate.connector_band_mm
-(10342.1, (0.96, 1.44))
->>> plate.tile_section(1.2).area()       # exact layer outline for the slicer, mm^2
+>>> plate = build_plate(load_layout("layout.json"), resolve_profile("x1-pla"))
+>>> round(plate.metrics.tile_volume_mm3, -2), plate.connector_band_mm
+(40700.0, (0.96, 1.44))
+>>> round(plate.tile_section(1.2).area(), -1)       # exact layer outline for the slicer, mm^2
+13770.0
 """
 
 from __future__ import annotations

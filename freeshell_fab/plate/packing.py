@@ -9,9 +9,12 @@ boxes are centred on the bed as a group. A round bed takes one part per plate, c
 
 Example
 -------
->>> placements = pack_parts([points_1, points_2], printer, part_area(printer))
->>> [(p.part, p.plate, p.rotation_deg) for p in placements]
-[(0, 0, 32.0), (1, 1, 0.0)]
+>>> from freeshell_fab.plate.split import part_area
+>>> printer = resolve_profile("ender3-pla").printer                  # 220 x 220 mm bed
+>>> square = lambda side: np.array([[0, 0], [side, 0], [side, side], [0, side]], float)
+>>> placements = pack_parts([square(100), square(180)], printer, part_area(printer))
+>>> [(p.part, p.plate, p.rotation_deg) for p in placements]          # no room beside the large one
+[(0, 0, 0.0), (1, 1, 0.0)]
 """
 
 from __future__ import annotations

@@ -9,7 +9,10 @@ the fine layer height (PrusaSlicer then prints 0.06 mm layers from 0.96 to 1.44,
 
 Example
 -------
->>> save_prusa_project(plate, profile, "plate.prusa.3mf")
+>>> profile = resolve_profile("mk4-pla")
+>>> save_prusa_project(build_plate(load_layout("layout.json"), profile), profile, "plate.prusa.3mf")
+>>> Path("plate.prusa.3mf").stat().st_size > 0
+True
 """
 
 from __future__ import annotations

@@ -28,12 +28,12 @@ Footprints are the bevelled tiles' (:func:`~freeshell_fab.plate.tiles.tile_geome
 
 Example
 -------
->>> layout = flatten_mesh(prepare_mesh("mask.obj", MeshOptions(edge_mm=11)), resolve_profile("ender3-pla"))
+>>> layout = load_layout("layout.json")         # the example mask, flattened for the MK4
 >>> fits_area(layout, part_area(resolve_profile("ender3-pla").printer))
 False
 >>> parts = fit_layout(layout, resolve_profile("ender3-pla"))
 >>> len(parts.split.parts), len(parts.split.joins), parts.metrics["cut"] - layout.metrics["cut"]
-(2, 11, 1)
+(2, 10, 2)
 """
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ def fit_layout(layout: Layout, profile, max_plate_mm: tuple[float, float] | None
     piece at some rotation, else :func:`split_layout` of it into parts that do. A layout already
     split is returned as it is when its parts fit; parts that do not are split further.
 
-    >>> fit_layout(layout, resolve_profile("ender3-pla")).split is not None
+    >>> fit_layout(load_layout("layout.json"), resolve_profile("ender3-pla")).split is not None
     True
     """
     printer = profile.printer
@@ -167,8 +167,9 @@ def split_layout(layout: Layout, area: PartArea, slack_mm: float = SLACK_MM, poi
     ``retained``, the needed shrink over the retained linkages, ``parts``, ``part_joins``).
     Raises PlateError when no such parts exist (``where`` names the area in the message).
 
-    >>> split_layout(layout, part_area(printer)).split.snap_order
-    [SnapStep(part=2, onto=[1], joins=[1, 2, ..., 11])]
+    >>> printer = resolve_profile("ender3-pla").printer
+    >>> split_layout(load_layout("layout.json"), part_area(printer)).split.snap_order
+    [SnapStep(part=2, onto=[1], joins=[1, 2, ..., 10])]
     """
     points = footprint_points(layout) if points is None else points
     link_faces, _, retained = layout.linkage_arrays()

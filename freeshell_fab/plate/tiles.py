@@ -21,10 +21,14 @@ is refused.
 
 Example
 -------
+>>> layout = load_layout("layout.json")
+>>> link_faces, link_verts, _ = layout.linkage_arrays()
+>>> V, F = layout.vertex_array(), layout.face_array()
 >>> geom = tile_geometry(V, F, layout.tile_array(), link_faces, link_verts, thickness_mm=2.4)
 >>> geom.flat_vertices.shape, geom.bevel_slopes.shape      # mm, tan(phi/2) signed
 ((241, 6, 3), (241, 3))
->>> geom.section_triangles(1.2)                              # the exact layer outline at z = 1.2 mm
+>>> geom.section_triangles(1.2).shape                      # the exact layer outline at z = 1.2 mm
+(241, 3, 2)
 """
 
 from __future__ import annotations
