@@ -28,7 +28,6 @@ collect_ignore = [
         "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
         "network/octoprint", "network/remote",
         "printer/__init__", "printer/protocol", "printer/stream",
-        "slicer/__init__", "slicer/bambu", "slicer/gcode", "slicer/preview", "slicer/slicing",
     )
 ]
 

@@ -8,9 +8,13 @@ perimeters and solid infill, connectors at 0.06 mm as concentric loops along the
 
 Example
 -------
+>>> profile = resolve_profile("x1-pla")
+>>> plate = build_plate(load_layout("layout.json"), profile)
 >>> toolpaths = slice_plate(plate, profile)
 >>> program = write_gcode(toolpaths, profile)
 >>> save_gcode(program, "plate.gcode.3mf", profile)
+>>> Path("plate.gcode.3mf").stat().st_size > 0
+True
 """
 
 from freeshell_fab.slicer.bambu import check_gcode_output, plate_gcode_names, save_gcode, save_gcode_plates

@@ -15,8 +15,11 @@ thumbnail; for a Marlin printer, one file per plate: ``plate.gcode`` -> ``plate1
 
 Example
 -------
->>> save_gcode(program, "plate.gcode.3mf", resolve_profile("x1-pla"))
->>> save_gcode(program, "plate.gcode", resolve_profile("mk4-pla"))
+>>> profile = resolve_profile("x1-pla")
+>>> program = write_gcode(slice_plate(build_plate(load_layout("layout.json"), profile), profile), profile)
+>>> save_gcode(program, "plate.gcode.3mf", profile)
+>>> sorted(zipfile.ZipFile("plate.gcode.3mf").namelist())[:3]
+['3D/3dmodel.model', 'Metadata/plate_1.gcode', 'Metadata/plate_1.gcode.md5']
 """
 
 from __future__ import annotations
@@ -171,7 +174,7 @@ def check_gcode_output(path: str | os.PathLike, profile) -> None:
 
     >>> check_gcode_output("plate.gcode.3mf", resolve_profile("mk4-pla"))
     Traceback (most recent call last):
-    SliceError: plate.gcode.3mf: a .gcode.3mf archive is for Bambu printers; ...
+    freeshell_fab.errors.SliceError: plate.gcode.3mf: a .gcode.3mf archive is for Bambu printers; ...
     """
     name = os.fspath(path)
     lower = name.lower()
@@ -215,7 +218,9 @@ def save_gcode_plates(programs: list, path: str | os.PathLike, profile) -> list[
     """Write one program per plate (see the module docstring); one program is :func:`save_gcode`.
     Returns the files written (:func:`plate_gcode_names`). Raises SliceError like ``save_gcode``.
 
-    >>> save_gcode_plates([first, second], "plate.gcode.3mf", resolve_profile("x1-pla"))
+    >>> profile = resolve_profile("x1-pla")
+    >>> program = write_gcode(slice_plate(build_plate(load_layout("layout.json"), profile), profile), profile)
+    >>> save_gcode_plates([program, program], "plate.gcode.3mf", profile)   # two plates, one archive
     ['plate.gcode.3mf']
     """
     check_gcode_output(path, profile)

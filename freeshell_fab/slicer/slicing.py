@@ -12,7 +12,8 @@ volume is extruded twice.
 
 Example
 -------
->>> toolpaths = slice_plate(build_plate(layout, profile), profile)
+>>> profile = resolve_profile("x1-pla")
+>>> toolpaths = slice_plate(build_plate(load_layout("layout.json"), profile), profile)
 >>> toolpaths.layers[0].kind, round(toolpaths.layers[0].height_mm, 2)
 ('tile', 0.24)
 """
@@ -118,7 +119,8 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None) -> Too
     degrees at ``tile_speed_mm_s`` (the first layer at ``first_layer_speed_mm_s``); connector layers
     get concentric loops at ``connector_speed_mm_s``. Raises SliceError if the plate is empty.
 
-    >>> toolpaths = slice_plate(plate, resolve_profile("x1-pla"))
+    >>> profile = resolve_profile("x1-pla")
+    >>> toolpaths = slice_plate(build_plate(load_layout("layout.json"), profile), profile)
     >>> sorted({layer.kind for layer in toolpaths.layers})
     ['connector', 'tile']
     """
