@@ -21,7 +21,7 @@ from _pytest.doctest import DoctestItem
 
 collect_ignore = [
     f"freeshell_fab/{name}.py" for name in (
-        "calibrate/__init__", "calibrate/assemble", "cli/options", "cli/progress",
+        "cli/options", "cli/progress",
         "fidelity/evaluate", "fidelity/predict", "fidelity/tolerances",
         "flatten/fused",
         "job/instructions", "job/model", "job/report", "job/run", "job/viewer",

@@ -7,8 +7,11 @@ heating into the user's material profile (or preset), so the next ``flatten`` us
 
 Example
 -------
->>> cal = gap_rate_print(resolve_profile("x1-pla"), parse_rates("0.08:0.20:0.02"), parse_gap_groups("G1,G2,G3"))
->>> save_calibration(cal, "cal.gcode")
+>>> cal = shrink_print(resolve_profile("mk4-pla"), [75, 80])
+>>> [unit.label for unit in cal.units]
+[['75C'], ['80C']]
+>>> save_calibration(cal, "cal.gcode").stats.layers
+12
 """
 
 from freeshell_fab.calibrate.assemble import CalibrationPrint, CalibrationUnit, merge_toolpaths, save_calibration

@@ -9,9 +9,12 @@ heights on one plate, and the product's G-code writer prints the result.
 
 Example
 -------
->>> origins = grid_origins([(20, 30)] * 4, rows=[0, 0, 1, 1], printer=profile.printer)
->>> merged = merge_toolpaths([slice_plate(plate_a, a), slice_plate(plate_b, b)])
->>> save_calibration(calibration, "cal.gcode.3mf")
+>>> from freeshell_fab.calibrate.units import shrink_print
+>>> profile = resolve_profile("mk4-pla")
+>>> grid_origins([(20, 30)] * 4, rows=[0, 0, 1, 1], printer=profile.printer).round(1).tolist()
+[[103.0, 107.0], [127.0, 107.0], [103.0, 73.0], [127.0, 73.0]]
+>>> save_calibration(shrink_print(profile, [75, 80]), "cal.gcode").stats.layers
+12
 """
 
 from __future__ import annotations
@@ -91,7 +94,7 @@ def grid_origins(sizes, rows, printer, what: str = "calibration units", spacing_
 
     Raises PlateError (one line, with the sizes) when the grid does not fit.
 
-    >>> grid_origins([(10, 10), (10, 10)], [0, 1], printer).shape
+    >>> grid_origins([(10, 10), (10, 10)], [0, 1], resolve_profile("mk4-pla").printer).shape
     (2, 2)
     """
     sizes = np.asarray(sizes, dtype=float).reshape(-1, 2)
@@ -153,8 +156,9 @@ def piece_toolpaths(solid, tops, profile, kind: str, speed_mm_s: float, first_sp
     Speeds in mm/s; the first layer at ``first_speed_mm_s`` when given. Returns a
     :class:`~freeshell_fab.slicer.Toolpaths`.
 
+    >>> import manifold3d
     >>> sheet = manifold3d.Manifold.cube((20, 20, 0.48)).translate((100, 100, 0))
-    >>> len(piece_toolpaths(sheet, layer_tops(0.48, 0.06), profile, "connector", 100.0).layers)
+    >>> len(piece_toolpaths(sheet, layer_tops(0.48, 0.06), resolve_profile("mk4-pla"), "connector", 100.0).layers)
     8
     """
     from freeshell_fab.slicer import ToolLayer, Toolpaths
@@ -209,7 +213,14 @@ def merge_toolpaths(parts):
     first), layers of equal kind, height and thickness merged into one. Layers of different
     thickness at one height stay separate, each extruding for its own thickness.
 
-    >>> merged = merge_toolpaths([toolpaths_g1, toolpaths_g3])
+    >>> import manifold3d
+    >>> from freeshell_fab.calibrate.units import with_process
+    >>> profile = resolve_profile("mk4-pla")
+    >>> sheet = manifold3d.Manifold.cube((20, 20, 0.48)).translate((100, 100, 0))
+    >>> g1 = piece_toolpaths(sheet, layer_tops(0.48, 0.06), profile, "connector", 100.0)
+    >>> g3 = piece_toolpaths(sheet.translate((30, 0, 0)), layer_tops(0.48, 0.08),
+    ...                      with_process(profile, "G3", connector_layer_height_mm=0.08), "connector", 100.0)
+    >>> merged = merge_toolpaths([g1, g3])
     >>> sorted({round(l.height_mm, 2) for l in merged.layers if l.kind == "connector"})
     [0.06, 0.08]
     """
@@ -246,6 +257,7 @@ def gcode_program(calibration: CalibrationPrint):
     """The G-code program of a calibration print (the product's writer), with a comment block
     listing every unit, its label, settings and place on the bed, before the start G-code.
 
+    >>> from freeshell_fab.calibrate.units import shrink_print
     >>> gcode_program(shrink_print(resolve_profile("mk4-pla"))).text.count("; unit ")
     3
     """
@@ -268,7 +280,10 @@ def save_calibration(calibration: CalibrationPrint, path: str | os.PathLike):
     returns the :class:`~freeshell_fab.slicer.GcodeProgram`), ``.3mf`` (the solids as objects
     ``tiles`` and ``connectors``) or ``.stl``; atomically. Raises SliceError for another extension.
 
-    >>> save_calibration(calibration, "cal.3mf")
+    >>> from freeshell_fab.calibrate.units import shrink_print
+    >>> save_calibration(shrink_print(resolve_profile("mk4-pla"), [75]), "cal.3mf")   # solids: nothing returned
+    >>> Path("cal.3mf").stat().st_size > 0
+    True
     """
     from freeshell_fab.plate import save_plate
     from freeshell_fab.slicer import save_gcode
