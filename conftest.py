@@ -3,10 +3,10 @@
 Each example runs in a fresh temporary folder holding the files the examples read, made once per
 session by the real job: ``mask.obj`` (the example mask), ``mask-job/`` (``freeshell-fab print
 mask.obj --faces 241 --profile mk4-pla --port mock://``), and from it ``layout.json`` and
-``plate.gcode``; also ``scan.xyz``, points on the mask. The examples' names that are not imported
-in the example itself are numpy as ``np``, ``Path``, ``make_example`` and the public functions of
-``freeshell_fab.profiles``, ``.mesh``, ``.flatten``, ``.plate`` and ``.slicer``, and
-``load_layout`` / ``save_layout``.
+``plate.gcode``; also ``scan.xyz``, a noisy scan of the mask, moved. The names an example uses
+without importing them are numpy as ``np``, ``Path``, ``make_example``, ``load_layout``,
+``save_layout`` and the public functions of ``freeshell_fab.profiles``, ``.mesh``, ``.flatten``,
+``.plate`` and ``.slicer``.
 
 The modules in ``collect_ignore`` still have examples that do not run (issue 26): each needs its
 examples rewritten on these files before it leaves the list.
@@ -22,7 +22,6 @@ from _pytest.doctest import DoctestItem
 collect_ignore = [
     f"freeshell_fab/{name}.py" for name in (
         "cli/options", "cli/progress",
-        "fidelity/evaluate", "fidelity/predict", "fidelity/tolerances",
         "flatten/fused",
         "job/instructions", "job/model", "job/report", "job/run", "job/viewer",
         "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
@@ -71,8 +70,11 @@ def doctest_files(tmp_path_factory) -> Path:
     assert result.exit_code == 0, result.output
     (folder / "layout.json").symlink_to(job / "layout.json")
     (folder / "plate.gcode").symlink_to(job / "plate.gcode")
+    # a scan of the printed mask: 2000 points on it with N(0, 0.1 mm) noise, turned 20 degrees and moved
     points, _ = trimesh.sample.sample_surface(trimesh.Trimesh(V, F, process=False), 2000, seed=1)
-    np.savetxt(folder / "scan.xyz", points, fmt="%.4f")
+    turn = trimesh.transformations.rotation_matrix(np.radians(20.0), [0.0, 0.0, 1.0])[:3, :3]
+    noisy = points + np.random.default_rng(1).normal(0.0, 0.1, points.shape)
+    np.savetxt(folder / "scan.xyz", noisy @ turn.T + [5.0, -3.0, 2.0], fmt="%.4f")
     return folder
 
 

@@ -21,11 +21,11 @@ All lengths are mm.
 
 Example
 -------
->>> scan = load_scan("scan.ply")
->>> V, F = load_target("hemisphere.obj")
+>>> scan = load_scan("scan.xyz")           # the example mask: N(0, 0.1 mm) noise, turned and moved
+>>> V, F = load_target("mask.obj")
 >>> result = evaluate_scan(scan, V, F)
->>> result.stats.mean_mm, result.stats.max_mm
-(0.49, 1.98)
+>>> round(result.stats.mean_mm, 2), round(result.stats.max_mm, 2)
+(0.08, 0.37)
 >>> save_error_ply("error.ply", result.points, result.distances_mm, clamp_mm=5.0, faces=result.faces)
 """
 
@@ -176,8 +176,8 @@ def load_scan(path: str | os.PathLike) -> Scan:
 
     Example
     -------
-    >>> load_scan("print.xyz").points.shape
-    (120000, 3)
+    >>> load_scan("scan.xyz").points.shape
+    (2000, 3)
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -216,7 +216,11 @@ def load_target(path: str | os.PathLike, options: "MeshOptions | None" = None) -
     Example
     -------
     >>> V, F = load_target("layout.json")
-    >>> V, F = load_target("face.obj", MeshOptions(size_mm=200, faces=250))
+    >>> V.shape, F.shape
+    ((151, 3), (241, 3))
+    >>> V, F = load_target("mask.obj", MeshOptions(size_mm=200, faces=250))
+    >>> len(F)
+    248
     """
     if Path(path).suffix.lower() == ".json":
         from freeshell_fab.layout import load_layout
@@ -487,6 +491,7 @@ def register(
 
     Example
     -------
+    >>> scan, (V, F) = load_scan("scan.xyz"), load_target("mask.obj")
     >>> reg = register(scan.points, V, F)
     >>> aligned = reg.apply(scan.points)
     >>> reg.warning is None
@@ -583,6 +588,7 @@ def point_distances(points: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndar
 
     Example
     -------
+    >>> V_plane, F_plane = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0]]), np.array([[0, 1, 2]])
     >>> point_distances(np.array([[0.0, 0.0, 2.0]]), V_plane, F_plane)
     array([2.])
     """
@@ -625,9 +631,9 @@ def evaluate_scan(
 
     Example
     -------
-    >>> result = evaluate_scan(load_scan("scan.ply"), *load_target("car.obj"))
+    >>> result = evaluate_scan(load_scan("scan.xyz"), *load_target("mask.obj"))
     >>> round(result.stats.mean_mm, 2)
-    0.65
+    0.08
     """
     if align:
         check_registrable(scan)
@@ -674,7 +680,10 @@ def save_error_ply(
 
     Example
     -------
+    >>> result = evaluate_scan(load_scan("scan.xyz"), *load_target("mask.obj"))
     >>> save_error_ply("error.ply", result.points, result.distances_mm, clamp_mm=5.0)
+    >>> len(load_scan("error.ply").points)
+    2000
     """
     colors = error_colors(distances_mm, clamp_mm)
     vertex = np.empty(

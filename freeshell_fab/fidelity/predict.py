@@ -48,6 +48,8 @@ Example
 >>> prediction.metrics.max_mm < 0.1, len(prediction.open_linkages)
 (True, 0)
 >>> save_folded(prediction, "folded.stl")
+>>> Path("folded.stl").stat().st_size > 0
+True
 """
 
 from __future__ import annotations
@@ -321,7 +323,9 @@ def connector_needs(layout: Layout, process: ProcessProfile) -> tuple[np.ndarray
     module docstring) and its flat length b (L,) mm, NaN for cut linkages: what the closing
     probabilities of :mod:`.tolerances` are computed from.
 
-    >>> needed, flat = connector_needs(layout, resolve_profile("x1-pla").process)
+    >>> needed, flat = connector_needs(load_layout("layout.json"), resolve_profile("x1-pla").process)
+    >>> needed.shape, int(np.isnan(needed).sum())         # 330 linkages, 15 of them cut
+    ((330,), 15)
     """
     _, needed, flat = _build_terms(layout, 0.0, process)
     return needed, flat
@@ -460,9 +464,9 @@ def predict_layout(
 
     Example
     -------
-    >>> p = predict_layout(layout, resolve_profile("x1-polyterra"))
-    >>> [o.linkage for o in p.open_linkages][:3]
-    [0, 1, 4]
+    >>> p = predict_layout(load_layout("layout.json"), resolve_profile("x1-polyterra"))  # shrinks 0.04: too little
+    >>> [o.linkage for o in p.open_linkages][:3], len(p.open_linkages)
+    ([0, 1, 2], 315)
     """
     report = progress or no_progress
     rate = profile.material.shrink_rate_at(profile.heat_temperature_c()) if shrink_rate is None else float(shrink_rate)
@@ -539,7 +543,9 @@ def save_folded(prediction: Prediction, path: str | os.PathLike) -> None:
 
     Example
     -------
-    >>> save_folded(prediction, "folded.stl")
+    >>> save_folded(predict_layout(load_layout("layout.json"), resolve_profile("x1-pla")), "folded.stl")
+    >>> Path("folded.stl").stat().st_size > 0
+    True
     """
     import trimesh
 

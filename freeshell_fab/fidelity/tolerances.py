@@ -32,7 +32,7 @@ simulated prints and the band holding 90 % of them (5th to 95th percentile).
 
 Example
 -------
->>> result = predict_tolerances(load_layout("mask-job/layout.json"), resolve_profile("x1-pla"), samples=8)
+>>> result = predict_tolerances(load_layout("layout.json"), resolve_profile("x1-pla"), samples=8)
 >>> round(result.metrics.all_close_probability, 2), round(result.metrics.max_mm.high_mm, 2)
 (0.99, 0.0)
 """
@@ -161,7 +161,7 @@ class TolerancePrediction:
     def verdict(self) -> str:
         """The chance that every connector closes, in one line.
 
-        >>> result.verdict
+        >>> predict_tolerances(load_layout("layout.json"), resolve_profile("x1-pla"), samples=0).verdict
         'every connector closes in 99.3% of prints heated at 79 C'
         """
         m = self.metrics
@@ -202,7 +202,12 @@ def close_probabilities(needed: np.ndarray, flat_b: np.ndarray, profile: Profile
 
     Example
     -------
-    >>> each, every = close_probabilities(needed, flat_b, resolve_profile("x1-pla"))
+    >>> from freeshell_fab.fidelity.predict import connector_needs
+    >>> profile = resolve_profile("x1-pla")
+    >>> needed, flat_b = connector_needs(load_layout("layout.json"), profile.process)
+    >>> each, every = close_probabilities(needed, flat_b, profile)
+    >>> each.shape, round(float(every), 3)              # per connector, and all of them at once
+    ((330,), 0.993)
     """
     kept = ~np.isnan(needed)
     need, b = needed[kept], flat_b[kept]
@@ -250,7 +255,10 @@ def closing_options(layout: Layout, needed: np.ndarray, flat_b: np.ndarray, prof
     :class:`ClosingOption`), for a layout's needed shrinks and flat lengths (L,) (NaN where cut):
     closest first.
 
-    >>> [o.change for o in closing_options(layout, needed, flat, resolve_profile("x1-pla").heated_at(75))]
+    >>> from freeshell_fab.fidelity.predict import connector_needs
+    >>> layout, profile = load_layout("layout.json"), resolve_profile("x1-pla").heated_at(75)
+    >>> needed, flat = connector_needs(layout, profile.process)
+    >>> [o.change for o in closing_options(layout, needed, flat, profile)]
     ['more shrink', 'hotter bath', 'more cuts']
     """
     from freeshell_fab.flatten.cutting import cut_selected
@@ -296,7 +304,7 @@ def predict_tolerances(
 
     Example
     -------
-    >>> result = predict_tolerances(layout, resolve_profile("x1-polyterra"), samples=4)
+    >>> result = predict_tolerances(load_layout("layout.json"), resolve_profile("x1-polyterra"), samples=4)
     >>> result.metrics.all_close_probability
     0.0
     """
