@@ -8,8 +8,9 @@ without importing them are numpy as ``np``, ``Path``, ``make_example``, ``load_l
 ``save_layout`` and the public functions of ``freeshell_fab.profiles``, ``.mesh``, ``.flatten``,
 ``.plate`` and ``.slicer``.
 
-The modules in ``collect_ignore`` still have examples that do not run (issue 26): each needs its
-examples rewritten on these files before it leaves the list.
+The modules in ``collect_ignore`` (job/, network/, cli/ and the serial streamer, which issue 26's
+other half restructures) still have examples that do not run; each leaves the list once its
+examples run on these files.
 """
 
 from __future__ import annotations
@@ -22,11 +23,10 @@ from _pytest.doctest import DoctestItem
 collect_ignore = [
     f"freeshell_fab/{name}.py" for name in (
         "cli/options", "cli/progress",
-        "flatten/fused",
         "job/instructions", "job/model", "job/report", "job/run", "job/viewer",
         "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
         "network/octoprint", "network/remote",
-        "printer/__init__", "printer/protocol", "printer/stream",
+        "printer/__init__", "printer/stream",
     )
 ]
 

@@ -215,7 +215,8 @@ def with_process(profile, what: str, **updates):
     """``profile`` with process fields replaced (validated: layers must stack, ranges hold);
     a ProfileError names ``what`` (the group) on a bad combination.
 
-    >>> with_process(resolve_profile("x1-pla"), "group G3", connector_layer_height_mm=0.08).process.connector_layer_height_mm
+    >>> grouped = with_process(resolve_profile("x1-pla"), "group G3", connector_layer_height_mm=0.08)
+    >>> grouped.process.connector_layer_height_mm
     0.08
     """
     from freeshell_fab.profiles import ProcessProfile

@@ -29,10 +29,22 @@ paper-model flattening; the C extension loads in well under a millisecond.
 
 Example
 -------
->>> energy = FusedEnergy.of(Energy((pairs, centroids, bevels)), graph.n_tiles)
->>> value, grad = energy(X.ravel())           # the same as Energy(...)(X.ravel()) to 1e-10
->>> local, tiles = energy.for_tiles(moving)   # only the moving tiles vary: tiles[:moving.sum()]
->>> fun = local.on_poses(RigidPoses(shape[tiles[:k]]), X[tiles])  # poses (3 k,) -> (energy, gradient)
+>>> from freeshell_fab.flatten.tiles import build_tile_graph
+>>> layout = load_layout("layout.json")
+>>> graph, X = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.tile_array()
+>>> gap = PairTerms.gap(graph, np.full(graph.n_links, 1.0), layout.linkage_arrays()[2])
+>>> reference = Energy((PairTerms.rigid(graph) + gap,))
+>>> energy = FusedEnergy.of(reference, graph.n_tiles)
+>>> (value, grad), (value_ref, grad_ref) = energy(X.ravel()), reference(X.ravel())
+>>> bool(abs(value - value_ref) <= 1e-10 * value_ref)
+True
+>>> bool(np.abs(grad - grad_ref).max() <= 1e-10 * np.abs(grad_ref).max())
+True
+>>> local, tiles = energy.for_tiles(np.arange(graph.n_tiles) < 10)   # only these vary: tiles[:10]
+>>> shape = graph.canonical[tiles[:10]]
+>>> fun = local.on_poses(RigidPoses(shape), X[tiles])  # poses (3 k,) -> (energy, gradient)
+>>> fun(RigidPoses(shape).fit(X[tiles[:10]]).ravel())[1].shape
+(30,)
 """
 
 from __future__ import annotations

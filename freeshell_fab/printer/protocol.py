@@ -30,6 +30,9 @@ line through for a long time while the printer keeps talking, stop the job.
 
 Example
 -------
+>>> from freeshell_fab.printer import StreamReport
+>>> from freeshell_fab.printer.framing import load_job
+>>> from freeshell_fab.printer.link import Link
 >>> session = Session(load_job(["G28", "G1 X5"]), Link("mock://"), first=1, window=None,
 ...                   timeout_s=10.0, report=StreamReport(port="mock://", lines_total=2))
 >>> session.run(); session.acked
