@@ -1,6 +1,7 @@
 # Two entry points: `make demo` runs the main job on the embedded defaults, `make test` runs
-# the whole suite. Both create or update the local virtual environment first, with the exact
-# versions in requirements.lock (the set the suite passed with). `make test-latest` runs the
+# the linter (ruff, configured in pyproject.toml) and the whole suite. Both create or update the
+# local virtual environment first, with the exact versions in requirements.lock (the set the
+# suite passed with). `make test-latest` runs the
 # suite on today's newest releases instead, in .venv-latest, so drift shows before users see it;
 # `make test-oldest` on the lower bounds pyproject.toml declares, in .venv-oldest, so they stay
 # honest; `make lock` refreshes the lock from pyproject.toml. `make dist` builds the sdist and,
@@ -28,6 +29,7 @@ demo: $(STAMP)
 	$(BIN)/freeshell-fab print $(DEMO_DIR)/mask.obj --faces 241 --profile mk4-pla --port mock:// --out $(DEMO_DIR)
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 test-latest:
