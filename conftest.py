@@ -36,12 +36,12 @@ def _names() -> dict:
     import numpy as np
 
     import freeshell_fab.flatten as flatten_package
-    from freeshell_fab.examples import make_example
     import freeshell_fab.layout as layout_module
     import freeshell_fab.mesh as mesh
     import freeshell_fab.plate as plate_package
     import freeshell_fab.profiles as profiles
     import freeshell_fab.slicer as slicer
+    from freeshell_fab.examples import make_example
 
     names: dict = {"np": np, "Path": Path, "make_example": make_example, "load_layout": layout_module.load_layout,
                    "save_layout": layout_module.save_layout}

@@ -165,9 +165,9 @@ def registration_matrix() -> None:
 
 def prediction() -> None:
     from freeshell_fab.examples import PAPER_FACES, make_example
+    from freeshell_fab.fidelity.predict import predict_layout
     from freeshell_fab.flatten import flatten
     from freeshell_fab.mesh import remesh
-    from freeshell_fab.fidelity.predict import predict_layout
     from freeshell_fab.profiles import resolve_profile
 
     pla, weak = resolve_profile("x1-pla"), resolve_profile("x1-polyterra")
@@ -304,7 +304,6 @@ def closing() -> None:
 
 def main() -> None:
     import trimesh
-
     from machine import cpu_model, load_average
 
     print(f"CPU {cpu_model()}; load average {load_average()}")

@@ -22,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from machine import cpu_model  # noqa: E402
 from scipy.sparse import coo_matrix  # noqa: E402
 from scipy.sparse.csgraph import connected_components  # noqa: E402
 
@@ -30,7 +31,6 @@ from freeshell_fab.flatten import flatten_mesh  # noqa: E402
 from freeshell_fab.mesh import MeshOptions, prepare_mesh, save_mesh  # noqa: E402
 from freeshell_fab.plate.split import SLACK_MM, footprint_points, overflow_mm, part_area, split_layout  # noqa: E402
 from freeshell_fab.profiles import resolve_profile  # noqa: E402
-from machine import cpu_model  # noqa: E402
 
 SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "meshes"
 

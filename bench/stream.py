@@ -25,10 +25,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from freeshell_fab.errors import PrinterError
-from freeshell_fab.printer import frame, load_job, stream_gcode
 from freeshell_fab.hardware_mocks.faults import RECOVERABLE
 from machine import cpu_model
+
+from freeshell_fab.errors import PrinterError
+from freeshell_fab.printer import frame, load_job, stream_gcode
 
 
 def serpentine_job(n: int) -> list[str]:

@@ -52,7 +52,8 @@ from dataclasses import dataclass, field, replace
 from urllib.parse import parse_qsl, urlsplit
 
 from .faults import RECOVERABLE, FaultInjector, FaultPlan
-from .prusa import FIRMWARE as PRUSA_FIRMWARE, PrusaFirmware
+from .prusa import FIRMWARE as PRUSA_FIRMWARE
+from .prusa import PrusaFirmware
 
 ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "

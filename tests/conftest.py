@@ -52,7 +52,7 @@ def klipper_sources() -> Path:
 def klippy(klipper_sources, tmp_path_factory):
     """Klipper's real host in batch mode (:mod:`freeshell_fab.hardware_mocks.klipper`): a copy of
     its sources in a temporary folder, its dependencies in a cached environment."""
-    from freeshell_fab.hardware_mocks.klipper import Klippy, KlipperUnavailable
+    from freeshell_fab.hardware_mocks.klipper import KlipperUnavailable, Klippy
 
     try:
         return Klippy(tmp_path_factory.mktemp("klipper"), klipper_sources)

@@ -21,10 +21,11 @@ import time
 import traceback
 from pathlib import Path
 
-from freeshell_fab.errors import PrinterError
-from freeshell_fab.network.prusalink import PrusaLink
 from freeshell_fab.hardware_mocks.prusalink import start_prusalink
 from freeshell_fab.hardware_mocks.venvs import free_port
+
+from freeshell_fab.errors import PrinterError
+from freeshell_fab.network.prusalink import PrusaLink
 
 SPEED = 100.0  # simulated seconds per real second
 DEADLINE_S = 240.0  # for one job to end: a hang fails the scenario, not the run

@@ -217,8 +217,8 @@ def test_unknown_material_and_missing_measurements(cli, tmp_path):
 
 def test_recorded_material_in_default_user_dir_is_used_without_flags(monkeypatch, tmp_path):
     """`calibrate record` with no --profiles-dir writes the default user folder; the next resolve reads it."""
-    from freeshell_fab.profiles import loader, resolve_profile
     from freeshell_fab.calibrate import record_shrink
+    from freeshell_fab.profiles import loader, resolve_profile
 
     monkeypatch.setattr(loader, "DEFAULT_USER_DIR", tmp_path / "user-profiles")
     result = record_shrink("pla", [("75:20:16", (75.0, 20.0, 16.0))])

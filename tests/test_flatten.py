@@ -53,7 +53,14 @@ def cylinder_strip(n_around: int = 8, n_along: int = 4, radius_mm: float = 50.0,
 import pytest  # noqa: E402
 
 from freeshell_fab.flatten.cutting import cut_selected, is_connected  # noqa: E402
-from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, PairTerms, fair_energy, gap_energy, rigid_energy  # noqa: E402
+from freeshell_fab.flatten.energies import (  # noqa: E402
+    CentroidDistance,
+    EdgeClearance,
+    PairTerms,
+    fair_energy,
+    gap_energy,
+    rigid_energy,
+)
 from freeshell_fab.flatten.initial import harmonic_map, initial_map  # noqa: E402
 from freeshell_fab.flatten.metrics import gaps, overlapping_pairs, required_shrink  # noqa: E402
 from freeshell_fab.flatten.refine import refine_gaps  # noqa: E402

@@ -8,12 +8,12 @@ developable wrist-brace needs none.
 from __future__ import annotations
 
 import pytest
-from test_flatten_layout import _check_acceptance
 
 from freeshell_fab.examples import PAPER_FACES, make_example
 from freeshell_fab.flatten import flatten, flatten_mesh
 from freeshell_fab.mesh import MeshOptions, prepare_mesh, remesh
 from freeshell_fab.profiles import resolve_profile
+from test_flatten_layout import _check_acceptance
 
 
 @pytest.fixture(scope="module")

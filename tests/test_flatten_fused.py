@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from freeshell_fab.flatten import flatten
+from freeshell_fab.flatten import fused as fused_module
 from freeshell_fab.flatten.core import contraction_terms
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
-from freeshell_fab.flatten import fused as fused_module
 from freeshell_fab.flatten.fused import FusedEnergy
 from freeshell_fab.flatten.metrics import OverlapIndex, overlapping_pairs
 from freeshell_fab.flatten.rigid import RigidPoses, congruence_error

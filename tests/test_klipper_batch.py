@@ -6,9 +6,9 @@ from __future__ import annotations
 import configparser
 
 import pytest
+from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, printer_config, square_corner_velocity
 
 from freeshell_fab.profiles.loader import load_printer
-from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, printer_config, square_corner_velocity
 
 
 def _config(text: str) -> configparser.RawConfigParser:

@@ -3,10 +3,9 @@ strings in Marlin's order, queue and RX buffer, heaters, clock, capabilities, fa
 
 from __future__ import annotations
 
+import freeshell_fab.hardware_mocks  # noqa: F401 - registers mock://
 import pytest
 import serial
-
-import freeshell_fab.hardware_mocks  # noqa: F401 - registers mock://
 from freeshell_fab.hardware_mocks.marlin import (
     DEVICES,
     MSG_BUSY,

@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import re
 
+import freeshell_fab.hardware_mocks  # noqa: F401 - registers mock://
 import pytest
 import serial
-
-import freeshell_fab.hardware_mocks  # noqa: F401 - registers mock://
 from freeshell_fab.hardware_mocks.marlin import checksum
 
 # PrusaLink 0.8.1's patterns for the answers it waits for

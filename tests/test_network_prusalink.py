@@ -5,11 +5,11 @@ each failure one line with the destination and the HTTP status, never a credenti
 from __future__ import annotations
 
 import pytest
+from freeshell_fab.hardware_mocks.prusa_http import FirmwareServer
+from freeshell_fab.hardware_mocks.venvs import free_port
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.prusalink import PrusaLink, PrusaStatus, refusal
-from freeshell_fab.hardware_mocks.prusa_http import FirmwareServer
-from freeshell_fab.hardware_mocks.venvs import free_port
 
 KEY = "FwKey-1b2c3d"
 PASSWORD = "FwPass-9e8f7a"

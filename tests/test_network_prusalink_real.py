@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from freeshell_fab.hardware_mocks.prusalink import netns_argv, netns_refused, prusalink_executable
 
 KEY = "FreeshellPrusaKey7c1e"

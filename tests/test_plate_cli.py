@@ -139,8 +139,8 @@ def test_forced_plate_too_large_reports_it(cli, tmp_path):
 
 
 def test_prusa_project_is_one_object_with_two_parts_and_fine_band_layers(cli, cap_json, tmp_path):
-    import zipfile
     import xml.etree.ElementTree as ET
+    import zipfile
 
     import trimesh
 

@@ -10,10 +10,9 @@ import pytest
 import trimesh
 
 from freeshell_fab.errors import LayoutError, MeshError
-from freeshell_fab.layout import Layout, Linkage, TargetMesh, save_layout
 from freeshell_fab.fidelity.predict import _build_terms, _Residuals, predict_layout, save_folded
+from freeshell_fab.layout import Layout, Linkage, TargetMesh, save_layout
 from freeshell_fab.profiles import resolve_profile
-
 
 #: The model's figures below are for the paper's 75 C bath (jobs heat hotter: see the heat tests).
 AT_75 = ["process.heat_temperature_c=75"]

@@ -103,8 +103,8 @@ def test_dry_run_sends_nothing_and_replaces_stale_files(small_mesh, tmp_path, mo
     assert "nothing" in (out / "printer.log").read_text()
     assert (out / "plate.gcode").stat().st_size > 0 and (out / "report.html").is_file()
     # the map of cut edges: every tile once, each cut edge drawn on both of its tiles
-    from freeshell_fab.layout import load_layout
     from freeshell_fab.job.report import assembly_svg
+    from freeshell_fab.layout import load_layout
 
     layout = load_layout(out / "layout.json")
     _, _, kept = layout.linkage_arrays()

@@ -14,11 +14,11 @@ import sys
 import time
 
 import pytest
+from freeshell_fab.hardware_mocks.marlin import MarlinConfig, MarlinDevice
+from freeshell_fab.hardware_mocks.pty_server import PtyPrinter
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.printer import load_job, stream_gcode
-from freeshell_fab.hardware_mocks.marlin import MarlinConfig, MarlinDevice
-from freeshell_fab.hardware_mocks.pty_server import PtyPrinter
 
 pytestmark = pytest.mark.timeout(300)
 

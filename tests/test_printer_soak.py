@@ -24,11 +24,11 @@ import sys
 import time
 
 import pytest
+from freeshell_fab.hardware_mocks.faults import RECOVERABLE
 
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.printer import load_job, stream_gcode
 from freeshell_fab.printer.state import modal_state, resume_prelude
-from freeshell_fab.hardware_mocks.faults import RECOVERABLE
 
 SOAK_LINES = 30_000
 SPEED = 100           # simulated seconds per real second: heating, silences and busy commands pass fast

@@ -8,11 +8,11 @@ import random
 import re
 
 import pytest
+from freeshell_fab.hardware_mocks.faults import RECOVERABLE
+from freeshell_fab.hardware_mocks.marlin import device_for, forget
 
 from freeshell_fab.errors import DestinationError, PrinterError
 from freeshell_fab.printer import StreamControl, load_job, stream_gcode
-from freeshell_fab.hardware_mocks.faults import RECOVERABLE
-from freeshell_fab.hardware_mocks.marlin import device_for, forget
 
 _counter = iter(range(1_000_000))
 
@@ -359,8 +359,9 @@ def test_handshake_retries_a_lost_m110_even_while_the_printer_says_wait():
 def test_no_single_corrupted_byte_makes_a_probe_acceptable():
     # A probe is numbered two past the last line sent, with a right checksum. (A probe with a
     # deliberately wrong checksum was made valid by a one-bit error in a 6 % fault run.)
-    from freeshell_fab.printer.framing import frame
     from freeshell_fab.hardware_mocks.marlin import MarlinConfig, MarlinDevice
+
+    from freeshell_fab.printer.framing import frame
 
     probe = frame(1234 + 2, "M105")
     for i in range(len(probe) - 1):

@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import trimesh
 
 from freeshell_fab.fidelity.evaluate import Scan, evaluate_scan

@@ -161,10 +161,10 @@ def piece_toolpaths(solid, tops, profile, kind: str, speed_mm_s: float, first_sp
     >>> len(piece_toolpaths(sheet, layer_tops(0.48, 0.06), resolve_profile("mk4-pla"), "connector", 100.0).layers)
     8
     """
-    from freeshell_fab.slicer import ToolLayer, Toolpaths
-    from freeshell_fab.slicer.flow import line_spacing_mm
     from manifold3d import CrossSection, JoinType
 
+    from freeshell_fab.slicer import ToolLayer, Toolpaths
+    from freeshell_fab.slicer.flow import line_spacing_mm
     from freeshell_fab.slicer.paths import Island, Path, scanline_fill, tile_islands
 
     process = profile.process

@@ -66,8 +66,14 @@ def evaluate_command(
 
     from freeshell_fab.cli.progress import stage_progress, stderr_console
     from freeshell_fab.errors import MeshError
-    from freeshell_fab.fidelity.evaluate import (check_registrable, evaluate_scan, load_scan, load_target, rotation_angle_deg,
-                                                 save_error_ply)
+    from freeshell_fab.fidelity.evaluate import (
+        check_registrable,
+        evaluate_scan,
+        load_scan,
+        load_target,
+        rotation_angle_deg,
+        save_error_ply,
+    )
 
     if not clamp > 0:
         raise MeshError(f"--clamp must be a positive distance in mm, got {clamp:g}")
@@ -166,13 +172,13 @@ def predict_command(
     target (mm) and the linkages that stay open, then simulate N prints with the material's shrink
     scatter, the printer's XY tolerance and the bath's +-1 C: the chance that each linkage closes
     and the spread of the deviation."""
-    from freeshell_fab.cli.progress import stage_progress, stderr_console
-    from freeshell_fab.errors import LayoutError, MeshError
-    from freeshell_fab.layout import load_layout
     import numpy as np
 
+    from freeshell_fab.cli.progress import stage_progress, stderr_console
+    from freeshell_fab.errors import LayoutError, MeshError
     from freeshell_fab.fidelity.predict import FOLDED_FORMATS, check_orientation, predict_layout, save_folded
     from freeshell_fab.fidelity.tolerances import DEFAULT_SAMPLES, predict_tolerances
+    from freeshell_fab.layout import load_layout
 
     if output is not None and output.suffix.lower().lstrip(".") not in FOLDED_FORMATS:
         raise MeshError(f"{output}: unsupported output format {output.suffix!r}; use one of {', '.join('.' + f for f in FOLDED_FORMATS)}")

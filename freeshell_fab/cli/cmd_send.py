@@ -55,11 +55,10 @@ def register(app: typer.Typer) -> None:
         upload it to a network printer and follow the job to its end."""
         from rich.progress import BarColumn, Progress, TextColumn
 
-        from freeshell_fab.cli.progress import stderr_console
-        from freeshell_fab.errors import DestinationError, PrinterError, SliceError
-        from freeshell_fab.printer import load_job, stream_gcode
-
         from freeshell_fab.cli.network import open_fleet, send_network, uses_network
+        from freeshell_fab.cli.progress import stderr_console
+        from freeshell_fab.errors import DestinationError, SliceError
+        from freeshell_fab.printer import load_job, stream_gcode
 
         ports = port or ([] if fleet is not None else ["mock://"])
         if uses_network(ports, fleet):  # the one dispatch point: network printers, else the serial streamer

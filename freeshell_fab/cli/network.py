@@ -76,8 +76,8 @@ def send_network(file: Path, fleet: "Fleet", log: Path | None, json: bool, seria
     archive plates to print (a Bambu ``.gcode.3mf``; default plate 1)."""
     from rich.progress import BarColumn, Progress, TextColumn
 
-    from freeshell_fab.cli.progress import stderr_console
     from freeshell_fab.cli.cmd_send import _format_s
+    from freeshell_fab.cli.progress import stderr_console
     from freeshell_fab.errors import DestinationError, SliceError
     from freeshell_fab.fileio import write_text_atomic
     from freeshell_fab.network import Plate, SessionLog

@@ -32,15 +32,25 @@ import numpy as np
 from scipy.optimize import minimize
 
 from freeshell_fab.flatten.align import align, contract_start, magnification
+from freeshell_fab.flatten.budget import Budget, default_time_limit_s
 from freeshell_fab.flatten.cutting import auto_cut, bridge_side, cut_selected, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
 from freeshell_fab.flatten.fused import FusedEnergy
-from freeshell_fab.flatten.seams import SeamLevel, SeamLevels, iter_trial_order, preferred_area_ratio
-from freeshell_fab.flatten.budget import Budget, default_time_limit_s
-from freeshell_fab.flatten.metrics import (BEVEL_CLEARANCE_MM, OverlapIndex, bevel_gap_mm, centroid_distances, edge_clearances, gaps,
-                                          layout_metrics, overlapping_pairs, required_shrink, separating_edges)
+from freeshell_fab.flatten.metrics import (
+    BEVEL_CLEARANCE_MM,
+    OverlapIndex,
+    bevel_gap_mm,
+    centroid_distances,
+    edge_clearances,
+    gaps,
+    layout_metrics,
+    overlapping_pairs,
+    required_shrink,
+    separating_edges,
+)
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
+from freeshell_fab.flatten.seams import SeamLevel, SeamLevels, iter_trial_order, preferred_area_ratio
 from freeshell_fab.flatten.targets import bevel_flat_mm, joinable_groups, linkage_gaps_mm, paper_gap_mm
 from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph
 from freeshell_fab.layout import Layout

@@ -21,10 +21,25 @@ from __future__ import annotations
 
 import os
 
-from freeshell_fab.mesh.intake import (DEFAULT_EDGE_MM, FORMATS, MeshOptions, MeshStats, PreparedMesh, boundary_edges,
-                                       boundary_loops, boundary_segments, check_mesh, distance_to_polylines,
-                                       edge_lengths, load_mesh, merge_vertices, mesh_stats, save_mesh, scale_mesh,
-                                       surface_area)
+from freeshell_fab.mesh.intake import (
+    DEFAULT_EDGE_MM,
+    FORMATS,
+    MeshOptions,
+    MeshStats,
+    PreparedMesh,
+    boundary_edges,
+    boundary_loops,
+    boundary_segments,
+    check_mesh,
+    distance_to_polylines,
+    edge_lengths,
+    load_mesh,
+    merge_vertices,
+    mesh_stats,
+    save_mesh,
+    scale_mesh,
+    surface_area,
+)
 from freeshell_fab.mesh.remeshing import edge_for_faces, remesh
 from freeshell_fab.progress import ProgressCallback, no_progress
 

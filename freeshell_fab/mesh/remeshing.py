@@ -22,8 +22,19 @@ import math
 import numpy as np
 
 from freeshell_fab.errors import MeshError
-from freeshell_fab.mesh.intake import (DEFAULT_EDGE_MM, _MAX_FACES, _MIN_FACES, _edge_faces, _edges, boundary_edges,
-                                       boundary_loops, check_mesh, distance_to_polylines, merge_vertices, surface_area)
+from freeshell_fab.mesh.intake import (
+    _MAX_FACES,
+    _MIN_FACES,
+    DEFAULT_EDGE_MM,
+    _edge_faces,
+    _edges,
+    boundary_edges,
+    boundary_loops,
+    check_mesh,
+    distance_to_polylines,
+    merge_vertices,
+    surface_area,
+)
 from freeshell_fab.progress import ProgressCallback, no_progress
 
 # Remeshing sees at most this many input faces per output face: enough detail for the projection,

@@ -42,7 +42,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from freeshell_fab.errors import DestinationError, PrinterError
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
-from freeshell_fab.network.remote import BedSize, Plate, PlateResult, RemotePrinter, RemoteStatus, SessionLog, print_plate
+from freeshell_fab.network.remote import (
+    BedSize,
+    Plate,
+    PlateResult,
+    RemotePrinter,
+    RemoteStatus,
+    SessionLog,
+    print_plate,
+)
 
 #: what each kind of destination prints, and the printer profiles that make it
 FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf"}

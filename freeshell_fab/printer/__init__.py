@@ -6,8 +6,8 @@ Example
 >>> report = stream_gcode("plate.gcode", port="/dev/ttyACM0", baud=115200)
 """
 
-from freeshell_fab.printer.framing import GcodeJob, checksum, frame, load_job
 from freeshell_fab.printer.control import StreamControl
+from freeshell_fab.printer.framing import GcodeJob, checksum, frame, load_job
 from freeshell_fab.printer.report import StreamReport, StreamStatus
 from freeshell_fab.printer.stream import stream_gcode
 

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from freeshell_fab.fileio import open_live_text, os_reason, write_text_atomic
 
