@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import NoReturn
 
@@ -67,6 +68,32 @@ def chromium() -> str:
     if found is None:
         missing("chromium is not installed (apt-get install chromium)")
     return found
+
+
+@dataclass
+class Plates:
+    """The network tests' plates: the mesh, its MK4 ``plate.gcode`` and X1 ``plate.gcode.3mf``."""
+
+    mesh: Path
+    gcode: Path
+    gcode_3mf: Path
+
+
+@pytest.fixture(scope="session")
+def small_plates(tmp_path_factory) -> Plates:
+    """A 60 mm car-panel job (30 faces) sliced for the MK4 (``plate.gcode``, 41k lines) and for the
+    X1 (``plate.gcode.3mf``): small enough that OctoPrint's virtual printer runs it in well under a
+    minute, real enough to be the product's output."""
+    from network_fixtures import run_cli
+
+    folder = tmp_path_factory.mktemp("network-plates")
+    mesh = folder / "car.obj"
+    assert run_cli("example", "car", "-o", mesh).exit_code == 0
+    for preset, out in (("mk4-pla", "mk4"), ("x1-pla", "x1")):
+        result = run_cli("print", mesh, "--size", "60", "--faces", "30", "--profile", preset, "--dry-run",
+                         "--out", folder / out)
+        assert result.exit_code == 0, result.output
+    return Plates(mesh=mesh, gcode=folder / "mk4" / "plate.gcode", gcode_3mf=folder / "x1" / "plate.gcode.3mf")
 
 
 @pytest.fixture()

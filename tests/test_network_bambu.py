@@ -8,7 +8,7 @@ import zipfile
 
 import pytest
 
-from network_fixtures import assert_no_secret, error_lines, run_cli, small_plates  # noqa: F401 (fixture)
+from network_fixtures import assert_no_secret, error_lines, run_cli
 
 CODE = "40712388"
 SERIAL = "00M09A350100123"

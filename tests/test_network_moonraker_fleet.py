@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from network_fixtures import assert_no_secret, error_lines, run_cli, small_plates  # noqa: F401 (fixture)
+from network_fixtures import assert_no_secret, error_lines, run_cli
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ import urllib.request
 
 import pytest
 
-from network_fixtures import assert_no_secret, error_lines, run_cli, small_plates  # noqa: F401 (fixture)
+from network_fixtures import assert_no_secret, error_lines, run_cli
 
 KEY = "FreeshellOctoKey5f2c9a"
 
