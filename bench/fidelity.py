@@ -137,7 +137,7 @@ def registration_matrix() -> None:
     face = prepare_mesh(MESHES / "face.obj", MeshOptions(size_mm=200))
     shapes["face"] = (face.vertices, face.faces)
     within, best, total, seconds, seed = 0, 0, 0, 0.0, 0
-    for name, (V, F) in shapes.items():
+    for V, F in shapes.values():
         for noise in (0.05, 0.2, 0.5):
             seed += 1
             rng = np.random.default_rng(seed)
@@ -290,7 +290,7 @@ def closing() -> None:
                     weak.append((name, preset, prepared, old, new))
     print("a single global margin instead, where the closing design added margins: flattened for the rate less m, "
           "heated at the heat bath (first m reaching 95 %)")
-    for name, preset, prepared, old, new in weak:
+    for name, preset, prepared, _old, new in weak:
         profile = resolve_profile(preset)
         row = f"  {name:<16}{preset:<13} margins per linkage: {new.metrics['cut']:>3} cuts {chance(new, profile):6.1%};  global:"
         for margin in (0.01, 0.02, 0.03, 0.04):

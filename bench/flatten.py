@@ -212,7 +212,7 @@ def main(quick: bool = False) -> None:
     print(f"\n2. paper models at the paper's face counts (Table 1), median of {repeats}")
     print(f"{'model':<12}{'faces':>7}{'wall s':>9}{'cpu s':>8}{'goal s':>8}{'paper s':>9}{'speed-up wall/cpu':>19}")
     met = []
-    for name, (V, F) in models.items():
+    for name, (_, F) in models.items():
         wall = statistics.median(run.metrics["seconds"] for run in runs[name])
         cpu = statistics.median(run.metrics["cpu_seconds"] for run in runs[name])
         layout = runs[name][0]

@@ -64,11 +64,12 @@ def main() -> None:
     for name, size, faces in CASES:
         path = MESHES / name
         options = MeshOptions(size_mm=size, faces=faces)
-        stage_s, prepared = best_of(3, lambda: prepare_mesh(path, options))
+        stage_s, prepared = best_of(3, lambda path=path, options=options: prepare_mesh(path, options))
         V, F = load_mesh(path)
         V = scale_mesh(V, size_mm=size)
         h = edge_for_faces(surface_area(V, F), faces) if faces else 12.0
-        plain_s, (U, G) = best_of(3, lambda: merge_vertices(*gpytoolbox.remesh_botsch(V, F.astype(np.int32), 10, h, True)))
+        plain_s, (U, G) = best_of(
+            3, lambda V=V, F=F, h=h: merge_vertices(*gpytoolbox.remesh_botsch(V, F.astype(np.int32), 10, h, True)))
         target = f"{faces} f" if faces else "12 mm"
         print(f"{name:<16}{target:>8}{stage_s:9.2f}{plain_s:9.2f}{plain_s / stage_s:7.1f}  "
               f"{quality(prepared.vertices, prepared.faces, h)} | {quality(U, G, h)}")

@@ -94,8 +94,8 @@ def main() -> None:
     print(f"{'model':<12}{'tiles':>6}{'conn':>6}{'locks':>6}{'build s':>9}{'naive s':>9}{'ratio':>7}"
           f"{'tile mm3':>10}{'conn mm3':>10}{'overlap':>9}{'clear':>8}{'fold mm':>9}")
     for name, layout in cases:
-        seconds, plate = best_of(3, lambda: build_plate(layout, profile, strict=False))
-        naive_seconds, naive_volume = best_of(1, lambda: naive_build(plate))
+        seconds, plate = best_of(3, lambda layout=layout: build_plate(layout, profile, strict=False))
+        naive_seconds, naive_volume = best_of(1, lambda plate=plate: naive_build(plate))
         m = plate.metrics
         assert abs(naive_volume - m.tile_volume_mm3) < 1e-3 * m.tile_volume_mm3, (naive_volume, m.tile_volume_mm3)
         print(f"{name:<12}{m.tiles:>6}{m.connectors:>6}{m.interlocks:>6}{seconds:>9.3f}{naive_seconds:>9.3f}"

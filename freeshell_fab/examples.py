@@ -109,7 +109,10 @@ def planar_domain(loops: list[np.ndarray], spacing: float) -> tuple[np.ndarray, 
     lattice = np.stack([gx.ravel(), gy.ravel()], axis=1)
     lattice = lattice[_inside(lattice, loops)]
     segments = np.concatenate([np.stack([loop, np.roll(loop, -1, axis=0)], axis=1) for loop in loops])
-    flat = lambda a: np.concatenate([a, np.zeros(a.shape[:-1] + (1,))], axis=-1)
+
+    def flat(a: np.ndarray) -> np.ndarray:  # 2D points at z = 0
+        return np.concatenate([a, np.zeros(a.shape[:-1] + (1,))], axis=-1)
+
     gap = distance_to_polylines(flat(lattice), flat(segments))[0]
     points = np.vstack([boundary, lattice[gap > 0.6 * spacing]])
     F = Delaunay(points).simplices.astype(np.int64)

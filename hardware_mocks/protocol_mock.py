@@ -3,8 +3,9 @@
 pyserial finds this module through ``serial.protocol_handler_packages`` (importing
 ``freeshell_fab.hardware_mocks`` registers it). Reads and writes go straight to the in-process
 :class:`~.marlin.MarlinDevice`; ``timeout`` is in SIMULATED seconds, and :meth:`Serial.clock`
-exposes the simulated clock so a host can measure its own timeouts on it. ``write`` may accept fewer bytes than offered when the
-device's RX buffer is full (it returns the count), like a non-blocking port.
+exposes the simulated clock so a host can measure its own timeouts on it. ``write`` may accept
+fewer bytes than offered when the device's RX buffer is full (it returns the count), like a
+non-blocking port.
 
 Example
 -------

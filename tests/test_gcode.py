@@ -63,8 +63,8 @@ def test_layer_heights_fine_in_connector_layers_coarse_in_tile_layers(job):
                     else profile.process.tile_layer_height_mm)
         assert heights[layer] == pytest.approx(expected)
     # the coarse stack and the fine stack each rise by their own layer height
-    tile_z = sorted({round(z, 4) for z, l in zip(zs, toolpaths.layers) if l.kind == "tile"})
-    fine_z = sorted({round(z, 4) for z, l in zip(zs, toolpaths.layers) if l.kind == "connector"})
+    tile_z = sorted({round(z, 4) for z, layer in zip(zs, toolpaths.layers) if layer.kind == "tile"})
+    fine_z = sorted({round(z, 4) for z, layer in zip(zs, toolpaths.layers) if layer.kind == "connector"})
     assert np.allclose(np.diff(tile_z), profile.process.tile_layer_height_mm)
     assert np.allclose(np.diff(fine_z), profile.process.connector_layer_height_mm)
 
@@ -267,7 +267,8 @@ def test_preview_cli_draws_connectors_and_tiles(bambu_job, tmp_path, cli):
     assert result.exit_code == 0, result.output
     svg = (tmp_path / "all.svg").read_text()
     assert svg.startswith("<svg") and "#2f8cff" in svg and "#e8891c" in svg and "#f2c94c" in svg
-    connector_layer = next(i for i, l in enumerate(program.text.split(";LAYER_CHANGE")[1:]) if ";TYPE:Connector" in l)
+    layers = program.text.split(";LAYER_CHANGE")[1:]
+    connector_layer = next(i for i, text in enumerate(layers) if ";TYPE:Connector" in text)
     result = cli("preview", gcode, "-o", tmp_path / "one.svg", "--layer", connector_layer)
     assert result.exit_code == 0
     one = (tmp_path / "one.svg").read_text()

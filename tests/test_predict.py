@@ -144,7 +144,7 @@ def test_only_the_connectors_too_weak_stay_open(pla, cap_layout):
     _, needed, _ = _build_terms(cap_layout, 0.14, pla.process)
     rate = float(np.nanmedian(needed))
     prediction = predict_layout(cap_layout, pla, shrink_rate=rate, max_iterations=30)
-    expected = sorted(int(l) for l in np.flatnonzero(needed > rate + 1e-12))
+    expected = sorted(int(link) for link in np.flatnonzero(needed > rate + 1e-12))
     assert 0 < len(expected) < int(np.sum(~np.isnan(needed)))
     assert [item.linkage for item in prediction.open_linkages] == expected
 
@@ -246,7 +246,7 @@ def test_zero_spread_gives_todays_prediction(cap_layout, preset):
         assert [band.low_mm, band.expected_mm, band.high_mm] == pytest.approx([value] * 3, rel=1e-12)  # every print is the nominal one
     kept = ~np.isnan(result.close_probability)
     opened = {o.linkage for o in today.open_linkages}
-    assert {int(l) for l in np.flatnonzero(kept & (result.close_probability == 0.0))} == opened
+    assert {int(link) for link in np.flatnonzero(kept & (result.close_probability == 0.0))} == opened
     assert np.all((result.close_probability[kept] == 0.0) | (result.close_probability[kept] == 1.0))
     assert m.all_close_probability == (0.0 if opened else 1.0)
     assert m.expected_open == pytest.approx(len(opened))
@@ -288,7 +288,8 @@ def test_a_weak_material_leaves_its_known_linkages_open_in_every_print(cap_layou
     result = predict_tolerances(cap_layout, polyterra, samples=3)
     m = result.metrics
     opened = {o.linkage for o in result.nominal.open_linkages}
-    needing = {int(l) for l in np.flatnonzero(result.nominal.needed_shrink > 0.09)}  # 4 spreads beyond 0.044 (76 C)
+    # 4 spreads beyond 0.044 (76 C)
+    needing = {int(link) for link in np.flatnonzero(result.nominal.needed_shrink > 0.09)}
     assert needing and needing <= opened
     assert np.all(result.close_probability[sorted(needing)] < 1e-4)
     assert m.all_close_probability < 1e-9 and m.expected_open >= len(needing)

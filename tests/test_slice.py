@@ -96,7 +96,7 @@ def inside_raster(points: np.ndarray, loops: list[np.ndarray], step: float = 0.0
     """Even-odd point-in-region for many points: the region's spans on rows ``step`` mm apart
     (crossings of each row with the contour edges), each point tested against its nearest row."""
     a = np.concatenate(loops)
-    b = np.concatenate([np.roll(l, -1, axis=0) for l in loops])
+    b = np.concatenate([np.roll(loop, -1, axis=0) for loop in loops])
     y0 = min(a[:, 1].min(), points[:, 1].min()) - step
     k_lo = np.ceil((np.minimum(a[:, 1], b[:, 1]) - y0) / step).astype(int)
     k_hi = np.ceil((np.maximum(a[:, 1], b[:, 1]) - y0) / step).astype(int)
@@ -164,22 +164,23 @@ def test_adapted_width_fills_the_strip_exactly(strip):
 
 def test_layer_plan_merges_fine_and_coarse_layers():
     plan = plan_layers(2.4, (0.96, 1.44), tile_mm=0.24, fine_mm=0.06, first_mm=0.24)
-    tiles = [l for l in plan if l.kind == "tile"]
-    fine = [l for l in plan if l.kind == "connector"]
-    assert [round(l.height_mm, 6) for l in tiles] == [0.24] * 10
-    assert [round(l.height_mm, 6) for l in fine] == [0.06] * 8
-    assert all(0.96 < l.mid_mm < 1.44 for l in fine)
-    assert [l.kind for l in plan[3:14]] == ["tile"] + ["connector"] * 4 + ["tile"] + ["connector"] * 4 + ["tile"]
-    tops = [l.z_mm for l in plan]
+    tiles = [layer for layer in plan if layer.kind == "tile"]
+    fine = [layer for layer in plan if layer.kind == "connector"]
+    assert [round(layer.height_mm, 6) for layer in tiles] == [0.24] * 10
+    assert [round(layer.height_mm, 6) for layer in fine] == [0.06] * 8
+    assert all(0.96 < layer.mid_mm < 1.44 for layer in fine)
+    kinds = [layer.kind for layer in plan[3:14]]
+    assert kinds == ["tile"] + ["connector"] * 4 + ["tile"] + ["connector"] * 4 + ["tile"]
+    tops = [layer.z_mm for layer in plan]
     assert tops == sorted(tops)
     # both stacks end on the band's boundaries
-    assert fine[-1].z_mm == pytest.approx(1.44) and any(abs(l.z_mm - 1.44) < 1e-9 for l in tiles)
+    assert fine[-1].z_mm == pytest.approx(1.44) and any(abs(layer.z_mm - 1.44) < 1e-9 for layer in tiles)
 
 
 def test_layer_plan_with_coarse_030_and_thicker_first_layer():
     plan = plan_layers(2.4, (0.9, 1.5), tile_mm=0.3, fine_mm=0.06, first_mm=0.3)
-    assert [round(l.height_mm, 6) for l in plan if l.kind == "tile"] == [0.3] * 8
-    assert sum(l.kind == "connector" for l in plan) == 10
+    assert [round(layer.height_mm, 6) for layer in plan if layer.kind == "tile"] == [0.3] * 8
+    assert sum(layer.kind == "connector" for layer in plan) == 10
 
 
 def test_layer_plan_rejects_a_band_outside_the_plate():
@@ -217,7 +218,7 @@ def test_tiles_and_connectors_print_in_their_own_layers(toolpaths, profile):
         else:
             assert kinds <= {"perimeter", "infill"} and "perimeter" in kinds
             assert layer.height_mm == pytest.approx(profile.process.tile_layer_height_mm)
-    speeds = {p.speed_mm_s for l in toolpaths.layers if l.kind == "connector" for p in l.paths()}
+    speeds = {p.speed_mm_s for layer in toolpaths.layers if layer.kind == "connector" for p in layer.paths()}
     assert speeds == {profile.process.connector_speed_mm_s}
     first = {p.speed_mm_s for p in toolpaths.layers[0].paths()}
     assert first == {profile.process.first_layer_speed_mm_s}
@@ -262,8 +263,9 @@ def test_connector_volume_matches_the_connector_solid(plate, toolpaths):
     from freeshell_fab.slicer.flow import bead_area_mm2
 
     volume = sum(
-        np.hypot(*np.diff(np.vstack([p.points, p.points[:1]]), axis=0).T).sum() * bead_area_mm2(p.width_mm, l.height_mm)
-        for l in toolpaths.layers if l.kind == "connector" for p in l.paths()
+        np.hypot(*np.diff(np.vstack([p.points, p.points[:1]]), axis=0).T).sum()
+        * bead_area_mm2(p.width_mm, layer.height_mm)
+        for layer in toolpaths.layers if layer.kind == "connector" for p in layer.paths()
     )
     assert volume == pytest.approx(plate.connectors.volume(), rel=0.05)
 
@@ -289,7 +291,7 @@ def test_infill_alternates_plus_minus_45_degrees(toolpaths):
         if layer.kind != "tile":
             continue
         lines = [p.points for p in layer.paths() if p.kind == "infill"]
-        d = np.array([l[1] - l[0] for l in lines])
+        d = np.array([line[1] - line[0] for line in lines])
         a = np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 180
         assert np.ptp(a) < 1e-6
         angles.append(round(float(a[0])))

@@ -59,7 +59,7 @@ def check_plate(profile, plate, toolpaths, program, moves):
     for layer in toolpaths.layers:
         expected = profile.process.connector_layer_height_mm if layer.kind == "connector" else profile.process.tile_layer_height_mm
         assert layer.height_mm == pytest.approx(expected)
-    assert sum(l.kind == "connector" for l in toolpaths.layers) == round(
+    assert sum(layer.kind == "connector" for layer in toolpaths.layers) == round(
         (plate.connector_band_mm[1] - plate.connector_band_mm[0]) / profile.process.connector_layer_height_mm)
     # 3. connector moves at F6000, parallel to their connector within 3 degrees (loop ends aside)
     names = np.array(moves.type_names())
@@ -88,8 +88,8 @@ def check_plate(profile, plate, toolpaths, program, moves):
     assert xy.min() >= p.bed_margin_mm and xy[:, 0].max() <= p.bed_x_mm - p.bed_margin_mm
     assert xy[:, 1].max() <= p.bed_y_mm - p.bed_margin_mm
     # 6. the band repeats: every connector layer the same region, every strip in it
-    connectors = [l for l in toolpaths.layers if l.kind == "connector"]
-    assert all(math.isclose(l.region.area(), connectors[0].region.area(), rel_tol=1e-6) for l in connectors)
+    connectors = [layer for layer in toolpaths.layers if layer.kind == "connector"]
+    assert all(math.isclose(layer.region.area(), connectors[0].region.area(), rel_tol=1e-6) for layer in connectors)
     assert len(connectors[0].islands) >= len(plate.connector_axes)
     # 7. absolute E never decreases except on retracts (E-only moves of the retract length)
     if not p.relative_e:

@@ -239,8 +239,8 @@ def merge_toolpaths(parts):
     layers = []
     for key in sorted(groups):
         same = groups[key]
-        region = manifold3d.CrossSection.batch_boolean([l.region for l in same], manifold3d.OpType.Add)
-        islands = [island for l in same for island in l.islands]
+        region = manifold3d.CrossSection.batch_boolean([layer.region for layer in same], manifold3d.OpType.Add)
+        islands = [island for layer in same for island in layer.islands]
         layers.append(ToolLayer(len(layers), same[0].kind, same[0].z_mm, same[0].height_mm, region, islands))
     return Toolpaths(
         layers=layers,

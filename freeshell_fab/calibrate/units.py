@@ -451,7 +451,7 @@ def shrink_print(profile, temperatures=PAPER_TEMPERATURES, sheet_mm: float = 20.
     sheet_tops = layer_tops(process.connector_thickness_mm, process.connector_layer_height_mm)
     toolpaths, sheets, tabs, units = [], [], [], []
     report = progress or no_progress
-    for index, ((temp, lines, (tab_w, tab_h), size), origin) in enumerate(zip(specs, origins)):
+    for index, ((temp, lines, (_, tab_h), size), origin) in enumerate(zip(specs, origins)):
         report(index / len(specs), f"sheet {lines[0]}")
         cx = origin[0] + size[0] / 2.0
         sheet_y = origin[1] + tab_h + BRIDGE_MM[1]
@@ -545,7 +545,7 @@ def tile_speed_print(profile, speeds, groups: dict[str, float], edge_mm: float |
     origins = grid_origins([s[5] for s in specs], [s[0] for s in specs], printer, "tile-speed tiles")
     toolpaths, solids, units = [], [], []
     report = progress or no_progress
-    for index, ((name, layer, speed, lines, (tab_w, tab_h), size), origin) in enumerate(zip(specs, origins)):
+    for index, ((name, layer, speed, lines, (_, tab_h), size), origin) in enumerate(zip(specs, origins)):
         report(index / len(specs), " ".join(lines))
         tops = layer_tops(max(round(process.tile_thickness_mm / layer), RELIEF_LAYERS + 1) * layer, layer)
         thickness = float(tops[-1])

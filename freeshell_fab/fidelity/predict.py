@@ -495,14 +495,14 @@ def predict_layout(
     is_open = needed[retained] > rate + 1e-12
     open_list = [
         OpenLinkage(
-            linkage=int(l),
-            faces=(int(link_f[l, 0]), int(link_f[l, 1])),
-            vertices=(int(link_v[l, 0]), int(link_v[l, 1])),
-            needed_shrink=float(needed[l]),
-            gap_mm=float((needed[l] - rate) * flat_b[l]),
+            linkage=int(link),
+            faces=(int(link_f[link, 0]), int(link_f[link, 1])),
+            vertices=(int(link_v[link, 0]), int(link_v[link, 1])),
+            needed_shrink=float(needed[link]),
+            gap_mm=float((needed[link] - rate) * flat_b[link]),
             simulated_gap_mm=float(gap),
         )
-        for l, gap in zip(retained[is_open], span[is_open])
+        for link, gap in zip(retained[is_open], span[is_open])
     ]
     metrics = PredictionMetrics(
         mean_mm=float(errors.mean()),

@@ -362,9 +362,10 @@ def predict_tolerances(
     retained = np.flatnonzero(kept)
     order = retained[np.argsort(each[retained], kind="stable")]
     likely = [
-        LinkageOdds(linkage=int(l), faces=(int(link_f[l, 0]), int(link_f[l, 1])), vertices=(int(link_v[l, 0]), int(link_v[l, 1])),
-                    needed_shrink=float(nominal.needed_shrink[l]), close_probability=float(each[l]))
-        for l in order[:LIKELY_OPEN_SHOWN] if each[l] < 1.0 - 1e-9
+        LinkageOdds(linkage=int(link), faces=(int(link_f[link, 0]), int(link_f[link, 1])),
+                    vertices=(int(link_v[link, 0]), int(link_v[link, 1])),
+                    needed_shrink=float(nominal.needed_shrink[link]), close_probability=float(each[link]))
+        for link in order[:LIKELY_OPEN_SHOWN] if each[link] < 1.0 - 1e-9
     ]
     metrics = ToleranceMetrics(
         samples=samples,

@@ -172,8 +172,8 @@ def closing_summary(design: ClosingDesign, cuts: int) -> str:
     """One line for the flatten stage: the cuts, the bath and why, the margins, the chance.
 
     >>> design = ClosingDesign(design_temperature_c=75, heat_temperature_c=79, bath_tolerance_c=1,
-    ...     heat_rate=(0.164, 0.18), probability_design_bath=0.074, probability_heated=0.993, probability=0.993, cuts_flattened=15,
-    ...     cuts_added=0, tightened=0, margin=0.03, rounds=0, seconds=0.1)
+    ...     heat_rate=(0.164, 0.18), probability_design_bath=0.074, probability_heated=0.993, probability=0.993,
+    ...     cuts_flattened=15, cuts_added=0, tightened=0, margin=0.03, rounds=0, seconds=0.1)
     >>> closing_summary(design, 15)
     '15 cut; heated at 79 C (at 75 C 7.4%): all close in 99.3%'
     """

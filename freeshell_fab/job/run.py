@@ -443,7 +443,8 @@ def _slice_stage(job: _Job, plates: list, profile: "Profile", progress: Progress
     programs, per_plate = [], []
     for plate in plates:
         share = len(programs) / len(plates)
-        toolpaths = slice_plate(plate, profile, progress=lambda f, text="": progress(share + f / len(plates), text))
+        toolpaths = slice_plate(plate, profile,
+                                progress=lambda f, text="", share=share: progress(share + f / len(plates), text))
         program = write_gcode(toolpaths, profile)
         programs.append(program)
         metrics = _model_dict(program.stats)
@@ -619,7 +620,7 @@ def _send_plates(job: _Job, profile: "Profile", port: str, baud: int | None, pro
         scratch = job.out / f".printer.plate{plate.plate}.log"
         gcode = job.out / plate.file
 
-        def on_status(status: Any, share: float = index / len(plates)) -> None:
+        def on_status(status: Any, share: float = index / len(plates), plate: Any = plate) -> None:
             eta = f", {status.eta_s / 60:.0f} min left" if status.eta_s is not None else ""
             progress(share + status.percent / 100.0 / len(plates),
                      f"plate {plate.plate}/{len(plates)}, layer {status.layer}/{status.layers}{eta}")

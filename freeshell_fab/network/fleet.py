@@ -167,7 +167,7 @@ class Fleet:
         for plate in plates:
             self.check_file_kind(plate.path.name)
         ready = []
-        for (name, cause), destination in zip(self.check(bed), self.destinations):
+        for (_, cause), destination in zip(self.check(bed), self.destinations):
             if cause is None:
                 ready.append(destination)
             else:

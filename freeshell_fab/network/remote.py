@@ -134,7 +134,7 @@ class RemotePrinter(ABC):
     def cancel(self) -> None:
         """Ask the printer to cancel the job it runs."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - a default, not abstract: HTTP clients hold no connection
         """Release connections (MQTT sessions); nothing for HTTP clients."""
 
 

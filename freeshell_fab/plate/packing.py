@@ -67,7 +67,7 @@ def pack_parts(parts: list[np.ndarray], printer, area: PartArea, slack_mm: float
         # corner positions are relative to the group's lower-left; centre the group on the bed
         group = np.max([corner + size for (_, _, size, _), corner in content], axis=0)
         shift = centre - group / 2.0
-        for (index, rotation, size, lo), corner in content:
+        for (index, rotation, _, lo), corner in content:
             # rotated points p' = R p; the box's lower-left lo (slack included) goes to corner + shift
             offset = corner + shift - lo
             placements.append(PartPlacement(part=index, plate=plate, rotation_deg=rotation,

@@ -333,7 +333,7 @@ class Session:
         for _ in range(8):
             self._write(frame(base, f"M110 N{base}"))
             answered = []
-            if self._wait_for(lambda r: answered.append(r) or r.kind == "ok", self.timeout_s):
+            if self._wait_for(lambda r, answered=answered: answered.append(r) or r.kind == "ok", self.timeout_s):
                 if not any(r.kind in ("resend", "error") for r in answered):
                     advanced = answered[-1].buffer_free is not None  # the firmware reports ADVANCED_OK
                     break

@@ -92,10 +92,10 @@ def scanline_fill_many(regions: list, spacing_mm: float, angle_deg: float) -> li
     """
     empty = np.zeros((0, 2, 2))
     loops = [to_loops(region) for region in regions]
-    edges = [(np.concatenate(l), np.concatenate([np.roll(x, -1, axis=0) for x in l])) for l in loops if l]
+    edges = [(np.concatenate(loop), np.concatenate([np.roll(x, -1, axis=0) for x in loop])) for loop in loops if loop]
     if not edges:
         return [empty for _ in regions]
-    owner_of = np.concatenate([np.full(sum(len(x) for x in l), i) for i, l in enumerate(loops) if l])
+    owner_of = np.concatenate([np.full(sum(len(x) for x in loop), i) for i, loop in enumerate(loops) if loop])
     theta = math.radians(angle_deg)
     c, s = math.cos(theta), math.sin(theta)
     to_frame = np.array([[c, -s], [s, c]])  # rotates by -theta (row vectors times this matrix)
