@@ -1,6 +1,6 @@
 """Benchmark: our print-time estimate against Klipper's own planner, and the estimator's speed.
 
-For each Marlin-flavour printer with a Klipper check (``hardware_mocks.klipper.STOCK_CONFIGS``) it
+For each Marlin-flavour printer with a Klipper check (``freeshell_fab.hardware_mocks.klipper.STOCK_CONFIGS``) it
 makes the example mask job (``print mask.obj --profile P-pla --dry-run``; the mk4 with ``--faces
 241``), each plate of a split job, and the three calibration prints (gap-rate, shrink, tile-speed),
 then runs each G-code through klippy's batch mode, one at a time, on the printer's config (the
@@ -82,9 +82,10 @@ def cpu_model() -> str:
 
 
 def main() -> int:
+    from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, KlipperUnavailable, Klippy, printer_config
+
     from freeshell_fab.profiles.loader import load_printer
     from freeshell_fab.slicer.planner import MotionLimits
-    from hardware_mocks.klipper import STOCK_CONFIGS, Klippy, KlipperUnavailable, printer_config
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--printers", default=",".join(sorted(STOCK_CONFIGS)))

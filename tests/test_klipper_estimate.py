@@ -9,11 +9,11 @@ import re
 
 import numpy as np
 import pytest
+from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, printer_config
 
 from freeshell_fab.errors import SliceError
 from freeshell_fab.profiles.loader import load_printer
 from freeshell_fab.slicer.planner import MotionLimits, estimate_seconds, line_seconds, plan_seconds, read_motion
-from hardware_mocks.klipper import STOCK_CONFIGS, printer_config
 
 LIMITS = MotionLimits(max_velocity_mm_s=100.0, max_accel_mm_s2=1000.0, junction_deviation_mm=0.013,
                       max_z_velocity_mm_s=5.0, max_z_accel_mm_s2=100.0, max_e_velocity_mm_s=25.0,
