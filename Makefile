@@ -1,11 +1,11 @@
 # Two entry points: `make demo` runs the main job on the embedded defaults, `make test` runs
 # the linter (ruff, configured in pyproject.toml) and the whole suite. Both create or update the
 # local virtual environment first, with the exact versions in requirements.lock (the set the
-# suite passed with). `make test-latest` runs the
-# suite on today's newest releases instead, in .venv-latest, so drift shows before users see it;
-# `make test-oldest` on the lower bounds pyproject.toml declares, in .venv-oldest, so they stay
-# honest; `make lock` refreshes the lock from pyproject.toml. `make dist` builds the sdist and,
-# from it, the wheel into dist/, as users install them (`pip install .` builds the same wheel).
+# suite passed with). `make test-latest` runs the suite on today's newest releases instead, in
+# .venv-latest, so drift shows before users see it; `make test-oldest` on the lower bounds
+# pyproject.toml declares, in .venv-oldest, so they stay honest; `make lock` refreshes the lock
+# from pyproject.toml. `make dist` builds the sdist and, from it, the wheel into dist/, as users
+# install them (`pip install .` builds the same wheel).
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
