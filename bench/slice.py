@@ -150,11 +150,12 @@ def main() -> int:
     parser.add_argument("--timeout", type=float, default=900.0, help="PrusaSlicer time limit per plate (s)")
     args = parser.parse_args()
 
+    from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, KlipperUnavailable, Klippy
+
     from freeshell_fab.errors import SliceError
     from freeshell_fab.plate import save_plate
     from freeshell_fab.profiles import resolve_profile
     from freeshell_fab.progress import duration_text
-    from hardware_mocks.klipper import STOCK_CONFIGS, Klippy, KlipperUnavailable
 
     profile = resolve_profile(args.profile)
     printer = profile.printer

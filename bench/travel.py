@@ -7,7 +7,7 @@ split to the bed as ``freeshell-fab print`` does) or reads a job's ``layout.json
 then the defaults) and prints, from the G-code itself: retractions, z-hops, travel moves, travel
 length (m), G-code lines, our estimate, the slicing wall time, and the ratio after / before. With
 ``--klippy`` each file also runs through Klipper's batch mode with the profile's limits
-(:mod:`hardware_mocks.klipper`; the purge line of the start code needs
+(:mod:`freeshell_fab.hardware_mocks.klipper`; the purge line of the start code needs
 ``max_extrude_cross_section: 1.0``, which is added) and its print time is printed.
 
 Usage: .venv/bin/python bench/travel.py [--profiles mk4-pla,ender3-pla] [--layout job/layout.json] [--klippy]
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-#: Klipper stock config of each profile's printer (see hardware_mocks.klipper.STOCK_CONFIGS)
+#: Klipper stock config of each profile's printer (see freeshell_fab.hardware_mocks.klipper.STOCK_CONFIGS)
 KLIPPY_PRINTERS = {"mk4-pla": "mk4", "ender3-pla": "ender3"}
 
 
@@ -66,7 +66,7 @@ def counts(text: str, printer) -> dict[str, float]:
 
 def klippy_seconds(klippy, profile_name: str, profile, gcode: Path) -> float | None:
     """Klipper's print time (s) of ``gcode`` on the profile's printer, None if refused."""
-    from hardware_mocks.klipper import STOCK_CONFIGS, printer_config
+    from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, printer_config
 
     name = KLIPPY_PRINTERS[profile_name]
     stock = STOCK_CONFIGS[name]
@@ -105,7 +105,7 @@ def main() -> int:
     klippy = None
     work = Path(tempfile.mkdtemp(prefix="bench-travel-"))
     if args.klippy:
-        from hardware_mocks.klipper import Klippy
+        from freeshell_fab.hardware_mocks.klipper import Klippy
 
         klippy = Klippy(work)
     for name in args.profiles.split(","):

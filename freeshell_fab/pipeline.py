@@ -246,6 +246,6 @@ def slice_plates(plates: list["Plate"], profile: "Profile", progress: ProgressCa
     sliced = []
     for plate in plates:
         share = len(sliced) / len(plates)
-        toolpaths = slice_plate(plate, profile, progress=lambda f, text="": report(share + f / len(plates), text))
+        toolpaths = slice_plate(plate, profile, progress=lambda f, text="", share=share: report(share + f / len(plates), text))
         sliced.append(SlicedPlate(plate, toolpaths, write_gcode(toolpaths, profile)))
     return sliced

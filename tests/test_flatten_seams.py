@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from freeshell_fab.examples import PAPER_FACES, make_example
-from freeshell_fab.tilegraph import is_connected
 from freeshell_fab.flatten.energies import EdgeClearance
 from freeshell_fab.flatten.initial import area_ratios, boundary_loops
 from freeshell_fab.flatten.metrics import edge_clearances, gaps
@@ -14,6 +13,7 @@ from freeshell_fab.flatten.seams import SeamLevel, preferred_area_ratio, seam_le
 from freeshell_fab.flatten.targets import joinable_groups
 from freeshell_fab.flatten.tiles import build_tile_graph
 from freeshell_fab.mesh import MeshOptions, prepare_mesh, remesh
+from freeshell_fab.tilegraph import is_connected
 
 
 @pytest.fixture(scope="module")

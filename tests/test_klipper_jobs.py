@@ -1,6 +1,6 @@
 """Every shipped Marlin- and Klipper-flavour printer's G-code through a real firmware.
 
-For each printer of :data:`hardware_mocks.klipper.STOCK_CONFIGS` (mk4, mk3s, ender3, cr10-s5,
+For each printer of :data:`freeshell_fab.hardware_mocks.klipper.STOCK_CONFIGS` (mk4, mk3s, ender3, cr10-s5,
 generic-marlin, voron24): the example mask job (``print mask.obj --profile P-pla --dry-run``, each
 plate of a split job) and one calibration print of each kind, run by Klipper's host in batch mode
 on the printer's stock Klipper config with the profile's limits (real G-code parser, range and
@@ -17,10 +17,10 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS
 from typer.testing import CliRunner
 
 from freeshell_fab.profiles.loader import load_printer
-from hardware_mocks.klipper import STOCK_CONFIGS
 
 # six printers' jobs, 2.6 million lines of G-code through klippy: minutes on a loaded 2-core machine
 pytestmark = pytest.mark.timeout(2400)

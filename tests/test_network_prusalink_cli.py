@@ -11,8 +11,8 @@ import signal
 import threading
 
 import pytest
+from freeshell_fab.hardware_mocks.prusa_http import FirmwareServer
 
-from hardware_mocks.prusa_http import FirmwareServer
 from network_fixtures import assert_no_secret, error_lines, run_cli, small_plates  # noqa: F401 (fixture)
 
 KEY = "PrusaCliKey-4d5e6f"

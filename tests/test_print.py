@@ -53,9 +53,9 @@ def leftovers(folder: Path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[str], str]]:
+def paper_meshes(tmp_path_factory) -> dict[str, tuple[Path, list[str], str]]:
     """Mesh path, mesh options and preset per model: the paper's examples at their face counts on
-    the MK4, and the shared face scan scaled to 200 mm, about 250 faces, on the CR-10 S5."""
+    the MK4 (the shared face scan is added by ``full_jobs`` where it is present)."""
     from freeshell_fab.examples import PAPER_FACES
 
     folder = tmp_path_factory.mktemp("meshes")
@@ -65,7 +65,6 @@ def paper_meshes(tmp_path_factory, shared_meshes) -> dict[str, tuple[Path, list[
         result = run_cli("example", name, "-o", path)
         assert result.exit_code == 0, result.output
         meshes[name] = (path, ["--faces", PAPER_FACES[name]], "mk4-pla")
-    meshes["face"] = (shared_meshes / "face.obj", ["--size", 200, "--faces", 250], "cr10-s5-pla")
     return meshes
 
 
@@ -104,8 +103,8 @@ def test_dry_run_sends_nothing_and_replaces_stale_files(small_mesh, tmp_path, mo
     assert "nothing" in (out / "printer.log").read_text()
     assert (out / "plate.gcode").stat().st_size > 0 and (out / "report.html").is_file()
     # the map of cut edges: every tile once, each cut edge drawn on both of its tiles
-    from freeshell_fab.layout import load_layout
     from freeshell_fab.job.report import assembly_svg
+    from freeshell_fab.layout import load_layout
 
     layout = load_layout(out / "layout.json")
     _, _, kept = layout.linkage_arrays()
@@ -331,7 +330,7 @@ def test_a_stage_failing_mid_write_leaves_no_half_file(small_mesh, tmp_path, cli
 def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(tmp_path, cli):
     import shlex
 
-    from hardware_mocks.marlin import device_for, forget
+    from freeshell_fab.hardware_mocks.marlin import device_for, forget
 
     mesh = tmp_path / "panel.obj"
     assert cli("example", "car", "-o", mesh).exit_code == 0
@@ -366,7 +365,7 @@ def test_the_resume_command_finishes_a_disconnected_print_without_losing_a_line(
 def run_full_job(name: str, mesh: Path, options: list, preset: str, out: Path, no_profiles: Path) -> dict:
     """One whole job on its own named mock printer, in a worker process; returns the CLI result
     and the numbered commands the printer executed (None if the port was never opened)."""
-    from hardware_mocks.marlin import device_for, forget
+    from freeshell_fab.hardware_mocks.marlin import device_for, forget
 
     port = f"mock://?name=print-{name}"
     result = run_cli("print", mesh, *options, "--profile", preset, "--profiles-dir", no_profiles,
@@ -392,11 +391,18 @@ def full_jobs(request, tmp_path_factory) -> dict:
         yield {}
         return
     paper_meshes = request.getfixturevalue("paper_meshes")
+    try:  # the shared face scan scaled to 200 mm, about 250 faces, on the CR-10 S5
+        face = request.getfixturevalue("shared_meshes") / "face.obj"
+        paper_meshes["face"] = (face, ["--size", 200, "--faces", 250], "cr10-s5-pla")
+    except pytest.skip.Exception:  # a clone without the shared meshes: only the face's tests skip (see job)
+        pass
 
     pool = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1), mp_context=multiprocessing.get_context("spawn"))
     no_profiles = tmp_path_factory.mktemp("no-user-profiles")  # the workers see only shipped profiles
     jobs = {}
     for name in ("face", "mask", "car", "hyperboloid", "hemisphere"):  # largest first: even finish
+        if name not in paper_meshes:
+            continue
         mesh, options, preset = paper_meshes[name]
         out = tmp_path_factory.mktemp(f"job-{name}")
         jobs[name] = (pool.submit(run_full_job, name, mesh, [str(o) for o in options], preset, out, no_profiles), out)
@@ -407,6 +413,8 @@ def full_jobs(request, tmp_path_factory) -> dict:
 @pytest.fixture(params=FULL_JOBS)
 def job(request, full_jobs):
     """One finished whole job: (name, result dict, job folder)."""
+    if request.param == FACE_SCAN:
+        request.getfixturevalue("shared_meshes")  # skips (fails under CI) as it did in full_jobs
     future, out = full_jobs[request.param]
     return request.param, future.result(), out
 

@@ -7,9 +7,9 @@ import pytest
 
 from freeshell_fab.errors import SliceError
 from freeshell_fab.printer.framing import checksum, frame, load_job, strip_command
+from freeshell_fab.printer.linklog import CONTEXT_LINES, TAIL_LINES, LinkLog
 from freeshell_fab.printer.replies import parse_reply, parse_temperatures
 from freeshell_fab.printer.resend import ResendJudge, ResendLoop
-from freeshell_fab.printer.linklog import CONTEXT_LINES, TAIL_LINES, LinkLog
 from freeshell_fab.printer.state import modal_state, resume_prelude
 from freeshell_fab.printer.watchdog import Allowance, ReplyTimer, command_seconds
 from freeshell_fab.printer.window import AdvancedWindow, PingPong

@@ -1,5 +1,5 @@
 """Slicing real plates of the paper's four models (remesh -> flatten -> build_plate -> slice ->
-G-code) through the colleagues' real stages."""
+G-code) through the real stages."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from freeshell_fab import examples
 from freeshell_fab.slicer import parse_gcode, slice_plate, write_gcode
 from freeshell_fab.slicer.flow import filament_area_mm2
 from freeshell_fab.slicer.paths import to_loops
@@ -58,7 +59,7 @@ def check_plate(profile, plate, toolpaths, program, moves):
     for layer in toolpaths.layers:
         expected = profile.process.connector_layer_height_mm if layer.kind == "connector" else profile.process.tile_layer_height_mm
         assert layer.height_mm == pytest.approx(expected)
-    assert sum(l.kind == "connector" for l in toolpaths.layers) == round(
+    assert sum(layer.kind == "connector" for layer in toolpaths.layers) == round(
         (plate.connector_band_mm[1] - plate.connector_band_mm[0]) / profile.process.connector_layer_height_mm)
     # 3. connector moves at F6000, parallel to their connector within 3 degrees (loop ends aside)
     names = np.array(moves.type_names())
@@ -87,8 +88,8 @@ def check_plate(profile, plate, toolpaths, program, moves):
     assert xy.min() >= p.bed_margin_mm and xy[:, 0].max() <= p.bed_x_mm - p.bed_margin_mm
     assert xy[:, 1].max() <= p.bed_y_mm - p.bed_margin_mm
     # 6. the band repeats: every connector layer the same region, every strip in it
-    connectors = [l for l in toolpaths.layers if l.kind == "connector"]
-    assert all(math.isclose(l.region.area(), connectors[0].region.area(), rel_tol=1e-6) for l in connectors)
+    connectors = [layer for layer in toolpaths.layers if layer.kind == "connector"]
+    assert all(math.isclose(layer.region.area(), connectors[0].region.area(), rel_tol=1e-6) for layer in connectors)
     assert len(connectors[0].islands) >= len(plate.connector_axes)
     # 7. absolute E never decreases except on retracts (E-only moves of the retract length)
     if not p.relative_e:
@@ -101,7 +102,6 @@ def check_plate(profile, plate, toolpaths, program, moves):
 
 @pytest.mark.parametrize("name", PAPER_MODELS)
 def test_paper_model_plates_meet_every_check(name):
-    examples = pytest.importorskip("freeshell_fab.examples", reason="the example shapes have not landed yet")
     # the hemisphere on a Marlin printer in absolute E, the others on the Bambu X1 in relative E
     profile = make_profile("mk4-pla", relative_e=False) if name == "hemisphere" else make_profile("x1-pla")
     V, F = examples.make_example(name)

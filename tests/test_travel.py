@@ -105,7 +105,7 @@ def test_collinear_merging_moves_no_loop_by_more_than_the_tolerance(mask_jobs):
     _, jobs = mask_jobs
     loops = [p.points for layer in jobs[False][0].layers[:6] for p in layer.paths() if p.closed]
     merged = merge_collinear(loops)
-    assert sum(len(m) for m in merged) < 0.8 * sum(len(l) for l in loops)  # it does merge
+    assert sum(len(m) for m in merged) < 0.8 * sum(len(loop) for loop in loops)  # it does merge
     for loop, fewer in zip(loops, merged):
         assert len(fewer) >= 3
         # both ways: every original vertex near the merged loop, every merged vertex an original
@@ -115,12 +115,16 @@ def test_collinear_merging_moves_no_loop_by_more_than_the_tolerance(mask_jobs):
         assert _distance_to_polyline(along, loop).max() <= MERGE_TOLERANCE_MM + 1e-9
 
 
+def _ends(lines):
+    """The lines as unordered pairs of end points: the same lines whichever way each is drawn."""
+    return sorted(tuple(sorted(map(tuple, line.round(9)))) for line in lines)
+
+
 def test_chained_lines_are_the_same_lines():
     rng = np.random.default_rng(1)
     lines = [rng.random((n, 2, 2)) * 10.0 for n in (0, 1, 7, 30)]
     for before, after in zip(lines, chain_lines_many(lines)):
-        ends = lambda l: sorted(tuple(sorted(map(tuple, line.round(9)))) for line in l)  # direction-free
-        assert ends(before) == ends(after)
+        assert _ends(before) == _ends(after)
         # each line after the first starts at the end nearest where the one before stopped
         for k in range(1, len(after)):
             gaps = [np.hypot(*(after[k][0] - after[k - 1][1])), np.hypot(*(after[k][1] - after[k - 1][1]))]
@@ -129,7 +133,7 @@ def test_chained_lines_are_the_same_lines():
 
 def test_a_third_of_the_retractions_the_same_volume_and_less_travel(mask_jobs):
     profile, jobs = mask_jobs
-    (before_paths, before), (after_paths, after) = jobs[False], jobs[True]
+    (_, before), (after_paths, after) = jobs[False], jobs[True]
     assert after.stats.retracts <= before.stats.retracts / 3
     # the same beads: volume and bed unchanged (merging only drops collinear vertices)
     assert after.stats.extruded_mm3 == pytest.approx(before.stats.extruded_mm3, rel=1e-3)

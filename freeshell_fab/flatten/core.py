@@ -15,6 +15,8 @@ of eq. 6 is per linkage: the gap at which the linkage would need the full rate.
 
 Example
 -------
+>>> from freeshell_fab.mesh import remesh
+>>> V, F = remesh(*make_example("hemisphere"), faces=152)   # 165 faces
 >>> layout = flatten(V, F, shrink_rate=0.14, cutting_rate=0.1)
 >>> layout.metrics["required_shrink_max"] <= 0.14
 True
@@ -29,15 +31,25 @@ import numpy as np
 from scipy.optimize import minimize
 
 from freeshell_fab.flatten.align import align, contract_start, magnification
+from freeshell_fab.flatten.budget import Budget, default_time_limit_s
 from freeshell_fab.flatten.cutting import auto_cut, cut_threshold
 from freeshell_fab.flatten.energies import CentroidDistance, EdgeClearance, Energy, PairTerms
 from freeshell_fab.flatten.fused import FusedEnergy
-from freeshell_fab.flatten.seams import SeamLevel, SeamLevels, iter_trial_order, preferred_area_ratio
-from freeshell_fab.flatten.budget import Budget, default_time_limit_s
-from freeshell_fab.flatten.metrics import (BEVEL_CLEARANCE_MM, OverlapIndex, bevel_gap_mm, centroid_distances, edge_clearances, gaps,
-                                          layout_metrics, overlapping_pairs, required_shrink, separating_edges)
+from freeshell_fab.flatten.metrics import (
+    BEVEL_CLEARANCE_MM,
+    OverlapIndex,
+    bevel_gap_mm,
+    centroid_distances,
+    edge_clearances,
+    gaps,
+    layout_metrics,
+    overlapping_pairs,
+    required_shrink,
+    separating_edges,
+)
 from freeshell_fab.flatten.refine import refine_gaps
 from freeshell_fab.flatten.rigid import RigidPoses, snap_tiles
+from freeshell_fab.flatten.seams import SeamLevel, SeamLevels, iter_trial_order, preferred_area_ratio
 from freeshell_fab.flatten.targets import bevel_flat_mm, joinable_groups, linkage_gaps_mm, paper_gap_mm
 from freeshell_fab.flatten.tiles import TileGraph, build_tile_graph
 from freeshell_fab.layout import Layout
@@ -262,7 +274,8 @@ def flatten(
     [0, shrink_rate] are cut when the plate stays connected; ``metrics["shrink_violations"]``
     counts those that could not be.
 
-    >>> layout = flatten(V, F, shrink_rate=0.14)
+    >>> from freeshell_fab.mesh import remesh
+    >>> layout = flatten(*remesh(*make_example("hemisphere"), faces=152), shrink_rate=0.14)
     >>> layout.metrics["connected"], layout.metrics["overlapping_pairs"]
     (True, 0)
     """
@@ -367,7 +380,13 @@ def pull_bridges(X: np.ndarray, graph: TileGraph, retained: np.ndarray, shrink_r
     one per linkage (L,). A ``budget`` that runs out stops the pulls. Input and output tiles
     (m, 3, 2) mm.
 
-    >>> X = pull_bridges(X, graph, retained, 0.14)
+    >>> from freeshell_fab.flatten.metrics import required_shrink
+    >>> from freeshell_fab.flatten.tiles import build_tile_graph
+    >>> layout = load_layout("layout.json")
+    >>> graph, retained = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.linkage_arrays()[2]
+    >>> X = pull_bridges(layout.tile_array(), graph, retained, 0.14)
+    >>> bool(required_shrink(X, graph)[retained].max() <= 0.14)
+    True
     """
     shrink = required_shrink(X, graph)
     rate = np.broadcast_to(np.asarray(shrink_rate, dtype=float), (graph.n_links,))

@@ -6,7 +6,9 @@ rate); anything outside [0, rate] is magenta. Cut linkages are grey dashes along
 
 Example
 -------
->>> save_layout_svg(layout, "layout.svg")
+>>> save_layout_svg(load_layout("layout.json"), "layout.svg")
+>>> Path("layout.svg").read_text().count("<polygon")      # one per tile
+241
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from freeshell_fab.fileio import write_text_atomic
 from freeshell_fab.flatten.parts_svg import parts_svg, shrink_colour
 from freeshell_fab.layout import Layout
+
 
 def layout_svg(layout: Layout) -> str:
     """SVG text (mm units) of a layout; see the module docstring for the drawing. A layout split

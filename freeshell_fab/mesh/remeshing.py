@@ -10,7 +10,7 @@ the input surface (libigl closest points) remove the slivers the fixed boundary 
 
 Example
 -------
->>> V, F = remesh(*examples.make_example("mask"), faces=241)
+>>> V, F = remesh(*make_example("mask"), faces=241)
 >>> abs(len(F) - 241) < 25
 True
 """
@@ -22,8 +22,19 @@ import math
 import numpy as np
 
 from freeshell_fab.errors import MeshError
-from freeshell_fab.mesh.intake import (DEFAULT_EDGE_MM, MAX_FACES, MIN_FACES, boundary_edges, boundary_loops, check_mesh,
-                                       distance_to_polylines, half_edges, merge_vertices, surface_area, undirected_edges)
+from freeshell_fab.mesh.intake import (
+    DEFAULT_EDGE_MM,
+    MAX_FACES,
+    MIN_FACES,
+    boundary_edges,
+    boundary_loops,
+    check_mesh,
+    distance_to_polylines,
+    half_edges,
+    merge_vertices,
+    surface_area,
+    undirected_edges,
+)
 from freeshell_fab.progress import ProgressCallback, no_progress
 
 # Remeshing sees at most this many input faces per output face: enough detail for the projection,
@@ -376,7 +387,7 @@ def remesh(
     A face-count target is met within ~10% (one correction pass). Raises MeshError naming
     ``name`` when the target is unreasonable for the mesh's area or remeshing breaks the mesh.
 
-    >>> V, F = remesh(*examples.make_example("mask"), faces=241)
+    >>> V, F = remesh(*make_example("mask"), faces=241)
     >>> abs(len(F) - 241) < 25
     True
     """

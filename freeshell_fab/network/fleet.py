@@ -181,7 +181,7 @@ class Fleet(Printer):
         except PrinterError as error:
             raise PrintStopped(str(error), results=results) from None
         ready = []
-        for (name, cause), destination in zip(found, self.destinations):
+        for (_, cause), destination in zip(found, self.destinations, strict=True):
             if cause is None:
                 ready.append(destination)
             else:

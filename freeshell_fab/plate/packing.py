@@ -9,9 +9,12 @@ boxes are centred on the bed as a group. A round bed takes one part per plate, c
 
 Example
 -------
->>> placements = pack_parts([points_1, points_2], printer, part_area(printer))
->>> [(p.part, p.plate, p.rotation_deg) for p in placements]
-[(0, 0, 32.0), (1, 1, 0.0)]
+>>> from freeshell_fab.plate.split import part_area
+>>> printer = resolve_profile("ender3-pla").printer                  # 220 x 220 mm bed
+>>> square = lambda side: np.array([[0, 0], [side, 0], [side, side], [0, side]], float)
+>>> placements = pack_parts([square(100), square(180)], printer, part_area(printer))
+>>> [(p.part, p.plate, p.rotation_deg) for p in placements]          # no room beside the large one
+[(0, 0, 0.0), (1, 1, 0.0)]
 """
 
 from __future__ import annotations
@@ -64,7 +67,7 @@ def pack_parts(parts: list[np.ndarray], printer, area: PartArea, slack_mm: float
         # corner positions are relative to the group's lower-left; centre the group on the bed
         group = np.max([corner + size for (_, _, size, _), corner in content], axis=0)
         shift = centre - group / 2.0
-        for (index, rotation, size, lo), corner in content:
+        for (index, rotation, _, lo), corner in content:
             # rotated points p' = R p; the box's lower-left lo (slack included) goes to corner + shift
             offset = corner + shift - lo
             placements.append(PartPlacement(part=index, plate=plate, rotation_deg=rotation,

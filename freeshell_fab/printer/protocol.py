@@ -30,6 +30,9 @@ line through for a long time while the printer keeps talking, stop the job.
 
 Example
 -------
+>>> from freeshell_fab.printer import StreamReport
+>>> from freeshell_fab.printer.framing import load_job
+>>> from freeshell_fab.printer.link import Link
 >>> session = Session(load_job(["G28", "G1 X5"]), Link("mock://"), first=1, window=None,
 ...                   timeout_s=10.0, report=StreamReport(port="mock://", lines_total=2))
 >>> session.run(); session.acked
@@ -330,7 +333,7 @@ class Session:
         for _ in range(8):
             self._write(frame(base, f"M110 N{base}"))
             answered = []
-            if self._wait_for(lambda r: answered.append(r) or r.kind == "ok", self.timeout_s):
+            if self._wait_for(lambda r, answered=answered: answered.append(r) or r.kind == "ok", self.timeout_s):
                 if not any(r.kind in ("resend", "error") for r in answered):
                     advanced = answered[-1].buffer_free is not None  # the firmware reports ADVANCED_OK
                     break

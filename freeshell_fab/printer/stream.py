@@ -31,9 +31,9 @@ from freeshell_fab.errors import DestinationError, PrinterError, PrintStopped
 from freeshell_fab.printer.control import StreamControl
 from freeshell_fab.printer.framing import GcodeJob, load_job
 from freeshell_fab.printer.link import Link, LinkLost
+from freeshell_fab.printer.linklog import LinkLog
 from freeshell_fab.printer.protocol import Phase, Session, Stop
 from freeshell_fab.printer.report import StreamReport, StreamStatus
-from freeshell_fab.printer.linklog import LinkLog
 
 __all__ = ["StreamControl", "StreamReport", "StreamStatus", "stream_gcode"]
 

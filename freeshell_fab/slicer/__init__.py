@@ -9,9 +9,13 @@ G-code as a firmware with the printer's :class:`MotionLimits` does (the print-ti
 
 Example
 -------
+>>> profile = resolve_profile("x1-pla")
+>>> plate = build_plate(load_layout("layout.json"), profile)
 >>> toolpaths = slice_plate(plate, profile)
 >>> program = write_gcode(toolpaths, profile)
 >>> save_gcode(program, "plate.gcode.3mf", profile)
+>>> Path("plate.gcode.3mf").stat().st_size > 0
+True
 """
 
 from freeshell_fab.slicer.bambu import check_gcode_output, plate_gcode_names, save_gcode, save_gcode_plates

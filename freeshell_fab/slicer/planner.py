@@ -61,7 +61,7 @@ class MotionLimits:
     @classmethod
     def from_printer(cls, printer) -> "MotionLimits":
         """The limits of a :class:`~freeshell_fab.profiles.models.PrinterProfile`, mapped as the
-        Klipper check's config does (``hardware_mocks.klipper.printer_config``): the top speed is
+        Klipper check's config does (``freeshell_fab.hardware_mocks.klipper.printer_config``): the top speed is
         the faster of print and travel speed, Z speed and accel at most the XY ones."""
         velocity = max(printer.max_print_speed_mm_s, printer.travel_speed_mm_s)
         return cls(

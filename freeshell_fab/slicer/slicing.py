@@ -13,7 +13,8 @@ volume is extruded twice.
 
 Example
 -------
->>> toolpaths = slice_plate(build_plate(layout, profile), profile)
+>>> profile = resolve_profile("x1-pla")
+>>> toolpaths = slice_plate(build_plate(load_layout("layout.json"), profile), profile)
 >>> toolpaths.layers[0].kind, round(toolpaths.layers[0].height_mm, 2)
 ('tile', 0.24)
 """
@@ -130,7 +131,8 @@ def slice_plate(plate, profile, progress: ProgressCallback | None = None, optimi
     boustrophedon and islands go nearest-first (the baseline of ``bench/travel.py``). Raises
     SliceError if the plate is empty.
 
-    >>> toolpaths = slice_plate(plate, resolve_profile("x1-pla"))
+    >>> profile = resolve_profile("x1-pla")
+    >>> toolpaths = slice_plate(build_plate(load_layout("layout.json"), profile), profile)
     >>> sorted({layer.kind for layer in toolpaths.layers})
     ['connector', 'tile']
     """
