@@ -271,6 +271,7 @@ def resume_command(printer: Printer, plates: Sequence[Plate], stop: PrintStopped
     """The ``freeshell-fab send`` commands (``; `` between them) that print what a stopped job
     left: every plate not completed, in order, the stopped one from ``stop.line``.
 
+    >>> from freeshell_fab.printers import Plate   # the file to send, not the plate solid
     >>> stop = PrintStopped("lost", plate=1, line=120, results=[PlateResult(plate="plate1.gcode", destination="mock://", status="failed"),
     ...                                                         PlateResult(plate="plate2.gcode", destination="mock://")])
     >>> resume_command(SerialPrinter("mock://", 115200), [Plate(Path("plate1.gcode")), Plate(Path("plate2.gcode"))], stop)

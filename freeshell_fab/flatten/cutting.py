@@ -8,6 +8,7 @@ Example
 -------
 >>> from freeshell_fab.flatten.metrics import gaps
 >>> from freeshell_fab.flatten.tiles import build_tile_graph
+>>> from freeshell_fab.tilegraph import is_connected
 >>> layout = load_layout("layout.json")                 # the example mask, 241 tiles
 >>> graph, X = build_tile_graph(layout.vertex_array(), layout.face_array()), layout.tile_array()
 >>> retained = layout.linkage_arrays()[2]

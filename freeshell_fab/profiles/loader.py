@@ -134,7 +134,7 @@ def list_profiles(profiles_dir: str | os.PathLike | None = None) -> dict[str, di
     "preset": ...}``, user files (``profiles_dir`` or $FREESHELL_PROFILES) replacing shipped ones.
 
     >>> sorted(list_profiles()["printer"])
-    ['cr10-s5', 'ender3', 'generic-marlin', 'mk3s', 'mk4', 'x1']
+    ['cr10-s5', 'ender3', 'generic-marlin', 'mk3s', 'mk4', 'voron24', 'x1']
     """
     return {kind: _names(kind, profiles_dir) for kind in KINDS}
 

@@ -126,8 +126,10 @@ def template_values(printer, temperatures: dict[str, float], bounds: tuple[float
     the four ``temperatures`` (degrees C, as :func:`_check_temperatures` gives them), the print
     area ``bounds`` (xmin, ymin, xmax, ymax; mm) and its size, the filament diameter and max z (mm).
 
-    >>> template_values(printer, temps, (20, 30, 200, 180))["print_size_y"]
-    150
+    >>> profile = resolve_profile("mk4-pla")
+    >>> values = template_values(profile.printer, _check_temperatures(profile.material), (20, 30, 200, 180))
+    >>> values["print_size_y"], values["nozzle_temp_c"], values["filament_diameter_mm"]
+    (150, 220.0, 1.75)
     """
     xmin, ymin, xmax, ymax = bounds
     return {
