@@ -215,28 +215,32 @@ class SerialPrinter(Printer):
 
             started = time.monotonic()
             with tempfile.TemporaryDirectory(prefix="freeshell-session-") as scratch:
-                # one plate: its compact log; several: every line of each, so each plate's log shows
-                # that all its commands reached the printer once and in order
-                compact = Path(scratch) / "printer.log"
+                # one plate: its compact log, kept in memory so a full disk stops no print; several:
+                # every line of each (a file: it is long), so each plate's log shows that all its
+                # commands reached the printer once and in order
+                full, compact = Path(scratch) / "printer.log", []
+
+                title = f"# {head}: {plate.path.name}\n" if head else ""
                 try:
                     results[index].stream = stream_gcode(
                         plate.path, self.label, baud=self.baud, progress=on_status,
-                        log_path=compact if head else self.full_log, compact_log_path=None if head else compact,
+                        log_path=full if head else self.full_log, on_compact_log=None if head else compact.append,
                         window=self.window, resume_from_line=self.resume_from_line if index == 0 else None)
                 except PrinterError as error:
                     result = results[index]
                     result.status, result.error = "failed", f"{head}: {error}" if head else str(error)
                     result.seconds = round(time.monotonic() - started, 3)
                     result.stream = error.report if isinstance(error, PrintStopped) else None
-                    if compact.exists():
-                        log.section((f"# {head}: {plate.path.name}\n" if head else "") + compact.read_text(encoding="utf-8"))
+                    text = _session_text(full if head else None, compact)
+                    if text is not None:
+                        log.section(title + text)
                     else:  # the streamer stopped before it had a session to log
                         log.section(f"# {head + ': ' if head else ''}{self.label} at {self.baud} baud: {error}\n")
                     log.save()
                     raise PrintStopped(result.error, plate=index + 1 if head else None,
                                        line=error.line if isinstance(error, PrintStopped) else None,
                                        results=results, report=result.stream) from None
-                log.section((f"# {head}: {plate.path.name}\n" if head else "") + compact.read_text(encoding="utf-8"))
+                log.section(title + (_session_text(full if head else None, compact) or ""))
             log.save()  # after every plate, so the log is whole wherever the job stops
             results[index].status = "completed"
             results[index].seconds = round(time.monotonic() - started, 3)
@@ -265,6 +269,14 @@ class SerialPrinter(Printer):
         if len(results) > 1 and all(r.status == "completed" for r in results):
             totals["plates"] = len(results)
         return totals
+
+
+def _session_text(full: Path | None, compact: list[str]) -> str | None:
+    """A plate's session as streamed: the full log file ``full`` (several plates; gone when the
+    disk refused it) or else the compact log text the streamer handed over, None when neither."""
+    if full is not None:
+        return full.read_text(encoding="utf-8") if full.exists() else None
+    return compact[0] if compact else None
 
 
 def resume_command(printer: Printer, plates: Sequence[Plate], stop: PrintStopped) -> str:

@@ -42,7 +42,8 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
                  baud: int | None = None, *, resume_from_line: int | None = None,
                  progress: Callable[[StreamStatus], None] | None = None, log_path: str | os.PathLike | None = None,
                  window: int | None = None, control: StreamControl | None = None,
-                 timeout_s: float = 10.0, compact_log_path: str | os.PathLike | None = None) -> StreamReport:
+                 timeout_s: float = 10.0, compact_log_path: str | os.PathLike | None = None,
+                 on_compact_log: Callable[[str], None] | None = None) -> StreamReport:
     """Send a G-code file (path or lines) to the printer at ``port`` and wait until every line is
     acknowledged.
 
@@ -53,6 +54,8 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
     (every sent and received line with the printer-clock time in s), written as it happens;
     ``compact_log_path``: the compact session log (summary, every error and resend with the
     lines around it, the last lines), written atomically at the end, failed or not;
+    ``on_compact_log``: called with the same compact log's text at the end instead (in memory,
+    so a full disk stops no print);
     ``window``: None = several lines in flight when the firmware reports ADVANCED_OK buffer
     counts, 1 = ping-pong, k = at most k in flight; ``control``: pause/resume/cancel/emergency
     stop; ``timeout_s``: seconds without an answer, on top of what the commands in flight may
@@ -72,7 +75,8 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
         if first > len(job):
             raise DestinationError(f"--resume-from-line {resume_from_line}: {job.source} has no command at or after that line")
     report = StreamReport(port=port, lines_total=len(job) - first + 1)
-    log = LinkLog(log_path) if log_path is not None or compact_log_path is not None else None
+    wants_compact = compact_log_path is not None or on_compact_log is not None
+    log = LinkLog(log_path) if log_path is not None or wants_compact else None
     failure: PrinterError | DestinationError | None = None
     session = None
     try:
@@ -113,6 +117,8 @@ def stream_gcode(lines_or_path: str | os.PathLike | Iterable[str], port: str = "
                 report.warnings.append(log.full_error)
             if compact_log_path is not None:
                 log.write_compact(compact_log_path, _summary(report, baud, session, failure))
+            if on_compact_log is not None:
+                on_compact_log(log.compact(_summary(report, baud, session, failure)))
     if failure is not None:
         raise failure
     return report
