@@ -13,7 +13,7 @@ import threading
 import pytest
 from freeshell_fab.hardware_mocks.prusa_http import FirmwareServer
 
-from network_fixtures import assert_no_secret, error_lines, run_cli, small_plates  # noqa: F401 (fixture)
+from network_fixtures import assert_no_secret, error_lines, run_cli
 
 KEY = "PrusaCliKey-4d5e6f"
 PASSWORD = "PrusaCliPass-0a1b2c"
