@@ -23,7 +23,6 @@ from _pytest.doctest import DoctestItem
 collect_ignore = [
     f"freeshell_fab/{name}.py" for name in (
         "cli/options", "cli/progress",
-        "job/instructions", "job/model", "job/report", "job/run", "job/viewer",
         "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
         "network/octoprint", "network/remote",
         "printer/__init__", "printer/stream",

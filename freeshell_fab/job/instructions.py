@@ -2,8 +2,9 @@
 
 Example
 -------
->>> heating_instructions(layout, resolve_profile("x1-pla")).bath_temperature_c
-79.0
+>>> heating = heating_instructions(load_layout("layout.json"), resolve_profile("x1-pla"))
+>>> heating.bath_temperature_c, heating.design_temperature_c, len(heating.cut_linkages)
+(79.0, 75.0, 15)
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ def heating_instructions(layout: "Layout", profile: "Profile") -> HeatingInstruc
 
     Example
     -------
-    >>> heating_instructions(layout, resolve_profile("x1-pla")).cut_linkages[0]
-    CutLinkage(tiles=(12, 40), vertices=(31, 77))
+    >>> heating_instructions(load_layout("layout.json"), resolve_profile("x1-pla")).cut_linkages[0]
+    CutLinkage(tiles=(15, 75), vertices=(31, 63))
     """
     faces, verts, kept = layout.linkage_arrays()
     inside = layout.part_array()[faces[:, 0]] == layout.part_array()[faces[:, 1]]  # joins between parts come later
@@ -84,7 +85,7 @@ def offline_instructions(profile: "Profile", gcode: Path, port: str, reason: str
     Example
     -------
     >>> offline_instructions(resolve_profile("x1-pla"), Path("job/plate.gcode.3mf"), "mock://", "can_stream").instructions[0]
-    'Copy plate.gcode.3mf to the printer's microSD card (FAT32), e.g. with a card reader.'
+    "Copy plate.gcode.3mf to the printer's microSD card (FAT32), e.g. with a card reader."
     """
     gcode_name = gcode.name
     if later:

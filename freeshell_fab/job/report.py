@@ -14,7 +14,12 @@ target, and the scan in 3D coloured by them.
 
 Example
 -------
+>>> from freeshell_fab.fileio import write_text_atomic
+>>> from freeshell_fab.job.model import JobReport
+>>> job_report = JobReport.model_validate_json(Path("mask-job/job.json").read_text())
 >>> html = render_report(job_report, Path("mask-job/layout.svg").read_text())
+>>> [name for name in SECTIONS if f'id="{name}"' not in html]   # every section is there
+[]
 >>> write_text_atomic("mask-job/report.html", html)
 """
 
@@ -165,7 +170,10 @@ def render_report(report: "JobReport", layout_svg: str = "", layout: "Layout | N
 
     Example
     -------
-    >>> "<section id=\\"heating\\"" in render_report(report, svg)
+    >>> from freeshell_fab.job.model import JobReport
+    >>> report = JobReport.model_validate_json(Path("mask-job/job.json").read_text())
+    >>> svg = Path("mask-job/layout.svg").read_text()
+    >>> "<section id=\\"heating\\"" in render_report(report, svg, load_layout("layout.json"))
     True
     """
     mesh = report.stage("mesh")
@@ -478,7 +486,11 @@ def render_scan_report(evaluation: "ScanEvaluation", V: np.ndarray, F: np.ndarra
 
     Example
     -------
-    >>> html = render_scan_report(evaluate_scan(scan, V, F), V, F, "scan.ply against face.obj", 5.0)
+    >>> from freeshell_fab.fidelity.evaluate import evaluate_scan, load_scan, load_target
+    >>> V, F = load_target("mask.obj")
+    >>> html = render_scan_report(evaluate_scan(load_scan("scan.xyz"), V, F), V, F, "scan.xyz against mask.obj", 5.0)
+    >>> html[html.index("<h1>"):html.index("</h1>") + 5], html.count("<canvas")
+    ('<h1>scan.xyz against mask.obj</h1>', 1)
     """
     from freeshell_fab.fidelity.evaluate import error_colors, rotation_angle_deg
 

@@ -34,10 +34,11 @@ yielding a :data:`~freeshell_fab.progress.ProgressCallback` (the CLI passes its 
 
 Example
 -------
+>>> from freeshell_fab.mesh import MeshOptions
 >>> from freeshell_fab.profiles import resolve_profile
->>> report = run_job("mask.obj", resolve_profile("mk4-pla"), "mask-job", port="mock://")
->>> report.status, report.printer.summary["lines_acked"]
-('printed', 234521)
+>>> report = run_job("mask.obj", resolve_profile("mk4-pla"), "job", port="mock://", mesh_options=MeshOptions(faces=241))
+>>> report.status, report.printer.summary["lines_total"], report.printer.summary["lines_acked"]
+('printed', 275831, 275831)
 """
 
 from __future__ import annotations

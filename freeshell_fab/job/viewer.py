@@ -11,8 +11,13 @@ The canvas keeps its drawing buffer, so a screenshot or ``readPixels`` sees the 
 
 Example
 -------
+>>> V, F = make_example("mask")
 >>> layer = ViewLayer("target", V, np.full((len(V), 3), 200, np.uint8), triangles=F)
 >>> html = viewer_html("shell-view", [layer], legend_mm=5.0)
+>>> html[:html.index("</canvas>")]
+'<div class="view3d"><canvas id="shell-view" width="960" height="600">'
+>>> f'"count": {3 * len(F)}' in html   # drawn flat-shaded: three corners per triangle
+True
 """
 
 from __future__ import annotations
@@ -79,7 +84,12 @@ def viewer_html(view_id: str, layers: list[ViewLayer], legend_mm: float | None =
 
     Example
     -------
-    >>> "<canvas" in viewer_html("v", [ViewLayer("scan", P, error_colors(d), visible=True)], 5.0)
+    >>> from freeshell_fab.fidelity.evaluate import error_colors
+    >>> P = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0]])   # three scan points, mm
+    >>> d = np.array([0.0, 2.5, 5.0])   # their distances to the target, mm
+    >>> error_colors(d, 5.0)
+    array([[  0,   0, 255], [  0, 255,   0], [255,   0,   0]], dtype=uint8)
+    >>> '<canvas id="v"' in viewer_html("v", [ViewLayer("scan", P, error_colors(d), visible=True)], 5.0)
     True
     """
     rng = np.random.default_rng(0)
