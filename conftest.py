@@ -22,10 +22,8 @@ from _pytest.doctest import DoctestItem
 
 collect_ignore = [
     f"freeshell_fab/{name}.py" for name in (
-        "cli/options", "cli/progress",
         "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
         "network/octoprint", "network/remote",
-        "printer/__init__", "printer/stream",
     )
 ]
 

@@ -11,10 +11,19 @@ Heavy libraries are imported inside the functions so ``--help`` stays fast.
 
 Example
 -------
->>> @app.command()
-... def flatten(mesh: Path, size: SizeOpt = None, scale: ScaleOpt = None, edge: EdgeOpt = None,
-...             faces: FacesOpt = None, profile: ProfileOpt = DEFAULT_PRESET, ...):
-...     prepared = prepare_mesh(mesh, mesh_options(size, scale, edge, faces))
+>>> from typer.testing import CliRunner
+>>> demo = typer.Typer()
+>>> @demo.command()
+... def show(mesh: Path, size: SizeOpt = None, scale: ScaleOpt = None, edge: EdgeOpt = None,
+...          faces: FacesOpt = None, profile: ProfileOpt = DEFAULT_PRESET, overrides: SetOpt = None):
+...     print(mesh_options(size, scale, edge, faces))
+...     resolved = profile_from_options(profile, overrides=overrides)
+...     print(resolved.printer.name, resolved.material.name, resolved.process.tile_layer_height_mm)
+>>> print(CliRunner().invoke(demo, ["mask.obj", "--size", "200", "--faces", "250", "--profile", "mk4-pla",
+...                                 "--set", "process.tile_layer_height_mm=0.12"]).output)
+MeshOptions(size_mm=200.0, scale=None, edge_mm=None, faces=250, remesh=True)
+mk4 pla 0.12
+<BLANKLINE>
 """
 
 from __future__ import annotations

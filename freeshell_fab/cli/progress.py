@@ -3,8 +3,14 @@
 
 Example
 -------
->>> with stage_progress("Flattening") as report:
-...     layout = flatten_mesh(prepared, profile, progress=report)
+Off a terminal (here: a console on the example's stdout) a stage prints one line when it ends,
+with its last status:
+
+>>> import sys
+>>> with stage_progress("Slicing", Console(file=sys.stdout)) as report:
+...     for layer in range(1, 19):
+...         report(layer / 18, f"layer {layer}/18")
+Slicing      done  layer 18/18
 """
 
 from __future__ import annotations

@@ -3,7 +3,10 @@
 Example
 -------
 >>> from freeshell_fab.printer import stream_gcode
->>> report = stream_gcode("plate.gcode", port="/dev/ttyACM0", baud=115200)
+>>> _ = Path("home.gcode").write_text("G28\\nG1 X10 Y10 F3000\\n")
+>>> report = stream_gcode("home.gcode", port="mock://", baud=115200)   # a real printer: port="/dev/ttyACM0"
+>>> report.completed, report.lines_acked, report.firmware
+(True, 2, 'Marlin 2.1.2 (freeshell mock)')
 """
 
 from freeshell_fab.printer.control import StreamControl
