@@ -7,10 +7,6 @@ mask.obj --faces 241 --profile mk4-pla --port mock://``), and from it ``layout.j
 without importing them are numpy as ``np``, ``Path``, ``make_example``, ``load_layout``,
 ``save_layout`` and the public functions of ``freeshell_fab.profiles``, ``.mesh``, ``.flatten``,
 ``.plate`` and ``.slicer``.
-
-The modules in ``collect_ignore`` (job/, network/, cli/ and the serial streamer, which issue 26's
-other half restructures) still have examples that do not run; each leaves the list once its
-examples run on these files.
 """
 
 from __future__ import annotations
@@ -19,13 +15,6 @@ from pathlib import Path
 
 import pytest
 from _pytest.doctest import DoctestItem
-
-collect_ignore = [
-    f"freeshell_fab/{name}.py" for name in (
-        "network/__init__", "network/bambu", "network/fleet", "network/http", "network/moonraker",
-        "network/octoprint", "network/remote",
-    )
-]
 
 
 def _names() -> dict:

@@ -8,9 +8,16 @@ The MQTT client (Bambu) is the ``network`` extra.
 
 Example
 -------
->>> fleet = Fleet.from_options(["octoprint://octopi.local"], api_key=key)
->>> fleet.print_plates([Plate(Path("plate.gcode"))], progress=print, log=SessionLog())[0].status
-'completed'
+>>> is_network_port("octoprint://octopi.local"), is_network_port("/dev/ttyACM0"), is_network_port("mock://")
+(True, False, False)
+>>> parse_destination("moonraker://voron.local", env={})
+Destination(kind='moonraker', host='voron.local', port=7125, tls=False, options={}, secret=None, password=None)
+>>> fleet = Fleet.from_options(["octoprint://octopi.local"], api_key="0123456789ABCDEF", env={})
+>>> fleet.label, fleet.send_args()   # no credential in either
+('octoprint://octopi.local', ['--port', 'octoprint://octopi.local'])
+
+``fleet.print_plates([Plate(Path("plate.gcode"))], progress, SessionLog())`` then uploads and
+follows the plate (the tests run it against real OctoPrint, Moonraker and mock Bambu servers).
 """
 
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination

@@ -31,9 +31,17 @@ MQTT is ``paho-mqtt`` (the ``network`` extra): a maintained, threaded client wit
 
 Example
 -------
+Making the client connects to nothing (``check`` opens the MQTT session); a report, merged into
+``printer.report``, becomes the progress bar's status (``mc_remaining_time`` min -> ``eta_s`` s):
+
+>>> from freeshell_fab.network.destination import parse_destination
 >>> printer = Bambu(parse_destination("bambu://192.168.1.40?serial=00M09A350100123", access_code="12345678"))
->>> printer.check(None)
-'Bambu 00M09A350100123: IDLE, SD card in'
+>>> printer.label, printer.serial, printer.suffixes
+('bambu://192.168.1.40?serial=00M09A350100123', '00M09A350100123', ('.gcode.3mf',))
+>>> printer.report = {"gcode_state": "RUNNING", "mc_percent": 42, "mc_remaining_time": 95,
+...                   "layer_num": 5, "total_layer_num": 18}
+>>> printer.poll()
+SendStatus(state='RUNNING', percent=42.0, eta_s=5700.0, layer=5, layers=18, plate=1, plates=1, lines_done=None, lines_total=None, temperatures={})
 """
 
 from __future__ import annotations

@@ -27,10 +27,28 @@ jobs are cancelled or left running.
 
 Example
 -------
->>> fleet = Fleet.from_options(["octoprint://a.local", "moonraker://b.local"], api_key=key)
->>> results = fleet.print_plates([Plate(Path("plate1.gcode")), Plate(Path("plate2.gcode"))], progress, log)
->>> [(r.plate, r.destination, r.status) for r in results]
-[('plate1.gcode', 'octoprint://a.local', 'completed'), ('plate2.gcode', 'moonraker://b.local', 'completed')]
+A fleet file and the environment variable holding the key (nothing is contacted until
+``check`` or ``print_plates``):
+
+>>> _ = Path("fleet.toml").write_text('''
+... [[printer]]
+... name = "left"
+... port = "octoprint://192.168.1.20"
+... api_key_env = "LEFT_OCTOPRINT_KEY"
+...
+... [[printer]]
+... port = "moonraker://192.168.1.21"
+... ''')
+>>> fleet = Fleet.from_options([], fleet_file=Path("fleet.toml"), env={"LEFT_OCTOPRINT_KEY": "0123456789ABCDEF"})
+>>> fleet.names
+['left', 'moonraker://192.168.1.21']
+
+Every printer must take the job's file kind (exit 2 before the first stage otherwise):
+
+>>> fleet.check_file_kind("plate.gcode.3mf", "x1")
+Traceback (most recent call last):
+...
+freeshell_fab.errors.DestinationError: octoprint://192.168.1.20 prints .gcode files but the x1 profile writes plate.gcode.3mf; use a Marlin/Klipper printer profile (e.g. --profile mk4-pla)
 """
 
 from __future__ import annotations

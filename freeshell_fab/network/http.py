@@ -13,10 +13,18 @@ twice.
 
 Example
 -------
->>> client = HttpClient("octoprint://octopi.local", "octopi.local", 80, tls=False, headers={"X-Api-Key": key})
->>> status, body = client.request("GET", "/api/version")
->>> body["server"]
-'1.11.8'
+A client holds the server and its headers; ``client.request("GET", "/api/version")`` returns
+(status, parsed JSON). The digest answer to a challenge without ``qop`` (RFC 2069, as the Prusa
+firmware asks) is a pure function of it:
+
+>>> client = HttpClient("octoprint://octopi.local", "octopi.local", 80, tls=False, headers={"X-Api-Key": "0123456789ABCDEF"})
+>>> auth = DigestAuth("maker", "secret")
+>>> auth, auth.take('Digest realm="Printer API", nonce="dcd98b7102dd2f0e8b11d0f600bfb0c093"')
+(DigestAuth('maker'), True)
+>>> auth.header("GET", "/api/version")
+'Digest username="maker", realm="Printer API", nonce="dcd98b7102dd2f0e8b11d0f600bfb0c093", uri="/api/version", response="de31a8e1eba0fefe9e6e43173fcce908"'
+>>> error_text({"error": {"message": "File not found"}}), error_text({"error": "Invalid API key"})
+('File not found', 'Invalid API key')
 """
 
 from __future__ import annotations

@@ -16,9 +16,13 @@ optional header ``X-Api-Key``):
 
 Example
 -------
->>> printer = Moonraker(parse_destination("moonraker://voron.local"))
->>> printer.check(BedSize(250, 210, 220))
-'Klipper ready, standby, bed 300 x 300 x 280 mm'
+Making the client connects to nothing; ``printer.check(BedSize(250, 210, 220))`` asks the server
+(the tests run it against a real Moonraker):
+
+>>> from freeshell_fab.network.destination import parse_destination
+>>> printer = Moonraker(parse_destination("moonraker://voron.local", env={}))   # no key: [authorization] off
+>>> printer.label, printer.http.port, printer.http.headers, printer.suffixes
+('moonraker://voron.local', 7125, {}, ('.gcode', '.gco', '.g'))
 """
 
 from __future__ import annotations

@@ -17,9 +17,13 @@ Requests (OctoPrint 1.x, header ``X-Api-Key``):
 
 Example
 -------
->>> printer = OctoPrint(parse_destination("octoprint://octopi.local", api_key=key))
->>> printer.check(BedSize(250, 210, 220))
-'OctoPrint 1.11.8, Operational, bed 250 x 210 x 220 mm'
+Making the client connects to nothing; ``printer.check(BedSize(250, 210, 220))`` asks the server
+(the tests run it against a real OctoPrint). The key travels in a header, never in the label:
+
+>>> from freeshell_fab.network.destination import parse_destination
+>>> printer = OctoPrint(parse_destination("octoprint+https://octopi.local:8443", api_key="0123456789ABCDEF"))
+>>> printer.label, printer.http.port, printer.http.tls, printer.http.headers
+('octoprint+https://octopi.local:8443', 8443, True, {'X-Api-Key': '0123456789ABCDEF'})
 """
 
 from __future__ import annotations

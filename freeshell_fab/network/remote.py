@@ -16,10 +16,35 @@ with the destination's label.
 
 Example
 -------
->>> result = print_plate(open_printer(parse_destination("octoprint://octopi.local", api_key=key)),
-...                      Plate(Path("plate.gcode")), progress=print, log=SessionLog())
->>> result.status
-'completed'
+The loop on a printer kept in memory, which finishes its job at the second poll:
+
+>>> from freeshell_fab.printers import Plate   # the plate to send (not freeshell_fab.plate's)
+>>> class Shelf(RemotePrinter):
+...     label = "shelf://memory"
+...     def check(self, bed):
+...         return "idle"
+...     def start(self, plate, data):
+...         self.polls = 0
+...         return plate.path.name
+...     def poll(self):
+...         self.polls += 1
+...         return SendStatus(state="printing" if self.polls < 2 else "done", percent=50.0 * self.polls)
+...     def outcome(self, status):
+...         return "completed" if status.state == "done" else None
+...     def cancel(self):
+...         pass
+>>> _ = Path("home.gcode").write_text("G28\\n")
+>>> log = SessionLog()
+>>> result = print_plate(Shelf(), Plate(Path("home.gcode")), progress=lambda status: None, log=log, poll_s=0)
+>>> result.status, result.remote_file, result.bytes
+('completed', 'home.gcode', 4)
+>>> for line in log.text().splitlines():   # each line after the seconds since the log began
+...     print(line.split(None, 1)[1])
+shelf://memory check: idle
+shelf://memory started home.gcode (4 bytes, sha256 8080cd1d636d28b2...)
+shelf://memory printing 50.0%
+shelf://memory done 100.0%
+shelf://memory home.gcode: completed
 """
 
 from __future__ import annotations
