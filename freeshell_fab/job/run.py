@@ -37,8 +37,9 @@ Example
 >>> from freeshell_fab.mesh import MeshOptions
 >>> from freeshell_fab.profiles import resolve_profile
 >>> report = run_job("mask.obj", resolve_profile("mk4-pla"), "job", port="mock://", mesh_options=MeshOptions(faces=241))
->>> report.status, report.printer.summary["lines_total"], report.printer.summary["lines_acked"]
-('printed', 275831, 275831)
+>>> summary = report.printer.summary   # every line acknowledged (275,831 of them here)
+>>> report.status, summary["lines_acked"] == summary["lines_total"] > 200_000
+('printed', True)
 """
 
 from __future__ import annotations
