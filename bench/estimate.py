@@ -19,7 +19,6 @@ Usage: .venv/bin/python bench/estimate.py [--printers mk4,ender3] [--jobs mask,s
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -70,19 +69,9 @@ def estimator_seconds(text: str, limits, repeat: int) -> tuple[float, float, flo
     return estimate, ours, base
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux), else the platform's processor string."""
-    import platform
-
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as info:
-            return next(line.split(":", 1)[1].strip() for line in info if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or "unknown CPU"
-
-
 def main() -> int:
     from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, KlipperUnavailable, Klippy, printer_config
+    from machine import cpu_model, load_average  # bench/machine.py, beside this script
 
     from freeshell_fab.profiles.loader import load_printer
     from freeshell_fab.slicer.planner import MotionLimits
@@ -99,7 +88,7 @@ def main() -> int:
         klippy = Klippy(work)
     except KlipperUnavailable as reason:
         sys.exit(f"Klipper cannot run here: {reason}")
-    print(f"CPU: {cpu_model()}, {os.cpu_count()} cores, load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; work {work}")
+    print(f"CPU: {cpu_model()}, load average {load_average()}; work {work}")
     print(f"{'printer':15} {'job':18} {'lines':>8} {'Klippy s':>10} {'ours s':>10} {'error':>7} "
           f"{'estimator s':>11} {'parse_gcode s':>13} {'ratio':>6}")
     errors = []
@@ -127,7 +116,7 @@ def main() -> int:
                   f"{ours:11.2f} {base:13.2f} {ours / base:6.2f}", flush=True)
     if errors:
         print(f"worst error {max(errors):.2f} % over {len(errors)} jobs (goal: within 5 %)")
-    print(f"load average at the end {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average at the end {load_average()}")
     return 0
 
 

@@ -18,8 +18,6 @@ Usage: .venv/bin/python bench/slice.py [--models mask] [--profile ender3-pla] [-
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import re
 import shutil
 import subprocess
@@ -120,18 +118,6 @@ def klippy_seconds(klippy, printer, gcode: Path) -> float | None:
     return run.print_time_s
 
 
-def machine() -> str:
-    """The CPU model, its cores and the load average, for the figures' context."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as info:
-            model = next(line.split(":", 1)[1].strip() for line in info if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    return f"{model}, {os.cpu_count()} cores, load average {load}"
-
-
 def _minutes(seconds: float | None) -> str:
     return f"{seconds / 60:.1f}" if seconds else "-"
 
@@ -141,6 +127,8 @@ def _error(estimate: float | None, klippy: float | None) -> str:
 
 
 def main() -> int:
+    from machine import cpu_model, load_average  # bench/machine.py, beside this script
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default=",".join(PAPER_MINUTES))
     parser.add_argument("--profile", default="mk4-pla", help="preset to build and slice for (default mk4-pla)")
@@ -159,7 +147,7 @@ def main() -> int:
 
     profile = resolve_profile(args.profile)
     printer = profile.printer
-    print(f"{args.profile} on {machine()}")
+    print(f"{args.profile} on {cpu_model()}, load average {load_average()}")
     executable = None if args.no_prusa else shutil.which("prusa-slicer")
     if executable is None:
         print("prusa-slicer: " + ("skipped (--no-prusa)" if args.no_prusa else "not on PATH, skipped (Debian: apt-get install prusa-slicer)"))

@@ -16,8 +16,6 @@ Usage: .venv/bin/python bench/travel.py [--profiles mk4-pla,ender3-pla] [--layou
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -77,19 +75,9 @@ def klippy_seconds(klippy, profile_name: str, profile, gcode: Path) -> float | N
     return run.print_time_s
 
 
-def cpu() -> str:
-    """The CPU model, core count and load average, for the record."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as info:
-            model = next(line.split(":", 1)[1].strip() for line in info if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
-    return f"{model}, {os.cpu_count()} cores, load {load}"
-
-
 def main() -> int:
+    from machine import cpu_model, load_average  # bench/machine.py, beside this script
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profiles", default="mk4-pla,ender3-pla")
     parser.add_argument("--faces", type=int, default=241, help="remesh the example mask to this many faces")
@@ -101,7 +89,7 @@ def main() -> int:
     from freeshell_fab.profiles import resolve_profile
     from freeshell_fab.slicer import slice_plate, write_gcode
 
-    print(cpu())
+    print(f"{cpu_model()}, load average {load_average()}")
     klippy = None
     work = Path(tempfile.mkdtemp(prefix="bench-travel-"))
     if args.klippy:
