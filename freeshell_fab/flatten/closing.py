@@ -25,7 +25,11 @@ mostly stays open. Two margins, in this order:
    what its bevels allow. The final contraction of the paper (the rigid polish of :func:`.core.polish`)
    then runs again with those caps as one more one-sided window and with the gap targets of the
    capped linkages lowered to match, so only the gaps that matter shrink; no cap asks a pair to
-   come closer than its edges' bevel clearance allows as the pair stands. Only while the chance stays below
+   come closer than its edges' bevel clearance allows as the pair stands, and a bridge still beyond
+   its cap after the polish is pulled straight on (:func:`.core.pull_bridges`) only as far as its
+   bevels allow as the polish left it (the polish may turn a pair: pulled to the cap regardless, the
+   face scan on eSun went up to 0.13 mm into its bevel clearance in every round, so no round was
+   valid and the job kept the flattened layout's 41 %). Only while the chance stays below
    ``ACCEPT_PROBABILITY`` are linkages cut, a third of the riskiest that a cut would need at a
    time (a cut lets its neighbours relax), and the plate is never split.
 
@@ -43,6 +47,11 @@ Tinmorry      0.0-4.0 %           10.9-50.6 %     97.3-99.7 %                fac
 eSun          0.0-4.1 %           3.5-52.9 %      96.0-99.0 %                hemisphere +3 (26 -> 29),
                                                                              demo mask +1, face +1
 ============  ==================  ==============  =========================  =========================
+
+Holding the bridges' pull to their bevels (every shape above on x1-pla, -polylite, -sanlv,
+-tinmorry and -esun, designed as tests/test_closing.py does, before and after in one run) changes
+only the face on eSun: 40.7 % (72 cuts) -> 96.1 % (73; the first polish gave 95.2 % with 72,
+below ACCEPT_PROBABILITY, so one cut), and without the compiled kernel 54.2 % (71) -> 98.3 % (72).
 
 A single global margin instead (flattening for the rate less m, heated alike) needs m = 0.02-0.03
 on Tinmorry and eSun and costs more cuts: hemisphere 32 / 32 (the margins per linkage: 25 / 29),
@@ -97,6 +106,8 @@ BEVEL_FLOOR = 0.01
 #: this (mm) more than the flattening did (the plate reports, and does not refuse, tiles that touch
 #: less than 0.2 mm deep: plate.build.OVERLAP_TOLERANCE_MM).
 BEVEL_SLACK_MM = 0.02
+#: A bridge beyond its cap is pulled to this (in needed shrink) below it (pull_bridges' margin).
+PULL_MARGIN = 0.005
 
 
 class ClosingDesign(BaseModel):
@@ -251,10 +262,13 @@ class _Closer:
         need[risky] = need_for_probability(path[risky], np.exp(-level), self.profile)
         # in chord form: the same largest flat length path / (1 - need)
         chord_cap = 1.0 - graph.chord_mm * (1.0 - need) / np.where(risky, np.maximum(path, 1e-9), 1.0)
-        # how close each pair can come straight on before its edges reach their bevel clearance
-        room = np.maximum(edge_clearances(X, graph) - self.bevel_gap, 0.0)
-        reach = 1.0 - graph.chord_mm / np.maximum(centroid_distances(X, graph) - room, 1e-9)
-        return np.maximum(np.where(risky, chord_cap, cap), np.minimum(np.maximum(self.floor, reach), self.rate))
+        return np.maximum(np.where(risky, chord_cap, cap), np.minimum(np.maximum(self.floor, self.reach(X)), self.rate))
+
+    def reach(self, X: np.ndarray) -> np.ndarray:
+        """The needed shrink (L,) at which each pair, coming straight on as it now stands, reaches
+        its bevel clearance (its edges come no closer than its centroids do)."""
+        room = np.maximum(edge_clearances(X, self.graph) - self.bevel_gap, 0.0)
+        return 1.0 - self.graph.chord_mm / np.maximum(centroid_distances(X, self.graph) - room, 1e-9)
 
     def cut(self, retained: np.ndarray, risk: np.ndarray) -> np.ndarray:
         """Cut CUT_SHARE of the riskiest linkages whose cut alone would bring the chance to
@@ -307,7 +321,10 @@ class _Closer:
             X, retained = polish(X, graph, gaps, retained, np.zeros((0, 2), dtype=np.int64), self.rate, 8,
                                  self.solver_iterations, self.bevel_flat, self.bevel_gap, budget=budget, cap=cap,
                                  cut_each_round=False)
-            X = pull_bridges(X, graph, retained, np.minimum(cap, self.rate), budget=budget)
+            # a bridge beyond its cap comes closer only as far as its bevels allow as it now stands
+            # (the polish may have turned it): pull_bridges aims PULL_MARGIN below the limit given
+            X = pull_bridges(X, graph, retained, np.minimum(np.maximum(cap, self.reach(X) + PULL_MARGIN), self.rate),
+                             margin=PULL_MARGIN, budget=budget)
             polished += 1
             risk, path, every = self.odds(X, retained)
             valid = self.valid(X, retained)
