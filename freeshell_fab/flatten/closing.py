@@ -33,18 +33,18 @@ mostly stays open. Two margins, in this order:
    ``ACCEPT_PROBABILITY`` are linkages cut, a third of the riskiest that a cut would need at a
    time (a cut lets its neighbours relax), and the plate is never split.
 
-Measured with ``bench/fidelity.py --closing`` (AMD EPYC, 2 cores, load 11-13 from other jobs): the
+Measured with ``bench/fidelity.py --closing`` (AMD EPYC, 2 cores, load 1.6-1.8): the
 four examples at the job's default edge, the mask at the demo's 241 faces and face.obj at 200 mm /
 250 faces, on every preset but PolyTerra (the five PLA printers and x1-bamboo design alike):
 
 ============  ==================  ==============  =========================  =========================
 material      as flattened, 75 C  same, at 79 C   closing design             cut edges it added
 ============  ==================  ==============  =========================  =========================
-PLA, Bamboo   0.4-10.3 %          97.0-99.7 %     99.0-99.7 %                none (3-44 margins)
+PLA, Bamboo   0.4-14.3 %          96.8-99.7 %     99.0-99.7 %                none (0-44 margins)
 Polylite      23.0-54.0 %         100 %           100 %                      none
-Sanlv         4.5-19.7 %          100 %           100 %                      none
-Tinmorry      0.0-4.0 %           10.9-50.6 %     97.3-99.7 %                face +1 (69 -> 70)
-eSun          0.0-4.1 %           3.5-52.9 %      96.0-99.0 %                hemisphere +3 (26 -> 29),
+Sanlv         4.5-23.8 %          100 %           100 %                      none
+Tinmorry      0.0-5.5 %           11.3-55.9 %     96.9-99.6 %                face +2 (69 -> 71)
+eSun          0.0-1.9 %           3.5-41.6 %      96.1-99.0 %                hemisphere +2 (27 -> 29),
                                                                              demo mask +1, face +1
 ============  ==================  ==============  =========================  =========================
 
@@ -54,10 +54,10 @@ only the face on eSun: 40.7 % (72 cuts) -> 96.1 % (73; the first polish gave 95.
 below ACCEPT_PROBABILITY, so one cut), and without the compiled kernel 54.2 % (71) -> 98.3 % (72).
 
 A single global margin instead (flattening for the rate less m, heated alike) needs m = 0.02-0.03
-on Tinmorry and eSun and costs more cuts: hemisphere 32 / 32 (the margins per linkage: 25 / 29),
-hyperboloid 22 / 32 (11 / 14), demo mask 18 / 29 (15 / 18), and on the face no valid eSun layout
-reaches 95 % (m = 0.02-0.04 leave overlaps). The closing design takes 0.0-0.5 s of CPU on PLA and
-1-8 s on the weak materials, against 0.1-0.4 s for the flattening.
+on Tinmorry and eSun and costs more cuts: hemisphere 33 / 31 (the margins per linkage: 25 / 29),
+hyperboloid 27 / 32 (11 / 14), demo mask 18 / 29 (15 / 18), and on the face no valid eSun layout
+reaches 95 % (m = 0.02-0.04 leave overlaps). The closing design takes 0.0-0.7 s of CPU on PLA and
+0.2-3.3 s on the weak materials, against 0.1-0.4 s for the flattening.
 
 Example
 -------
