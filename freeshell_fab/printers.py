@@ -26,7 +26,7 @@ Example
 Usage (``plate.gcode`` is yours)::
 
     printer = SerialPrinter("mock://", 115200)
-    results = printer.print_plates([Plate(Path("plate.gcode"))], progress=print, log=SessionLog())
+    results = printer.print_plates([PrintFile(Path("plate.gcode"))], progress=print, log=SessionLog())
     results[0].status                     # 'completed'
     printer.summary(results)["lines_acked"]
 """
@@ -54,7 +54,7 @@ NextPlate = Callable[[int, "str | None"], bool]
 
 
 @dataclass(frozen=True)
-class Plate:
+class PrintFile:
     """One plate to print: a ``.gcode`` file, or plate ``index`` of a Bambu ``.gcode.3mf``
     (``Metadata/plate_<index>.gcode``)."""
 
@@ -162,7 +162,7 @@ class Printer(ABC):
         """Raise PrinterError unless the printer can take a job; returns what was found, one line."""
 
     @abstractmethod
-    def print_plates(self, plates: Sequence[Plate], progress: Callable[[SendStatus], None], log: SessionLog,
+    def print_plates(self, plates: Sequence[PrintFile], progress: Callable[[SendStatus], None], log: SessionLog,
                      bed: BedSize | None = None, next_plate: NextPlate | None = None) -> list[PlateResult]:
         """Print every plate; PrintStopped (with every plate's result) when one does not finish."""
 
@@ -191,7 +191,7 @@ class SerialPrinter(Printer):
         is checked by the stream's own handshake (M115)."""
         return f"{self.label} at {self.baud or 115200} baud, checked when the stream opens"
 
-    def print_plates(self, plates: Sequence[Plate], progress: Callable[[SendStatus], None], log: SessionLog,
+    def print_plates(self, plates: Sequence[PrintFile], progress: Callable[[SendStatus], None], log: SessionLog,
                      bed: BedSize | None = None, next_plate: NextPlate | None = None) -> list[PlateResult]:
         """Stream the plates in order; ``next_plate(k, None)`` is asked before every plate after
         the first (False stops there). The session goes into ``log``, saved after each plate: the
@@ -279,14 +279,13 @@ def _session_text(full: Path | None, compact: list[str]) -> str | None:
     return compact[0] if compact else None
 
 
-def resume_command(printer: Printer, plates: Sequence[Plate], stop: PrintStopped) -> str:
+def resume_command(printer: Printer, plates: Sequence[PrintFile], stop: PrintStopped) -> str:
     """The ``freeshell-fab send`` commands (``; `` between them) that print what a stopped job
     left: every plate not completed, in order, the stopped one from ``stop.line``.
 
-    >>> from freeshell_fab.printers import Plate   # the file to send, not the plate solid
     >>> stop = PrintStopped("lost", plate=1, line=120, results=[PlateResult(plate="plate1.gcode", destination="mock://", status="failed"),
     ...                                                         PlateResult(plate="plate2.gcode", destination="mock://")])
-    >>> resume_command(SerialPrinter("mock://", 115200), [Plate(Path("plate1.gcode")), Plate(Path("plate2.gcode"))], stop)
+    >>> resume_command(SerialPrinter("mock://", 115200), [PrintFile(Path("plate1.gcode")), PrintFile(Path("plate2.gcode"))], stop)
     'freeshell-fab send plate1.gcode --port mock:// --baud 115200 --resume-from-line 120; freeshell-fab send plate2.gcode --port mock:// --baud 115200'
     """
     done = {i for i, r in enumerate(stop.results) if r.status == "completed"}

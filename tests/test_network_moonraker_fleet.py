@@ -113,7 +113,7 @@ def test_dry_run_checks_the_printer_and_sends_nothing(moonraker, small_plates, t
 
 
 def test_fleet_gives_each_plate_to_the_next_idle_printer(servers, small_plates, tmp_path):
-    from freeshell_fab.network import Fleet, Plate, SessionLog, parse_destination
+    from freeshell_fab.network import Fleet, PrintFile, SessionLog, parse_destination
 
     a, b, busy = servers
     for server in servers:
@@ -123,7 +123,7 @@ def test_fleet_gives_each_plate_to_the_next_idle_printer(servers, small_plates, 
     for k in range(1, 4):  # three plates, as a multi-plate job has
         path = tmp_path / f"plate{k}.gcode"
         path.write_bytes(small_plates.gcode.read_bytes() + f"; plate {k}\n".encode())
-        plates.append(Plate(path))
+        plates.append(PrintFile(path))
     warnings = []
     try:
         fleet = Fleet([parse_destination(s.url, api_key=s.api_key) for s in (busy, a, b)], warn=warnings.append)

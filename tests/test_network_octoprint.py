@@ -121,7 +121,7 @@ def test_busy_printer_is_refused_before_the_upload(idle, small_plates, tmp_path)
 
 def test_ctrl_c_asks_and_cancels_the_remote_job(idle, small_plates, tmp_path):
     from freeshell_fab.errors import PrinterError
-    from freeshell_fab.network import Fleet, Plate, SessionLog, parse_destination
+    from freeshell_fab.network import Fleet, PrintFile, SessionLog, parse_destination
 
     plate = tmp_path / "cancel-me.gcode"
     plate.write_bytes(b"G28\n" + b"G4 S1\n" * 60 + b"M84\n")
@@ -139,7 +139,7 @@ def test_ctrl_c_asks_and_cancels_the_remote_job(idle, small_plates, tmp_path):
     terminal = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(PrinterError, match="cancelled on request"):
-            fleet.print_plates([Plate(plate)], progress, SessionLog())
+            fleet.print_plates([PrintFile(plate)], progress, SessionLog())
     finally:
         signal.signal(signal.SIGINT, terminal)
     assert asked == [1]

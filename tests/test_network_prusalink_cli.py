@@ -102,7 +102,7 @@ def test_a_busy_printer_is_refused_by_the_check(mk4, tmp_path):
 ])
 def test_a_job_stopped_or_failed_on_the_printer_ends_the_send(mk4, tmp_path, end, wanted):
     from freeshell_fab.errors import PrintStopped
-    from freeshell_fab.network import Fleet, Plate, SessionLog, parse_destination
+    from freeshell_fab.network import Fleet, PrintFile, SessionLog, parse_destination
 
     mk4.print_s = 60.0
     gcode = tmp_path / "part.gcode"
@@ -113,14 +113,14 @@ def test_a_job_stopped_or_failed_on_the_printer_ends_the_send(mk4, tmp_path, end
             mk4.job["end"] = end  # what the printer's knob or an error does
 
     with pytest.raises(PrintStopped) as caught:
-        Fleet([parse_destination(mk4.url, api_key=KEY)]).print_plates([Plate(gcode)], progress, SessionLog())
+        Fleet([parse_destination(mk4.url, api_key=KEY)]).print_plates([PrintFile(gcode)], progress, SessionLog())
     assert str(caught.value) == f"{mk4.url}: {wanted}"
     assert caught.value.results[0].status == ("cancelled" if end == "STOPPED" else "failed")
 
 
 def test_ctrl_c_asks_and_cancels_the_job_on_the_printer(mk4, tmp_path):
     from freeshell_fab.errors import PrinterError
-    from freeshell_fab.network import Fleet, Plate, SessionLog, parse_destination
+    from freeshell_fab.network import Fleet, PrintFile, SessionLog, parse_destination
 
     mk4.print_s = 60.0
     gcode = tmp_path / "long.gcode"
@@ -136,7 +136,7 @@ def test_ctrl_c_asks_and_cancels_the_job_on_the_printer(mk4, tmp_path):
     terminal = signal.signal(signal.SIGINT, signal.default_int_handler)  # as at a terminal
     try:
         with pytest.raises(PrinterError, match="cancelled on request"):
-            fleet.print_plates([Plate(gcode)], progress, SessionLog())
+            fleet.print_plates([PrintFile(gcode)], progress, SessionLog())
     finally:
         signal.signal(signal.SIGINT, terminal)
     assert asked == [1] and mk4.state() == "STOPPED"

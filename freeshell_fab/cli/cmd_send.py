@@ -42,7 +42,7 @@ def register(app: typer.Typer) -> None:
         from freeshell_fab.cli.progress import clock_text, send_bar
         from freeshell_fab.errors import DestinationError, SliceError
         from freeshell_fab.printer import load_job
-        from freeshell_fab.printers import Plate, SerialPrinter, SessionLog
+        from freeshell_fab.printers import PrintFile, SerialPrinter, SessionLog
 
         ports = port or ([] if fleet is not None else ["mock://"])
         network = uses_network(ports, fleet)
@@ -57,7 +57,7 @@ def register(app: typer.Typer) -> None:
             printer.check_file_kind(file.name)
             if plate and not file.name.lower().endswith(".3mf"):
                 raise DestinationError(f"--plate is for a multi-plate .gcode.3mf; {file.name} is one plate")
-            plates, session = [Plate(file, k) for k in plate or [1]], SessionLog(log)
+            plates, session = [PrintFile(file, k) for k in plate or [1]], SessionLog(log)
         else:
             if plate:
                 raise DestinationError(f"--plate picks the plates of a .gcode.3mf a network printer prints; {ports[0]} "
@@ -71,7 +71,7 @@ def register(app: typer.Typer) -> None:
             if not load_job(file).commands:
                 raise SliceError(f"{file}: no G-code commands in the file")
             printer = SerialPrinter(ports[0], baud, window=window, resume_from_line=resume_from_line, full_log=log)
-            plates, session = [Plate(file)], SessionLog()  # --log is the streamer's full log, written as it happens
+            plates, session = [PrintFile(file)], SessionLog()  # --log is the streamer's full log, written as it happens
         try:
             with send_bar() as show:
                 results = printer.print_plates(plates, show, session)

@@ -453,11 +453,11 @@ def _send_stage(job: _Job, printer: "Printer", profile: "Profile", progress: Pro
     before a plate goes onto a bed that held the last one (None: never asked). A stop raises
     PrintStopped with the command that prints the rest (also in ``job.json``)."""
     from freeshell_fab.errors import PrintStopped
-    from freeshell_fab.printers import Plate, SessionLog, resume_command
+    from freeshell_fab.printers import PrintFile, SessionLog, resume_command
 
     files = job.report.plates
     # a multi-plate Bambu archive holds every plate: the printer is told which member to print
-    plates = [Plate(job.out / p.file, p.plate if p.member else 1) for p in files]
+    plates = [PrintFile(job.out / p.file, p.plate if p.member else 1) for p in files]
     asked = None if next_plate is None else (lambda index, where: next_plate(files[index], where))
     session = PrinterSession(port=printer.label, baud=printer.baud, status="failed", log_file=JOB_FILES["printer_log"])
     job.report.printer = session

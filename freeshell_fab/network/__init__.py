@@ -16,13 +16,13 @@ Destination(kind='moonraker', host='voron.local', port=7125, tls=False, options=
 >>> fleet.label, fleet.send_args()   # no credential in either
 ('octoprint://octopi.local', ['--port', 'octoprint://octopi.local'])
 
-``fleet.print_plates([Plate(Path("plate.gcode"))], progress, SessionLog())`` then uploads and
+``fleet.print_plates([PrintFile(Path("plate.gcode"))], progress, SessionLog())`` then uploads and
 follows the plate (the tests run it against real OctoPrint, Moonraker and mock Bambu servers).
 """
 
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
 from freeshell_fab.network.fleet import Fleet, load_fleet
-from freeshell_fab.printers import BedSize, Plate, PlateResult, SendStatus, SessionLog
+from freeshell_fab.printers import BedSize, PlateResult, PrintFile, SendStatus, SessionLog
 
-__all__ = ["BedSize", "Destination", "Fleet", "Plate", "PlateResult", "SendStatus", "SessionLog",
+__all__ = ["BedSize", "Destination", "Fleet", "PlateResult", "PrintFile", "SendStatus", "SessionLog",
            "is_network_port", "load_fleet", "parse_destination"]

@@ -57,7 +57,7 @@ import time
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.destination import Destination
 from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
-from freeshell_fab.printers import BedSize, Plate, SendStatus
+from freeshell_fab.printers import BedSize, PrintFile, SendStatus
 
 USER = "bblp"
 TIMEOUT_S = 10.0
@@ -134,7 +134,7 @@ class Bambu(RemotePrinter):
             raise PrinterError(f"{self.label}: printer error: no SD card in the printer (LAN printing stores the file on it)")
         return f"Bambu {self.serial}: {state}, SD card in"
 
-    def start(self, plate: Plate, data: bytes) -> str:
+    def start(self, plate: PrintFile, data: bytes) -> str:
         name = plate.path.name
         self._upload(name, data)
         self.subtask = name.removesuffix(".gcode.3mf")

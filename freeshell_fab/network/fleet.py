@@ -65,7 +65,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from freeshell_fab.errors import DestinationError, PrinterError, PrintStopped
 from freeshell_fab.network.destination import Destination, is_network_port, parse_destination
 from freeshell_fab.network.remote import RemotePrinter, print_plate
-from freeshell_fab.printers import BedSize, NextPlate, Plate, PlateResult, Printer, SendStatus, SessionLog
+from freeshell_fab.printers import BedSize, NextPlate, PlateResult, Printer, PrintFile, SendStatus, SessionLog
 
 #: what each kind of destination prints, and the printer profiles that make it
 FILE_KINDS = {"octoprint": ".gcode", "moonraker": ".gcode", "bambu": ".gcode.3mf", "prusalink": ".gcode"}
@@ -183,7 +183,7 @@ class Fleet(Printer):
                                "no printer is ready: " + "; ".join(cause for _, cause in found))
         return found
 
-    def print_plates(self, plates: Sequence[Plate], progress: Callable[[SendStatus], None], log: SessionLog,
+    def print_plates(self, plates: Sequence[PrintFile], progress: Callable[[SendStatus], None], log: SessionLog,
                      bed: BedSize | None = None, next_plate: NextPlate | None = None) -> list[PlateResult]:
         """Print every plate, each on the next idle printer; returns one PlateResult per plate, in
         order. ``progress`` gets the fleet's status (percent over all plates). A printer that

@@ -34,7 +34,7 @@ from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.destination import Destination
 from freeshell_fab.network.http import UPLOAD_TIMEOUT_S, HttpClient, error_text
 from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
-from freeshell_fab.printers import BedSize, Plate, SendStatus
+from freeshell_fab.printers import BedSize, PrintFile, SendStatus
 
 _QUERY = "/printer/objects/query?print_stats&virtual_sdcard&toolhead"
 
@@ -75,7 +75,7 @@ class Moonraker(RemotePrinter):
                                    f"{bed.x_mm:g} x {bed.y_mm:g} mm bed the G-code was made for; choose the matching --profile")
         return found
 
-    def start(self, plate: Plate, data: bytes) -> str:
+    def start(self, plate: PrintFile, data: bytes) -> str:
         name = plate.path.name
         status, body = self.http.request(
             "POST", "/server/files/upload", file=(name, data), timeout_s=UPLOAD_TIMEOUT_S,

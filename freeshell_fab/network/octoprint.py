@@ -35,7 +35,7 @@ from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.destination import Destination
 from freeshell_fab.network.http import UPLOAD_TIMEOUT_S, HttpClient, error_text
 from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
-from freeshell_fab.printers import BedSize, Plate, SendStatus
+from freeshell_fab.printers import BedSize, PrintFile, SendStatus
 
 #: states of a printer that is not connected or in error: nothing can be printed
 _DOWN = ("Offline", "Error", "Closed", "Offline after error", "Opening serial connection",
@@ -79,7 +79,7 @@ class OctoPrint(RemotePrinter):
                                    "choose the matching --profile or fix the OctoPrint printer profile")
         return found
 
-    def start(self, plate: Plate, data: bytes) -> str:
+    def start(self, plate: PrintFile, data: bytes) -> str:
         name = plate.path.name
         self._ends_before = self._ends(name)
         status, body = self.http.request("POST", "/api/files/local", form={"select": "true", "print": "true"},

@@ -53,7 +53,7 @@ from urllib.parse import quote
 from freeshell_fab.errors import PrinterError
 from freeshell_fab.network.http import TIMEOUT_S, UPLOAD_TIMEOUT_S, DigestAuth, HttpClient, error_text
 from freeshell_fab.network.remote import START_GRACE_S, RemotePrinter
-from freeshell_fab.printers import BedSize, Plate, SendStatus
+from freeshell_fab.printers import BedSize, PrintFile, SendStatus
 
 if TYPE_CHECKING:
     from freeshell_fab.network.destination import Destination
@@ -261,7 +261,7 @@ class PrusaLinkPrinter(RemotePrinter):
         """Reachable, the credential accepted, ready for a job (PrusaLink does not report its bed)."""
         return self.client.check()
 
-    def start(self, plate: Plate, data: bytes) -> str:
+    def start(self, plate: PrintFile, data: bytes) -> str:
         name = plate.path.name
         self._earlier_job = self.client.status().job_id
         self.remote_name = self.client.upload(name, data, print_after=self.print_after)

@@ -18,7 +18,6 @@ Example
 -------
 The loop on a printer kept in memory, which finishes its job at the second poll:
 
->>> from freeshell_fab.printers import Plate   # the plate to send (not freeshell_fab.plate's)
 >>> class Shelf(RemotePrinter):
 ...     label = "shelf://memory"
 ...     def check(self, bed):
@@ -35,7 +34,7 @@ The loop on a printer kept in memory, which finishes its job at the second poll:
 ...         pass
 >>> _ = Path("home.gcode").write_text("G28\\n")
 >>> log = SessionLog()
->>> result = print_plate(Shelf(), Plate(Path("home.gcode")), progress=lambda status: None, log=log, poll_s=0)
+>>> result = print_plate(Shelf(), PrintFile(Path("home.gcode")), progress=lambda status: None, log=log, poll_s=0)
 >>> result.status, result.remote_file, result.bytes
 ('completed', 'home.gcode', 4)
 >>> for line in log.text().splitlines():   # each line after the seconds since the log began
@@ -56,7 +55,7 @@ from abc import ABC, abstractmethod
 from typing import Callable
 
 from freeshell_fab.errors import PrinterError, PrintStopped
-from freeshell_fab.printers import BedSize, Plate, PlateResult, SendStatus, SessionLog
+from freeshell_fab.printers import BedSize, PlateResult, PrintFile, SendStatus, SessionLog
 
 POLL_S = 1.0
 #: seconds a printer may take to show a job it accepted as running
@@ -76,7 +75,7 @@ class RemotePrinter(ABC):
         returns what was found, one line."""
 
     @abstractmethod
-    def start(self, plate: Plate, data: bytes) -> str:
+    def start(self, plate: PrintFile, data: bytes) -> str:
         """Upload ``data`` (the plate's file) and start it; returns its name on the printer."""
 
     @abstractmethod
@@ -96,7 +95,7 @@ class RemotePrinter(ABC):
         """Release connections (MQTT sessions); nothing for HTTP clients."""
 
 
-def print_plate(printer: RemotePrinter, plate: Plate, progress: Callable[[SendStatus], None],
+def print_plate(printer: RemotePrinter, plate: PrintFile, progress: Callable[[SendStatus], None],
                 log: SessionLog, bed: BedSize | None = None, stop: threading.Event | None = None,
                 detach: threading.Event | None = None, poll_s: float = POLL_S) -> PlateResult:
     """Check the printer, upload and start ``plate``, follow it until it ends.
