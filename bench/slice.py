@@ -3,11 +3,11 @@ both programs as a real firmware's planner (Klipper's, in batch mode) works it o
 
 For each of the paper's four models (remeshed to the paper's face counts, flattened, built as a
 plate for ``--profile``, default mk4-pla) it times ``slice_plate`` + ``write_gcode`` and, when
-``prusa-slicer`` is on PATH, PrusaSlicer's CLI slicing the same plate 3MF (tiles and connectors
-objects) with the same line settings (2 perimeters, 100 % rectilinear infill, 0.24 mm layers; the
-PrusaSlicer CLI cannot give one object 0.06 mm layers, so its connectors get the coarse layers:
-less work than ours) and the same machine (speeds, accelerations, retraction), in the same run.
-Then both G-code files run through Klippy (``hardware_mocks/klipper.py``: the printer's stock
+``prusa-slicer`` is on PATH, PrusaSlicer's CLI slicing the same plate as a PrusaSlicer project
+(``plate --prusa``: parts 'tiles' and 'connectors', 0.06 mm layers in the connector band, so the
+same process as ours) with the same line settings (2 perimeters, 100 % rectilinear infill,
+0.24 mm layers) and the same machine (speeds, accelerations, retraction), in the same run.
+Then both G-code files run through Klippy (``freeshell_fab.hardware_mocks.klipper``: the printer's stock
 Klipper config with the profile's limits) for their print times, and each slicer's own estimate
 is compared with Klippy's. The paper's minutes are the X1's (``--profile x1-pla`` has no Klipper
 config, so no Klippy times). Prints the CPU and the load average.
@@ -141,7 +141,7 @@ def main() -> int:
     from freeshell_fab.hardware_mocks.klipper import STOCK_CONFIGS, KlipperUnavailable, Klippy
 
     from freeshell_fab.errors import SliceError
-    from freeshell_fab.plate import save_plate
+    from freeshell_fab.plate import save_prusa_project
     from freeshell_fab.profiles import resolve_profile
     from freeshell_fab.progress import duration_text
 
@@ -184,7 +184,7 @@ def main() -> int:
             theirs = their_klippy = their_estimate = None
             if executable:
                 plate_3mf, their_gcode = Path(tmp) / f"{name}.3mf", Path(tmp) / f"{name}-prusa.gcode"
-                save_plate(plate, plate_3mf)
+                save_prusa_project(plate, profile, plate_3mf)
                 theirs = prusa(executable, plate_3mf, their_gcode, profile, args.timeout)
                 if theirs is not None:
                     print(f"  prusa-slicer {theirs:.2f} s on the same plate: ours is {theirs / seconds:.1f}x faster", flush=True)
